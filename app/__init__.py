@@ -1,0 +1,1 @@
+"""asgapp: the torch-free streaming runtime for asgpose models."""

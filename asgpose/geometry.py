@@ -1,0 +1,204 @@
+"""Rotation geometry in plain numpy: the one home for every Python part (training, runtime, tests).
+
+The project's pose convention (see ``docs/CONVENTIONS.md``):
+
+* ``(pitch, yaw, roll)`` are the 300W-LP / AFLW2000 ``Pose_Para[:3]`` angles.
+* The pose matrix is ``R = Rz(roll) @ Ry(yaw) @ Rx(pitch)`` with standard right-handed
+  elementary rotations (6DRepNet's ``get_R``). Its columns are what the network predicts
+  (the paper's "left, down, front" vectors).
+* The physical orientation of the head in the OpenCV camera frame (x right, y down,
+  z forward) is ``Q = D @ R.T @ D`` with ``D = diag(1, -1, -1)``; the columns of ``Q`` are
+  the head's own axes (subject's left, down, back of the head) seen by the camera.
+  BIWI's matrices are such ``Q`` matrices.
+
+Every function accepts arbitrary leading batch dimensions: shapes are written ``(..., 3, 3)``.
+Angles are radians unless a name says ``deg``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Flips y and z: maps the "x right, y up, z toward viewer" frame to OpenCV's camera frame.
+D = np.diag([1.0, -1.0, -1.0])
+
+
+def rot_x(a: np.ndarray | float) -> np.ndarray:
+    """Right-handed rotation about x. ``(...)`` -> ``(..., 3, 3)``."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([o, z, z, z, c, -s, z, s, c], axis=-1).reshape(a.shape + (3, 3))
+
+
+def rot_y(a: np.ndarray | float) -> np.ndarray:
+    """Right-handed rotation about y. ``(...)`` -> ``(..., 3, 3)``."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([c, z, s, z, o, z, -s, z, c], axis=-1).reshape(a.shape + (3, 3))
+
+
+def rot_z(a: np.ndarray | float) -> np.ndarray:
+    """Right-handed rotation about z. ``(...)`` -> ``(..., 3, 3)``."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([c, -s, z, s, c, z, z, z, o], axis=-1).reshape(a.shape + (3, 3))
+
+
+def euler_to_matrix(angles: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` (pitch, yaw, roll) in radians -> ``(..., 3, 3)`` pose matrix R.
+
+    ``R = Rz(roll) @ Ry(yaw) @ Rx(pitch)``.
+    """
+    angles = np.asarray(angles, dtype=np.float64)
+    return rot_z(angles[..., 2]) @ rot_y(angles[..., 1]) @ rot_x(angles[..., 0])
+
+
+def matrix_to_euler(R: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` pose matrix -> ``(..., 3)`` (pitch, yaw, roll) in radians.
+
+    Inverse of :func:`euler_to_matrix` with yaw in [-pi/2, pi/2]. At gimbal lock
+    (|yaw| = 90 deg) pitch and roll are not separable: roll is set to 0 and the whole
+    in-plane angle goes to pitch.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    sy = np.sqrt(R[..., 2, 1] ** 2 + R[..., 2, 2] ** 2)
+    locked = sy < 1e-6
+    pitch = np.where(locked, np.arctan2(-R[..., 1, 2], R[..., 1, 1]),
+                     np.arctan2(R[..., 2, 1], R[..., 2, 2]))
+    yaw = np.arctan2(-R[..., 2, 0], sy)
+    roll = np.where(locked, 0.0, np.arctan2(R[..., 1, 0], R[..., 0, 0]))
+    return np.stack([pitch, yaw, roll], axis=-1)
+
+
+def euler_deg_to_matrix(pitch_yaw_roll_deg: np.ndarray) -> np.ndarray:
+    """Degrees version of :func:`euler_to_matrix`."""
+    return euler_to_matrix(np.deg2rad(np.asarray(pitch_yaw_roll_deg, dtype=np.float64)))
+
+
+def matrix_to_euler_deg(R: np.ndarray) -> np.ndarray:
+    """Degrees version of :func:`matrix_to_euler`: ``(..., 3)`` (pitch, yaw, roll)."""
+    return np.rad2deg(matrix_to_euler(R))
+
+
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """Closest proper rotation (Frobenius norm) to ``M``: ``(..., 3, 3)`` -> ``(..., 3, 3)``.
+
+    SVD with the determinant correction: the official ASG-LDL code omits it and can
+    return a reflection (det = -1), which is not a pose.
+    """
+    M = np.asarray(M, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    U = U.copy()
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
+def to_camera_orientation(R: np.ndarray) -> np.ndarray:
+    """Pose matrix R -> head orientation Q in the OpenCV camera frame: ``Q = D R^T D``.
+
+    Columns of Q: the head's left (subject's left), down and back axes, in camera
+    coordinates (x right, y down, z forward). ``(..., 3, 3)``.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    return D @ np.swapaxes(R, -1, -2) @ D
+
+
+def from_camera_orientation(Q: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_camera_orientation` (it is its own inverse). ``(..., 3, 3)``."""
+    return to_camera_orientation(Q)
+
+
+def from_biwi(R_biwi: np.ndarray) -> np.ndarray:
+    """BIWI ``frame_XXXXX_pose.txt`` 3x3 matrix -> project pose matrix.
+
+    Equals the Hopenet / FSA-Net Euler recipe (M = R^T, yaw and roll negated) in closed
+    form: BIWI stores the head orientation in the camera frame, i.e. a Q matrix.
+    """
+    return from_camera_orientation(R_biwi)
+
+
+def from_opencv_pnp(R_cv: np.ndarray, model_y_up: bool = True) -> np.ndarray:
+    """``cv2.Rodrigues(rvec)`` of a ``solvePnP`` fit -> project pose matrix.
+
+    ``model_y_up``: the 3D model points are given with x to the subject's left (image
+    right when frontal), y up and z out of the face (BFM, MediaPipe canonical model).
+    Otherwise the model uses OpenCV's axes (x subject's left, y down, z into the head).
+    """
+    R_cv = np.asarray(R_cv, dtype=np.float64)
+    Q = R_cv @ D if model_y_up else R_cv
+    return from_camera_orientation(Q)
+
+
+def geodesic_deg(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
+    """Angle of the relative rotation ``R1^T R2`` in degrees. ``(..., 3, 3)`` x2 -> ``(...)``."""
+    R1, R2 = np.asarray(R1, dtype=np.float64), np.asarray(R2, dtype=np.float64)
+    tr = np.einsum("...ij,...ij->...", R1, R2)
+    return np.rad2deg(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def column_angles_deg(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
+    """Angle between corresponding columns, degrees. ``(..., 3, 3)`` x2 -> ``(..., 3)``.
+
+    Columns need not be unit length (raw expected vectors are fine).
+    """
+    R1, R2 = np.asarray(R1, dtype=np.float64), np.asarray(R2, dtype=np.float64)
+    dot = np.einsum("...ij,...ij->...j", R1, R2)
+    n = np.linalg.norm(R1, axis=-2) * np.linalg.norm(R2, axis=-2)
+    return np.rad2deg(np.arccos(np.clip(dot / np.maximum(n, 1e-12), -1.0, 1.0)))
+
+
+def euler_errors_deg(pred_deg: np.ndarray, true_deg: np.ndarray) -> np.ndarray:
+    """Absolute per-angle errors, degrees, **without** wrap-around (as the papers do).
+
+    ``(..., 3)`` x2 -> ``(..., 3)`` in (pitch, yaw, roll) order.
+    """
+    return np.abs(np.asarray(pred_deg, dtype=np.float64) - np.asarray(true_deg, dtype=np.float64))
+
+
+def pose_metrics(R_pred: np.ndarray, R_true: np.ndarray) -> dict[str, float]:
+    """Benchmark figures for ``(N, 3, 3)`` predicted and true pose matrices.
+
+    Returns ``pitch``, ``yaw``, ``roll`` (MAE, degrees), ``mae`` (their mean), ``maev``
+    (mean angle between corresponding columns), ``maev_left/down/front`` and ``geodesic``.
+    """
+    R_pred, R_true = np.asarray(R_pred), np.asarray(R_true)
+    err = euler_errors_deg(matrix_to_euler_deg(R_pred), matrix_to_euler_deg(R_true))
+    col = column_angles_deg(R_pred, R_true)
+    out = {
+        "n": int(len(R_true)),
+        "pitch": float(err[:, 0].mean()),
+        "yaw": float(err[:, 1].mean()),
+        "roll": float(err[:, 2].mean()),
+    }
+    out["mae"] = (out["pitch"] + out["yaw"] + out["roll"]) / 3.0
+    out["maev"] = float(col.mean())
+    for k, name in enumerate(("left", "down", "front")):
+        out[f"maev_{name}"] = float(col[:, k].mean())
+    out["geodesic"] = float(geodesic_deg(R_pred, R_true).mean())
+    return out
+
+
+def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` rotations uniform on SO(3) (normalised Gaussian quaternions). -> ``(n, 3, 3)``."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return quaternion_to_matrix(q)
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` unit quaternion (w, x, y, z) -> ``(..., 3, 3)`` rotation."""
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    ).reshape(q.shape[:-1] + (3, 3))

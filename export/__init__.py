@@ -1,0 +1,1 @@
+"""asgexport: torch checkpoint -> ONNX for the asgapp runtime and the C++ client."""

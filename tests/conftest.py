@@ -1,0 +1,29 @@
+"""Shared test fixtures. ``../shared`` (research-only data, CC0 assets) is optional."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("ASGPOSE_SHARED", REPO.parent / "shared"))
+
+
+def shared_path(*parts: str) -> Path:
+    """Path under ../shared, or skip the test with the reason when it is absent."""
+    p = SHARED.joinpath(*parts)
+    if not p.exists():
+        pytest.skip(f"needs {p} (../shared data pack is absent)")
+    return p
+
+
+@pytest.fixture(scope="session")
+def makehuman_dir() -> Path:
+    return shared_path("assets", "makehuman")
+
+
+@pytest.fixture(scope="session")
+def fixtures_dir() -> Path:
+    return shared_path("data", "pose-fixtures")
