@@ -62,10 +62,11 @@ def landmark_crop_box(points: np.ndarray, image_wh: tuple[int, int] | None = Non
     return expand_box(landmark_box(points), margin, image_wh)
 
 
-# Detector box -> protocol framing. Calibrated against landmark crops (see
-# scripts/calibrate_crop.py); until calibrated these are a neutral square expansion.
-DETECTION_SCALE = 1.6
-DETECTION_SHIFT = (0.0, 0.0)
+# Detector (YuNet 2023mar) box -> protocol framing, fitted on the 16 AFLW2000 fixtures by
+# scripts/calibrate_crop.py (medians: scale 1.606, shift (0.006, 0.079)); x shift set to 0
+# by left/right symmetry. Mean IoU with the landmark protocol box 0.84 (0.78 unshifted).
+DETECTION_SCALE = 1.61
+DETECTION_SHIFT = (0.0, 0.08)
 
 
 def crop_box_from_detection(box: np.ndarray, scale: float = DETECTION_SCALE,

@@ -5,11 +5,15 @@ The project's pose convention (see ``docs/CONVENTIONS.md``):
 * ``(pitch, yaw, roll)`` are the 300W-LP / AFLW2000 ``Pose_Para[:3]`` angles.
 * The pose matrix is ``R = Rz(roll) @ Ry(yaw) @ Rx(pitch)`` with standard right-handed
   elementary rotations (6DRepNet's ``get_R``). Its columns are what the network predicts
-  (the paper's "left, down, front" vectors).
+  (the paper's "left, down, front" vectors). 3DDFA's landmarks obey ``X = s R^T X_model + t``
+  in the frame x right, y up, z toward the viewer: the *rows* of R are the head's left, up
+  and forward axes in that frame (checked on AFLW2000, ``tests/test_conventions.py``).
+* Signs: yaw > 0 turns the nose to the image's left, pitch > 0 looks up, roll > 0 tips the
+  top of the head to the image's right.
 * The physical orientation of the head in the OpenCV camera frame (x right, y down,
   z forward) is ``Q = D @ R.T @ D`` with ``D = diag(1, -1, -1)``; the columns of ``Q`` are
   the head's own axes (subject's left, down, back of the head) seen by the camera.
-  BIWI's matrices are such ``Q`` matrices.
+  BIWI's matrices are such ``Q`` matrices (``from_biwi`` equals the Hopenet / FSA-Net recipe).
 
 Every function accepts arbitrary leading batch dimensions: shapes are written ``(..., 3, 3)``.
 Angles are radians unless a name says ``deg``.

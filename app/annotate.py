@@ -1,0 +1,111 @@
+"""Annotated video sink: box, head axes, angles and id drawn on every frame.
+
+The axes are the columns of ``geometry.to_camera_orientation(R)`` (the head's left, down
+and forward directions in the camera frame), drawn orthographically from the box centre.
+Written with ``mp4v`` (``.mp4``) or ``MJPG`` (``.avi``), atomically like the CSV.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from asgpose import geometry
+
+from .errors import AppError, ExitCode
+from .results import FrameResult
+from .sinks import open_atomic
+
+CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mov": "mp4v", ".mkv": "MJPG"}
+#: BGR colours of the drawn axes: left red, down green, forward blue.
+AXIS_COLORS = ((0, 0, 255), (0, 200, 0), (255, 80, 0))
+
+
+def draw(image: np.ndarray, res: FrameResult) -> np.ndarray:
+    """Draw ``res`` on a copy of ``image`` (BGR)."""
+    out = image.copy()
+    h = out.shape[0]
+    thick = max(1, int(round(h / 360)))
+    for k in range(len(res)):
+        x0, y0, x1, y1 = (float(v) for v in res.boxes[k])
+        cv2.rectangle(out, (int(round(x0)), int(round(y0))), (int(round(x1)), int(round(y1))),
+                      (0, 255, 255), thick, cv2.LINE_AA)
+        Q = geometry.to_camera_orientation(res.R[k])
+        # Forward is minus the "back of the head" column.
+        axes = (Q[:, 0], Q[:, 1], -Q[:, 2])
+        c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        length = 0.6 * max(x1 - x0, y1 - y0)
+        for axis, color in zip(axes, AXIS_COLORS, strict=True):
+            end = c + length * axis[:2]
+            cv2.arrowedLine(out, (int(round(c[0])), int(round(c[1]))),
+                            (int(round(end[0])), int(round(end[1]))), color, thick + 1,
+                            cv2.LINE_AA, tipLength=0.15)
+        pitch, yaw, roll = (float(v) for v in res.euler_deg[k])
+        label = f"#{int(res.face_ids[k])} y{yaw:+.0f} p{pitch:+.0f} r{roll:+.0f}"
+        scale = max(0.4, h / 900)
+        org = (int(round(x0)), max(12, int(round(y0)) - 6))
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), thick + 2,
+                    cv2.LINE_AA)
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick,
+                    cv2.LINE_AA)
+    return out
+
+
+class AnnotatedVideoSink:
+    """Writes annotated frames; the writer opens on the first frame (its size)."""
+
+    needs_image = True
+
+    def __init__(self, path: str | Path, fps: float) -> None:
+        path = Path(path)
+        ext = path.suffix.lower()
+        if ext not in CODECS:
+            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                           f"annotated video must end in {', '.join(CODECS)}: {path}")
+        self.path, self.tmp, fd = open_atomic(path, suffix=ext)
+        os.close(fd)
+        self.fourcc = cv2.VideoWriter_fourcc(*CODECS[ext])
+        self.fps = float(fps) if fps > 0 else 30.0
+        self.writer: cv2.VideoWriter | None = None
+        self.frames = 0
+
+    def write(self, res: FrameResult) -> None:
+        if res.image is None:
+            return
+        if self.writer is None:
+            h, w = res.image.shape[:2]
+            self.writer = cv2.VideoWriter(str(self.tmp), self.fourcc, self.fps, (w, h))
+            if not self.writer.isOpened():
+                raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"cannot write video {self.path}")
+            self.size = (w, h)
+        img = draw(res.image, res)
+        if (img.shape[1], img.shape[0]) != self.size:
+            # Folder sources may change resolution between recordings.
+            img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
+        self.writer.write(img)
+        self.frames += 1
+
+    def close(self, partial: bool = False) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+        if self.frames == 0:
+            self.abort()
+            return
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as e:
+            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                           f"cannot write {self.path}: {e.strerror or e}") from e
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+        try:
+            os.unlink(self.tmp)
+        except FileNotFoundError:
+            pass

@@ -1,0 +1,315 @@
+"""The ``asgapp`` command line: video, webcam, batch, image, plot.
+
+Every failure a user can cause ends as one line on stderr and a distinct exit code
+(:mod:`asgapp.errors`); Ctrl-C / SIGTERM keep the finished frames (exit 130 / 143).
+"""
+
+from __future__ import annotations
+
+import os
+
+# Before OpenCV opens anything: its FFmpeg and logging noise would break one-line errors.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+
+import functools  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Annotated  # noqa: E402
+
+import typer  # noqa: E402
+
+from .errors import AppError, ExitCode, Interrupted  # noqa: E402
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Real-time head pose from video, camera, streams and images "
+                       "(asgpose ONNX models; no torch).")
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _raise_interrupted(signum, _frame):
+    raise Interrupted(signum)
+
+
+def handled(fn):
+    """One-line errors and exit codes instead of tracebacks; SIGINT/SIGTERM -> Interrupted."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in old:
+            signal.signal(s, _raise_interrupted)
+        try:
+            fn(*args, **kwargs)
+        except AppError as e:
+            _say(f"asgapp: error: {e.message}")
+            raise typer.Exit(int(e.code)) from None
+        except (Interrupted, KeyboardInterrupt) as e:
+            signum = getattr(e, "signum", signal.SIGINT)
+            _say(f"asgapp: interrupted (signal {signum}); finished frames were kept")
+            code = ExitCode.TERMINATED if signum == signal.SIGTERM else ExitCode.INTERRUPTED
+            raise typer.Exit(int(code)) from None
+        except (typer.Exit, typer.Abort):
+            raise
+        except Exception as e:  # noqa: BLE001 - a bug still gets one line, not a traceback
+            msg = " ".join(f"{type(e).__name__}: {e}".split())
+            _say(f"asgapp: internal error: {msg} (set ASGAPP_DEBUG=1 for a traceback)")
+            if os.environ.get("ASGAPP_DEBUG"):
+                raise
+            raise typer.Exit(int(ExitCode.INTERNAL)) from None
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    return wrapper
+
+
+ModelOpt = Annotated[Path | None, typer.Option(
+    "--model", help="Pose model (.onnx from asgexport). Default: the shipped model.")]
+MaxFacesOpt = Annotated[int, typer.Option(
+    "--max-faces", min=0, help="Keep at most K faces per frame, best detector score first "
+                               "(0: all).")]
+SmoothOpt = Annotated[bool, typer.Option(
+    "--smooth/--no-smooth", help="One-Euro smoothing of each face's rotation over time.")]
+EveryOpt = Annotated[int, typer.Option(
+    "--every", min=1, help="Run the face detector on every Nth frame; frames between reuse "
+                           "the tracked boxes (pose still runs on every frame).")]
+DetSizeOpt = Annotated[int, typer.Option(
+    "--det-size", min=32, help="Long side of the detector input in pixels (smaller: faster, "
+                               "misses small faces).")]
+ThreadsOpt = Annotated[int, typer.Option(
+    "--threads", min=0, help="onnxruntime threads per model (0: onnxruntime's default).")]
+ProgressOpt = Annotated[bool | None, typer.Option(
+    "--progress/--no-progress", help="Progress bar (default: when stderr is a terminal).")]
+AnnotateOpt = Annotated[Path | None, typer.Option(
+    "--annotate", help="Also write an annotated video (.mp4: mp4v, .avi: MJPG).")]
+
+
+def _options(model, det_size=640, threads=0, max_faces=0, smooth=False, every=1):
+    from .runner import Options, resolve_model
+
+    return Options(model=resolve_model(model), det_size=det_size, threads=threads,
+                   max_faces=max_faces, smooth=smooth, every=every)
+
+
+def _progress(total: int, enabled: bool | None, unit: str = "frame"):
+    from tqdm import tqdm
+
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    return tqdm(total=total or None, unit=unit, disable=not enabled, file=sys.stderr,
+                dynamic_ncols=True, leave=False)
+
+
+def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max_faces: int,
+                smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
+                quiet: bool) -> None:
+    from .annotate import AnnotatedVideoSink
+    from .runner import build_parts, make_pipeline
+    from .sinks import CsvSink, StdoutSink
+    from .sources import open_source
+
+    source = open_source(source_spec)
+    opts = _options(model, det_size, threads, max_faces, smooth, every)
+    parts = build_parts(opts)
+    fps = getattr(source, "fps", 30.0)
+    sinks = []
+    try:
+        sinks.append(CsvSink(out) if out is not None else StdoutSink())
+        if annotate is not None:
+            sinks.append(AnnotatedVideoSink(annotate, fps))
+    except AppError:
+        for s in sinks:
+            s.abort()
+        raise
+    pipe = make_pipeline(opts, parts, sinks, fps)
+    bar = _progress(len(source) if hasattr(source, "__len__") else 0, progress)
+    try:
+        stats = pipe.run(source, on_frame=lambda _r: bar.update(1))
+    finally:
+        bar.close()
+    if not quiet:
+        where = f" -> {out}" if out is not None else ""
+        _say(f"asgapp: {stats.summary()}{where}")
+
+
+@app.command()
+@handled
+def video(
+    source: Annotated[str, typer.Argument(
+        help="Video file, folder of recordings (played in name order), or rtsp:// / http:// "
+             "URL.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Poses CSV (default: stdout).")
+                   ] = None,
+    annotate: AnnotateOpt = None,
+    model: ModelOpt = None,
+    max_faces: MaxFacesOpt = 0,
+    smooth: SmoothOpt = False,
+    every: EveryOpt = 1,
+    det_size: DetSizeOpt = 640,
+    threads: ThreadsOpt = 0,
+    progress: ProgressOpt = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")] = False,
+) -> None:
+    """Poses of every face in every frame of a video, as CSV (docs/PIPELINE.md schema)."""
+    _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
+                progress, quiet)
+
+
+@app.command()
+@handled
+def webcam(
+    device: Annotated[int, typer.Option("--device", "-d", help="Camera index.")] = 0,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Poses CSV (default: stdout).")
+                   ] = None,
+    annotate: AnnotateOpt = None,
+    model: ModelOpt = None,
+    max_faces: MaxFacesOpt = 0,
+    smooth: SmoothOpt = True,
+    every: EveryOpt = 1,
+    det_size: DetSizeOpt = 640,
+    threads: ThreadsOpt = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")] = False,
+) -> None:
+    """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
+    _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
+                False, quiet)
+
+
+@app.command()
+@handled
+def image(
+    images: Annotated[list[Path], typer.Argument(help="Image files.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Poses CSV (default: stdout).")
+                   ] = None,
+    model: ModelOpt = None,
+    max_faces: MaxFacesOpt = 0,
+    det_size: DetSizeOpt = 640,
+    threads: ThreadsOpt = 0,
+) -> None:
+    """Poses of the faces in still images: the CSV schema with a leading 'image' column."""
+    from .runner import build_parts, make_pipeline
+    from .sinks import CsvSink, StdoutSink
+    from .sources import ImageFiles
+
+    source = ImageFiles(list(images))
+    opts = _options(model, det_size, threads, max_faces)
+    parts = build_parts(opts)
+    sink = CsvSink(out, prefix_column="image") if out is not None else StdoutSink("image")
+    stats = make_pipeline(opts, parts, [sink], 1.0).run(source)
+    if out is not None:
+        _say(f"asgapp: {stats.frames} images, {stats.faces} faces -> {out}")
+
+
+@app.command()
+@handled
+def batch(
+    in_dir: Annotated[Path, typer.Argument(help="Folder of videos.")],
+    out_dir: Annotated[Path, typer.Option("--out-dir", help="One CSV per video goes here.")],
+    workers: Annotated[int, typer.Option("--workers", "-j", min=1,
+                                         help="Videos processed in parallel.")] = 1,
+    model: ModelOpt = None,
+    max_faces: MaxFacesOpt = 0,
+    smooth: SmoothOpt = False,
+    every: EveryOpt = 1,
+    det_size: DetSizeOpt = 640,
+    threads: Annotated[int, typer.Option(
+        "--threads", min=0, help="onnxruntime threads per model per worker (0: cores / "
+                                 "workers).")] = 0,
+    progress: ProgressOpt = None,
+) -> None:
+    """Every video of a folder to OUT_DIR/<name>.csv; resumable (finished outputs are
+    skipped)."""
+    from . import batch as batch_mod
+    from .runner import build_parts
+    from .sources import _check_file
+
+    _check_file(in_dir)
+    if not in_dir.is_dir():
+        raise AppError(ExitCode.INPUT_UNREADABLE, f"not a folder: {in_dir}")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                       f"cannot create {out_dir}: {e.strerror or e}") from e
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output folder not writable: {out_dir}")
+    jobs = batch_mod.plan(in_dir, out_dir)
+    if not jobs:
+        raise AppError(ExitCode.INPUT_UNREADABLE, f"no video files in folder: {in_dir}")
+    todo = [j for j in jobs if not j.out.exists()]
+    skipped = len(jobs) - len(todo)
+    opts = _options(model, det_size, threads or batch_mod.default_threads(workers), max_faces,
+                    smooth, every)
+    # Load once here: a broken model is one error, not one per file.
+    from .estimator import PoseEstimator
+
+    PoseEstimator(opts.model, threads=1)
+    failed: list[tuple[str, int, str]] = []
+    frames = 0
+    bar = _progress(len(todo), progress, unit="file")
+    try:
+        if workers == 1 or len(todo) <= 1:
+            batch_mod._opts = opts
+            batch_mod._parts = None
+            for j in todo:
+                if batch_mod._parts is None:
+                    batch_mod._parts = build_parts(opts)
+                name, code, msg, n, _ = batch_mod.work(j)
+                if code == ExitCode.INTERRUPTED:
+                    raise Interrupted(signal.SIGINT)
+                frames += n
+                if code:
+                    failed.append((name, code, msg))
+                    _say(f"asgapp: {name}: {msg}")
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+
+            pool = mp.get_context("spawn").Pool(min(workers, len(todo)), batch_mod.worker_init,
+                                                (opts,))
+            try:
+                for name, code, msg, n, _ in pool.imap_unordered(batch_mod.work, todo):
+                    frames += n
+                    if code:
+                        failed.append((name, code, msg))
+                        _say(f"asgapp: {name}: {msg}")
+                    bar.update(1)
+                pool.close()
+            except BaseException:
+                pool.terminate()
+                raise
+            finally:
+                pool.join()
+    finally:
+        bar.close()
+    done = len(todo) - len(failed)
+    _say(f"asgapp: batch: {len(jobs)} files: {done} done, {skipped} skipped (finished before), "
+         f"{len(failed)} failed; {frames} frames -> {out_dir}")
+    if failed:
+        raise typer.Exit(int(ExitCode.BATCH_FAILURES))
+
+
+@app.command()
+@handled
+def plot(
+    csv: Annotated[Path, typer.Argument(help="Poses CSV written by asgapp.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")] = Path("plot.png"),
+) -> None:
+    """Yaw, pitch and roll over time per face, as a PNG."""
+    from .plot import plot_csv
+
+    n = plot_csv(csv, out)
+    _say(f"asgapp: plotted {n} face(s) -> {out}")
+
+
+def main() -> None:  # pragma: no cover - console entry alias
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,58 @@
+"""User-facing failures and their exit codes (``docs/PIPELINE.md``, shared with the C++ client).
+
+Every failure the user can cause ends as one line on stderr and one of these codes; the
+CLI turns :class:`AppError` into that, never into a traceback.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class ExitCode(IntEnum):
+    OK = 0
+    #: A bug: an exception the runtime did not anticipate (still one line, no traceback).
+    INTERNAL = 1
+    #: Bad command line (typer/click's own code).
+    USAGE = 2
+    #: Input missing, unreadable, or not an image/video; camera or stream cannot be opened.
+    INPUT_UNREADABLE = 3
+    #: The video opens but its frames cannot be decoded (corrupt or truncated).
+    INPUT_CORRUPT = 4
+    #: A valid container with no frame at all.
+    INPUT_EMPTY = 5
+    #: A URL scheme the runtime does not read.
+    UNSUPPORTED_URL = 6
+    #: The pose model file is missing, not ONNX, or has the wrong inputs/outputs.
+    MODEL_INVALID = 7
+    #: No ``--model`` and no default model shipped.
+    NO_MODEL = 8
+    #: An output path cannot be written.
+    OUTPUT_UNWRITABLE = 9
+    #: ``batch``: at least one file failed (the others were processed).
+    BATCH_FAILURES = 10
+    #: Stopped by SIGINT (Ctrl-C): 128 + 2, the shell convention.
+    INTERRUPTED = 130
+    #: Stopped by SIGTERM: 128 + 15.
+    TERMINATED = 143
+
+
+class AppError(Exception):
+    """A failure with a one-line message and an exit code."""
+
+    def __init__(self, code: ExitCode, message: str) -> None:
+        super().__init__(message)
+        self.code = ExitCode(code)
+        # One line, whatever the underlying library said.
+        self.message = " ".join(str(message).split())
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class Interrupted(Exception):
+    """Raised in the main thread by the SIGINT/SIGTERM handlers of the CLI."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"interrupted by signal {signum}")
+        self.signum = signum

@@ -1,0 +1,146 @@
+"""The pose model (ONNX contract of ``docs/ARCHITECTURE.md``) through onnxruntime.
+
+Input ``input`` ``(B, 3, S, S)``; output ``matrix`` ``(B, 3, 3)`` whose columns are the raw
+expected left/down/front vectors. The preprocessing is read from the model's
+``metadata_props`` (``asgpose.input_size``, ``asgpose.mean``, ``asgpose.std``,
+``asgpose.color_order``), so a model carries its own contract.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from asgpose import crop as crop_mod
+from asgpose import geometry, preprocess
+
+from .errors import AppError, ExitCode
+
+DEFAULT_MODEL_FILE = "asgpose_default.onnx"
+
+
+def default_model_path() -> Path:
+    """Where the shipped model lives (package data ``asgapp/models/``); may not exist."""
+    return Path(str(resources.files("asgapp") / "models" / DEFAULT_MODEL_FILE))
+
+
+@dataclass
+class Poses:
+    """Pose of each face: ``R`` ``(K, 3, 3)`` rotations, ``euler_deg`` ``(K, 3)`` as
+    (pitch, yaw, roll), ``confidence`` ``(K,)`` mean column norm of the raw matrix."""
+
+    R: np.ndarray
+    euler_deg: np.ndarray
+    confidence: np.ndarray
+
+    @staticmethod
+    def empty() -> Poses:
+        return Poses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0))
+
+
+def postprocess(matrix: np.ndarray) -> Poses:
+    """Raw ``(K, 3, 3)`` expected vectors -> rotations, Euler angles and confidence."""
+    M = np.asarray(matrix, np.float64).reshape(-1, 3, 3)
+    R = geometry.nearest_rotation(M)
+    conf = np.linalg.norm(M, axis=-2).mean(axis=-1)
+    return Poses(R, geometry.matrix_to_euler_deg(R), conf)
+
+
+def _floats(text: str | None, default: tuple[float, float, float]) -> tuple[float, float, float]:
+    if not text:
+        return default
+    vals = tuple(float(v) for v in text.split(","))
+    if len(vals) != 3:
+        raise ValueError(f"expected 3 comma-separated numbers, got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+class PoseEstimator:
+    """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame."""
+
+    def __init__(self, model_path: str | Path, threads: int = 0) -> None:
+        import onnxruntime as ort
+
+        path = Path(model_path)
+        if not path.is_file():
+            raise AppError(ExitCode.MODEL_INVALID, f"model not found: {path}")
+        opts = ort.SessionOptions()
+        opts.log_severity_level = 3
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(path), opts,
+                                                providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises several unrelated types
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"cannot load model {path}: not a valid ONNX file ({e})") from e
+        self.path = path
+        inputs = self.session.get_inputs()
+        outputs = {o.name: o for o in self.session.get_outputs()}
+        if [i.name for i in inputs] != ["input"] or len(inputs[0].shape) != 4:
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{path}: expected one input 'input' (B, 3, S, S), got "
+                           f"{[(i.name, i.shape) for i in inputs]}")
+        if "matrix" not in outputs:
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{path}: expected an output 'matrix' (B, 3, 3), got {sorted(outputs)}")
+        meta = self.session.get_modelmeta().custom_metadata_map
+        shape = inputs[0].shape
+        try:
+            size = meta.get("asgpose.input_size")
+            self.input_size = int(size) if size else int(shape[2])
+            self.mean = _floats(meta.get("asgpose.mean"), preprocess.MEAN)
+            self.std = _floats(meta.get("asgpose.std"), preprocess.STD)
+        except (TypeError, ValueError) as e:
+            raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
+        self.color_order = meta.get("asgpose.color_order", preprocess.COLOR_ORDER).lower()
+        if self.color_order not in ("rgb", "bgr"):
+            raise AppError(ExitCode.MODEL_INVALID, f"{path}: unknown color order {self.color_order}")
+        if shape[1] not in (3, None) and not isinstance(shape[1], str):
+            raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
+        # A model exported with a fixed batch of 1 still works, one face per run.
+        self.max_batch = 1 if shape[0] == 1 else 0
+        self.metadata = dict(meta)
+        self._check_runs()
+
+    def _check_runs(self) -> None:
+        x = np.zeros((1, 3, self.input_size, self.input_size), np.float32)
+        try:
+            out = self.session.run(["matrix"], {"input": x})[0]
+        except Exception as e:
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{self.path}: model does not run on (1, 3, {self.input_size}, "
+                           f"{self.input_size}) input ({e})") from e
+        if np.asarray(out).shape != (1, 3, 3):
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{self.path}: output 'matrix' has shape {np.asarray(out).shape}, "
+                           "expected (B, 3, 3)")
+
+    def crops(self, frame_bgr: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        """``(K, S, S, 3)`` uint8 crops framed by ``crop.crop_box_from_detection``."""
+        S = self.input_size
+        out = np.empty((len(boxes), S, S, 3), np.uint8)
+        for k, b in enumerate(np.asarray(boxes, np.float64).reshape(-1, 4)):
+            out[k] = crop_mod.crop(frame_bgr, crop_mod.crop_box_from_detection(b), S)
+        return out
+
+    def infer(self, crops_bgr: np.ndarray) -> np.ndarray:
+        """``(K, S, S, 3)`` BGR crops -> raw ``(K, 3, 3)`` matrix output."""
+        if len(crops_bgr) == 0:
+            return np.zeros((0, 3, 3))
+        c = crops_bgr if self.color_order == "rgb" else crops_bgr[..., ::-1]
+        x = preprocess.to_input(c, self.mean, self.std)
+        if self.max_batch == 1:
+            return np.concatenate([self.session.run(["matrix"], {"input": x[i:i + 1]})[0]
+                                   for i in range(len(x))])
+        return self.session.run(["matrix"], {"input": x})[0]
+
+    def estimate(self, frame_bgr: np.ndarray, boxes: np.ndarray) -> Poses:
+        if len(boxes) == 0:
+            return Poses.empty()
+        return postprocess(self.infer(self.crops(frame_bgr, boxes)))
+
+    __call__ = estimate

@@ -1,0 +1,156 @@
+"""Compose source -> detector -> crop/pose -> tracker -> smoother -> sinks.
+
+The parts never import each other; this module passes plain arrays between them
+(supervision style), times every stage, and owns the commit/abort policy of the sinks.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import Interrupted
+from .results import FrameResult
+
+STAGES = ("decode", "detect", "pose", "track", "smooth", "write")
+
+
+@dataclass
+class Stats:
+    frames: int = 0
+    faces: int = 0
+    detected_frames: int = 0
+    wall_s: float = 0.0
+    stage_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
+    interrupted: bool = False
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+    def stage_ms(self) -> dict[str, float]:
+        n = max(self.frames, 1)
+        return {k: 1000.0 * v / n for k, v in self.stage_s.items()}
+
+    def summary(self) -> str:
+        ms = " ".join(f"{k} {v:.1f}" for k, v in self.stage_ms().items())
+        state = " (interrupted)" if self.interrupted else ""
+        return (f"{self.frames} frames, {self.faces} faces, {self.fps:.1f} FPS in "
+                f"{self.wall_s:.1f} s{state}; ms/frame: {ms}")
+
+
+class Pipeline:
+    """Run a source through the parts into the sinks.
+
+    ``detector(image) -> obj`` with ``.boxes`` ``(K, 4)``, ``.scores`` ``(K,)`` best first;
+    ``estimator(image, boxes) -> obj`` with ``.R``, ``.euler_deg``, ``.confidence``;
+    ``tracker.update(boxes, scores)`` / ``tracker.hold()`` -> ids, boxes, scores, removed;
+    ``smoother(ids, R, t)`` and ``smoother.forget(ids)``; sinks ``write/close/abort``.
+    """
+
+    def __init__(self, detector, estimator, tracker, smoother=None, sinks: Iterable = (),
+                 max_faces: int = 0, detect_every: int = 1,
+                 keep_partial: bool = True) -> None:
+        self.detector = detector
+        self.estimator = estimator
+        self.tracker = tracker
+        self.smoother = smoother
+        self.sinks = list(sinks)
+        self.max_faces = int(max_faces)
+        self.detect_every = max(1, int(detect_every))
+        self.keep_partial = keep_partial
+        self.keep_images = any(getattr(s, "needs_image", False) for s in self.sinks)
+
+    def process(self, frame, stats: Stats) -> FrameResult:
+        """One frame through detection, pose, tracking and smoothing."""
+        t0 = time.perf_counter()
+        img = frame.image
+        if stats.frames % self.detect_every == 0:
+            det = self.detector(img)
+            boxes, scores = det.boxes, det.scores
+            if self.max_faces > 0:
+                boxes, scores = boxes[: self.max_faces], scores[: self.max_faces]
+            t1 = time.perf_counter()
+            tr = self.tracker.update(boxes, scores)
+            stats.detected_frames += 1
+        else:
+            t1 = time.perf_counter()
+            tr = self.tracker.hold()
+        t2 = time.perf_counter()
+        poses = self.estimator(img, tr.boxes)
+        t3 = time.perf_counter()
+        R = poses.R
+        euler = poses.euler_deg
+        if self.smoother is not None:
+            self.smoother.forget(tr.removed)
+            if len(tr.ids):
+                R = self.smoother(tr.ids, R, frame.time_s)
+                euler = _euler_deg(R)
+        t4 = time.perf_counter()
+        st = stats.stage_s
+        st["detect"] += t1 - t0
+        st["track"] += t2 - t1
+        st["pose"] += t3 - t2
+        st["smooth"] += t4 - t3
+        return FrameResult(frame.index, frame.time_s, tr.ids, tr.boxes, tr.scores, R, euler,
+                           poses.confidence, img if self.keep_images else None,
+                           getattr(frame, "origin", ""))
+
+    def run(self, source: Iterable, on_frame: Callable[[FrameResult], None] | None = None
+            ) -> Stats:
+        stats = Stats()
+        start = time.perf_counter()
+        ok = False
+        try:
+            it = iter(source)
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    frame = next(it)
+                except StopIteration:
+                    break
+                stats.stage_s["decode"] += time.perf_counter() - t0
+                res = self.process(frame, stats)
+                t1 = time.perf_counter()
+                for s in self.sinks:
+                    s.write(res)
+                stats.stage_s["write"] += time.perf_counter() - t1
+                stats.frames += 1
+                stats.faces += len(res)
+                if on_frame is not None:
+                    on_frame(res)
+            ok = True
+        except (Interrupted, KeyboardInterrupt):
+            stats.interrupted = True
+            stats.wall_s = time.perf_counter() - start
+            if self.keep_partial:
+                self._close(partial=True)
+            else:
+                self._abort()
+            raise
+        finally:
+            if not ok and not stats.interrupted:
+                self._abort()
+        stats.wall_s = time.perf_counter() - start
+        self._close(partial=False)
+        return stats
+
+    def _close(self, partial: bool) -> None:
+        for s in self.sinks:
+            s.close(partial=partial)
+
+    def _abort(self) -> None:
+        for s in self.sinks:
+            try:
+                s.abort()
+            except Exception:  # noqa: BLE001 - cleanup must not mask the real failure
+                pass
+
+
+def _euler_deg(R: np.ndarray) -> np.ndarray:
+    from asgpose.geometry import matrix_to_euler_deg
+
+    return matrix_to_euler_deg(R)

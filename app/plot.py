@@ -1,0 +1,155 @@
+"""``asgapp plot``: yaw, pitch and roll over time per face, drawn with OpenCV (no matplotlib).
+
+Three stacked panels (yaw, pitch, roll; degrees) sharing the time axis; one colour per
+``face_id``; gaps where a face is absent are left open.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import AppError, ExitCode
+from .sinks import open_atomic
+
+#: BGR palette cycled over face ids.
+PALETTE = ((200, 90, 30), (40, 120, 230), (60, 170, 60), (50, 50, 200), (170, 90, 150),
+           (90, 90, 90), (30, 170, 200), (150, 150, 20))
+ANGLES = ("yaw", "pitch", "roll")
+
+
+def load_series(path: str | Path) -> dict[int, dict[str, np.ndarray]]:
+    """Per face id: ``frame``, ``t``, ``yaw``, ``pitch``, ``roll`` arrays (CSV row order)."""
+    path = Path(path)
+    if not path.is_file():
+        raise AppError(ExitCode.INPUT_UNREADABLE, f"input not found: {path}")
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in ("frame", "time_s", "face_id", *ANGLES)
+                       if c not in (reader.fieldnames or [])]
+            if missing:
+                raise AppError(ExitCode.INPUT_UNREADABLE,
+                               f"not an asgapp poses CSV (missing {', '.join(missing)}): {path}")
+            acc: dict[int, list[tuple[float, ...]]] = {}
+            for row in reader:
+                if not row["face_id"]:
+                    continue
+                acc.setdefault(int(row["face_id"]), []).append(
+                    (float(row["frame"]), float(row["time_s"]),
+                     *(float(row[a]) for a in ANGLES)))
+    except (UnicodeDecodeError, ValueError, csv.Error) as e:
+        raise AppError(ExitCode.INPUT_UNREADABLE, f"not an asgapp poses CSV ({e}): {path}") from e
+    out = {}
+    for fid, rows in sorted(acc.items()):
+        a = np.asarray(rows)
+        out[fid] = {"frame": a[:, 0], "t": a[:, 1], "yaw": a[:, 2], "pitch": a[:, 3],
+                    "roll": a[:, 4]}
+    return out
+
+
+def _nice_step(span: float, n: int = 6) -> float:
+    raw = max(span, 1e-9) / n
+    mag = 10 ** math.floor(math.log10(raw))
+    for m in (1, 2, 5, 10):
+        if m * mag >= raw:
+            return m * mag
+    return 10 * mag
+
+
+def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
+           panel_h: int = 260) -> np.ndarray:
+    """The plot as a ``(H, W, 3)`` BGR image."""
+    left, right, top, gap, bottom = 70, 20, 30, 30, 45
+    H = top + 3 * panel_h + 2 * gap + bottom
+    img = np.full((H, width, 3), 255, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    # Time axis: frame times, or frame numbers when every time is 0 (image lists).
+    use_t = any(np.any(s["t"] != 0) for s in series.values())
+    xs = [s["t"] if use_t else s["frame"] for s in series.values()]
+    x_lo = min((float(x.min()) for x in xs), default=0.0)
+    x_hi = max((float(x.max()) for x in xs), default=1.0)
+    if x_hi <= x_lo:
+        x_hi = x_lo + 1.0
+    pw = width - left - right
+
+    def px(x: np.ndarray) -> np.ndarray:
+        return left + (x - x_lo) / (x_hi - x_lo) * pw
+
+    for p, name in enumerate(ANGLES):
+        y0 = top + p * (panel_h + gap)
+        vals = [s[name] for s in series.values()]
+        lo = min((float(v.min()) for v in vals), default=-10.0)
+        hi = max((float(v.max()) for v in vals), default=10.0)
+        lo, hi = min(lo, -10.0), max(hi, 10.0)
+        step = _nice_step(hi - lo, 5)
+        lo, hi = math.floor(lo / step) * step, math.ceil(hi / step) * step
+
+        def py(v: np.ndarray, y0: int = y0, lo: float = lo, hi: float = hi) -> np.ndarray:
+            return y0 + (hi - v) / (hi - lo) * panel_h
+
+        cv2.rectangle(img, (left, y0), (left + pw, y0 + panel_h), (0, 0, 0), 1)
+        v = lo
+        while v <= hi + 1e-9:
+            yy = int(round(float(py(np.array(v)))))
+            cv2.line(img, (left, yy), (left + pw, yy), (225, 225, 225) if v else (150, 150, 150),
+                     1)
+            cv2.putText(img, f"{v:g}", (5, yy + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+            v += step
+        cv2.putText(img, f"{name} (deg)", (left + 5, y0 - 8), font, 0.5, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        for k, (fid, s) in enumerate(series.items()):
+            color = PALETTE[k % len(PALETTE)]
+            x = px(s["t"] if use_t else s["frame"])
+            y = py(s[name])
+            # Break the line where frames are missing (face not seen).
+            breaks = np.nonzero(np.diff(s["frame"]) > 1.5)[0] + 1
+            for seg_x, seg_y in zip(np.split(x, breaks), np.split(y, breaks), strict=True):
+                pts = np.stack([seg_x, seg_y], 1).round().astype(np.int32)
+                if len(pts) == 1:
+                    cv2.circle(img, tuple(int(c) for c in pts[0]), 2, color, -1)
+                else:
+                    cv2.polylines(img, [pts], False, color, 1, cv2.LINE_AA)
+            if p == 0:
+                cv2.putText(img, f"face {fid}", (left + pw - 90 * (k % 8 + 1), y0 - 8), font,
+                            0.45, color, 1, cv2.LINE_AA)
+    ybase = top + 3 * panel_h + 2 * gap
+    step = _nice_step(x_hi - x_lo, 10)
+    v = math.ceil(x_lo / step) * step
+    while v <= x_hi + 1e-9:
+        xx = int(round(float(px(np.array(v)))))
+        cv2.line(img, (xx, ybase - gap), (xx, ybase - gap + 5), (0, 0, 0), 1)
+        cv2.putText(img, f"{v:g}", (xx - 10, ybase - gap + 20), font, 0.4, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        v += step
+    cv2.putText(img, "time (s)" if use_t else "frame", (left + pw // 2 - 30, H - 8), font, 0.5,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    if not series:
+        cv2.putText(img, "no face in this file", (left + 20, top + 40), font, 0.8, (0, 0, 200),
+                    2, cv2.LINE_AA)
+    return img
+
+
+def plot_csv(csv_path: str | Path, out_path: str | Path) -> int:
+    """Render ``csv_path`` to the PNG ``out_path`` atomically. Returns the number of faces."""
+    series = load_series(csv_path)
+    img = render(series)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise AppError(ExitCode.INTERNAL, "PNG encoding failed")
+    path, tmp, fd = open_atomic(out_path, suffix=".png")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(buf.tobytes())
+        os.replace(tmp, path)
+    except OSError as e:
+        Path(tmp).unlink(missing_ok=True)
+        raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"cannot write {path}: {e}") from e
+    return len(series)
+
+

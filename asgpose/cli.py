@@ -1,0 +1,194 @@
+"""The ``asgpose`` command: ``train``, ``eval``, ``export`` (and ``synth``).
+
+Heavy modules (torch, onnx) are imported inside the commands, so ``asgpose --help`` is quick.
+A failure the user can cause prints one line ``error: ...`` on stderr and exits non-zero;
+set ``ASGPOSE_DEBUG=1`` to see the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+app = typer.Typer(no_args_is_help=True, add_completion=False,
+                  help="ASG-LDL facial pose estimation: train, evaluate, export.")
+
+#: Exit codes of this CLI: 2 = bad usage or input (typer/click also use 2 for usage errors).
+EXIT_INPUT = 2
+EXIT_CHECK_FAILED = 3
+EXIT_INTERNAL = 1
+
+
+def _fail(message: str, code: int = EXIT_INPUT) -> None:
+    typer.echo("error: " + " ".join(str(message).split()), err=True)
+    raise typer.Exit(code)
+
+
+def _guard(fn: Callable[[], Any]) -> Any:
+    """Run ``fn``; user errors -> one line and :data:`EXIT_INPUT`, others -> one line and 1."""
+    if os.environ.get("ASGPOSE_DEBUG"):
+        return fn()
+    from asgpose.evaluate import EvalError
+    from asgpose.train import ConfigError
+
+    try:
+        return fn()
+    except typer.Exit:
+        raise
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        raise typer.Exit(130) from None
+    except (ConfigError, EvalError, FileNotFoundError, NotADirectoryError, PermissionError) as e:
+        _fail(str(e))
+    except Exception as e:  # noqa: BLE001 - the contract is one line, never a traceback
+        name = type(e).__name__
+        if name in ("ExportError",):
+            _fail(str(e))
+        _fail(f"{name}: {e}", EXIT_INTERNAL)
+
+
+@app.command()
+def train(
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML/JSON config "
+                                                "(see configs/); defaults = the paper's")] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="run folder: last.pt, best.pt, "
+                                      "metrics.jsonl, config.json")] = Path("runs/asg"),
+    resume: Annotated[bool, typer.Option("--resume", help="continue OUT/last.pt exactly")] = False,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="override KEY=VALUE, e.g. "
+                                                   "epochs=3 or model.backbone=tiny")] = None,
+    progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+) -> None:
+    """Train a model (single process, or multi-GPU under torchrun)."""
+
+    def run() -> None:
+        from asgpose import train as tr
+
+        if resume:
+            if config is not None or set_:
+                _fail("--resume continues the run's own config.json; drop --config/--set")
+            state = tr.train({}, out, resume=True, progress=progress)
+        else:
+            cfg = tr.apply_overrides(tr.load_config(config), set_ or [])
+            state = tr.train(cfg, out, progress=progress)
+        if os.environ.get("RANK", "0") == "0":
+            best = state.get("best")
+            msg = f"done: {state['epoch']} epochs, {state['global_step']} steps -> {out}/last.pt"
+            if best:
+                msg += f"; best {best['metric']} {best['value']:.3f} (epoch {best['epoch']})"
+            typer.echo(msg)
+
+    _guard(run)
+
+
+@app.command("eval")
+def eval_(
+    data: Annotated[Path, typer.Option("--data", "-d", help="dataset folder or file")],
+    format: Annotated[str, typer.Option("--format", "-f", help="aflw2000 | biwi | biwi-npz | "
+                                        "300wlp | csv | aflw-yaw | opal23")],
+    model: Annotated[Path | None, typer.Option("--model", "-m", help="checkpoint (.pt) or "
+                                               "exported .onnx; default: the shipped model")]
+    = None,
+    crop: Annotated[str, typer.Option(help="landmarks (the protocol box) | detector (YuNet)")]
+    = "landmarks",
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the figures here")]
+    = None,
+    per_image: Annotated[Path | None, typer.Option("--per-image", help="per-image CSV")] = None,
+    size: Annotated[int | None, typer.Option(help="input size (default: the model's)")] = None,
+    batch_size: Annotated[int, typer.Option(help="images per forward pass")] = 32,
+    threads: Annotated[int, typer.Option(help="CPU threads (0: library default)")] = 0,
+    progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+) -> None:
+    """Evaluate a checkpoint or an ONNX model on a labelled dataset."""
+
+    def run() -> None:
+        from asgpose.evaluate import run_eval
+
+        if threads:
+            try:
+                import torch
+
+                torch.set_num_threads(threads)
+            except ImportError:
+                pass
+        res = run_eval(data, format, model, crop, json_out, per_image, size, batch_size,
+                       progress, threads)
+        keys = ("n", "mae", "pitch", "yaw", "roll", "maev", "yaw_median")
+        typer.echo(json.dumps({k: (round(res[k], 3) if isinstance(res.get(k), float)
+                                   else res.get(k)) for k in keys}))
+
+    _guard(run)
+
+
+@app.command()
+def export(
+    checkpoint: Annotated[Path, typer.Argument(help="training checkpoint (.pt)")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="ONNX file to write")]
+    = Path("model.onnx"),
+    opset: Annotated[int, typer.Option(help="ONNX opset (legacy exporter)")] = 17,
+    probs: Annotated[bool, typer.Option("--probs", help="also output the lattice "
+                                        "distributions 'probs' (B,3,M)")] = False,
+    data_license: Annotated[str, typer.Option(help="licence of the training data, recorded "
+                                              "in the metadata")] = "unknown",
+    int8: Annotated[bool, typer.Option("--int8", help="also write OUT with .int8.onnx: static "
+                                       "int8 for onnxruntime (needs --calib)")] = False,
+    calib: Annotated[Path | None, typer.Option(help="calibration images (folder of crops or "
+                                               "a csv dataset folder)")] = None,
+    check: Annotated[bool, typer.Option("--check", help="compare with torch: onnxruntime and "
+                                        "Debian OpenCV DNN (/usr/bin/python3), <= 1e-4")]
+    = False,
+) -> None:
+    """Export a checkpoint to ONNX (input 'input'; outputs 'matrix', 'asg' [, 'probs'])."""
+
+    def run() -> None:
+        from asgexport.onnx_export import _load_model, export_onnx
+
+        if int8 and calib is None:
+            _fail("--int8 needs --calib DIR")
+        if calib is not None and not calib.is_dir():
+            _fail(f"calibration folder not found: {calib}")
+        model = _load_model(checkpoint)
+        path = export_onnx(model, out, opset=opset, with_probs=probs, data_license=data_license)
+        typer.echo(f"wrote {path}")
+        failed = False
+        if check:
+            from asgexport.parity import check_onnxruntime, check_opencv
+
+            ort = check_onnxruntime(model, path)
+            typer.echo("onnxruntime vs torch: " + json.dumps(ort["max_abs"])
+                       + (" ok" if ort["ok"] else " FAILED"))
+            cv = check_opencv(model, path)
+            if "skipped" in cv:
+                typer.echo(f"opencv: skipped ({cv['skipped']})")
+            elif "error" in cv:
+                typer.echo(f"opencv {cv['cv2']}: FAILED: {cv['error']}")
+            else:
+                typer.echo(f"opencv {cv['cv2']} vs torch (batch 1, 2): "
+                           + json.dumps(cv["max_abs"]) + (" ok" if cv["ok"] else " FAILED"))
+            failed = not ort["ok"] or not cv.get("ok", True)
+        if int8:
+            from asgexport.parity import max_abs_diff, ort_outputs, sample_inputs
+            from asgexport.quantize import calibration_inputs, quantize_int8
+
+            x = calibration_inputs(calib, int(model.config["input_size"]))
+            q = quantize_int8(path, out.with_suffix(".int8.onnx"), x)
+            xs = sample_inputs(int(model.config["input_size"]), (2,))[0]
+            d = max_abs_diff(ort_outputs(path, xs), ort_outputs(q, xs))
+            typer.echo(f"wrote {q} (int8; max |matrix - float| = {d.get('matrix', 0):.4f})")
+        if failed:
+            raise typer.Exit(EXIT_CHECK_FAILED)
+
+    _guard(run)
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m asgpose.cli / torchrun
+    sys.exit(main())

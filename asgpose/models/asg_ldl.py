@@ -1,0 +1,152 @@
+"""ASG-LDL (ECCV 2022): three lattice heads, one per column of the pose matrix.
+
+Head ``k`` outputs ``M + 2`` numbers: ``M`` logits over the Fibonacci lattice and the two
+ASG scalars ``(lam, eta)`` of its label distribution. All three heads are one
+``Linear(C, 3 (M + 2))`` whose output is cut with 2-D slices; the ``(B, 3, .)`` tensors are
+assembled only at the very end (Unsqueeze + Concat on axis 1), because Debian's OpenCV 4.6
+DNN mishandles 3-D Reshape / Transpose / Softmax and a Concat on axis 2 at batch > 1.
+
+Loss: ``KL(target || softmax(logits)) + alpha * MSE(expected vector, true column)``
+(``alpha = 0.2``; the released code's ``MSE + 5 KL`` up to scale). ``kl`` is the mean over
+samples and heads of the per-head KL; ``mse`` the mean over samples, heads and coordinates.
+
+The target is **not** detached: the paper learns ``lam, eta`` only through the KL, so its
+gradient reaches them. That creates a degenerate direction: the KL is smallest when the
+target is as flat as the prediction, and the flattest ASG is ``lam = eta = 0`` (a cosine
+lobe over a hemisphere, no pose information beyond its mean). Two guards:
+
+* ``lambda_min`` (default 1): ``lam, eta = softplus(raw) + lambda_min``, so the target is
+  never wider than about 40 degrees (``sigma ~ 1 / sqrt(2 lam)`` radians);
+* ``prior_weight`` (default 0.01) times a log-normal prior ``(log lam - log lam_ref)^2``
+  around the initial values ``lam, eta``: scale-free and weak, it only bites when the KL
+  drifts towards collapse. Set it to 0 for the paper's unregularised objective.
+
+``target="official"`` reproduces the released code instead: ``softmax(G)`` target and
+unconstrained ``lam, eta`` (the head's two extra outputs with no activation, which equals the
+code's separate ``Linear(512, 6)``), no floor and no prior.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from asgpose import asg as asgf
+from asgpose.lattice import DEFAULT_SIZE
+from asgpose.models.backbones import build_backbone
+from asgpose.models.base import PoseModel
+from asgpose.models.rotations import columns_to_matrix
+
+
+class ASGLDL(PoseModel):
+    """The paper's model. See the module docstring for the loss and its guards.
+
+    Args:
+        backbone: ``resnet18`` (paper) | ``resnet50`` | ``mobilenetv3`` | ``mobilenetv3_small``
+            | ``tiny``.
+        input_size: side ``S`` of the square input (recorded for export and preprocessing).
+        pretrained: path of a torchvision state dict for the backbone, or None.
+        lattice_size: ``M``.
+        target: ``"asg"`` | ``"sg"`` | ``"official"`` (see :mod:`asgpose.asg`).
+        adaptive: learn ``lam, eta`` per sample (paper) or keep them fixed at ``lam, eta``.
+        lam, eta: fixed values (``adaptive=False``) or initial values and prior centre
+            (``adaptive=True``). For ``"sg"``, ``lam`` is the concentration ``kappa``.
+        lambda_min: floor of ``lam, eta`` (ignored by ``"official"``).
+        temperature: target ``p ~ G^(1/T)``; 1 is the paper's ``G / sum G``.
+        alpha: weight of the MSE term.
+        prior_weight: weight of the log-normal prior on ``lam, eta`` (adaptive only).
+    """
+
+    def __init__(self, backbone: str = "resnet18", input_size: int = 224,
+                 pretrained: str | None = None, lattice_size: int = DEFAULT_SIZE,
+                 target: str = "asg", adaptive: bool = True, lam: float = 10.0,
+                 eta: float = 10.0, lambda_min: float = 1.0, temperature: float = 1.0,
+                 alpha: float = 0.2, prior_weight: float = 0.01):
+        super().__init__()
+        if target not in asgf.TARGET_KINDS:
+            raise ValueError(f"unknown target {target!r}; expected one of {asgf.TARGET_KINDS}")
+        if target == "sg":
+            eta = lam
+        if target != "official" and (lam <= lambda_min or eta <= lambda_min):
+            raise ValueError(f"lam, eta ({lam}, {eta}) must exceed lambda_min ({lambda_min})")
+        if temperature <= 0:
+            raise ValueError(f"temperature must be positive, got {temperature}")
+        self.config: dict[str, Any] = {
+            "name": "asg", "backbone": backbone, "input_size": int(input_size),
+            "pretrained": None if pretrained is None else str(pretrained),
+            "lattice_size": int(lattice_size), "target": target, "adaptive": bool(adaptive),
+            "lam": float(lam), "eta": float(eta), "lambda_min": float(lambda_min),
+            "temperature": float(temperature), "alpha": float(alpha),
+            "prior_weight": float(prior_weight),
+        }
+        self.m = int(lattice_size)
+        self.target = target
+        self.adaptive = bool(adaptive)
+        self.lambda_min = float(lambda_min)
+        self.backbone = build_backbone(backbone, pretrained)
+        self.head = nn.Linear(self.backbone.out_features, 3 * (self.m + 2))
+        self.register_buffer("lattice", asgf.fibonacci_lattice(self.m), persistent=False)
+        self.register_buffer("fixed_params", torch.tensor([[lam, eta]], dtype=torch.float32),
+                             persistent=False)
+        if target != "official":
+            # Start the adaptive heads at (lam, eta) rather than at softplus(0) + floor.
+            with torch.no_grad():
+                for k in range(3):
+                    s = k * (self.m + 2) + self.m
+                    self.head.bias[s] = asgf.inverse_positive(lam, self.lambda_min)
+                    self.head.bias[s + 1] = asgf.inverse_positive(eta, self.lambda_min)
+
+    def _params(self, raw: torch.Tensor) -> torch.Tensor:
+        """Raw head scalars ``(B, 2)`` -> the ``(lam, eta)`` used by the target ``(B, 2)``."""
+        if not self.adaptive:
+            # 1-D constant: OpenCV 4.6 cannot broadcast a (1, 2) Add at batch > 1.
+            return raw * 0.0 + self.fixed_params[0]
+        if self.target == "official":
+            return raw
+        if self.target == "sg":
+            kappa = asgf.positive(raw[:, 0:1], self.lambda_min)
+            return torch.cat([kappa, kappa], dim=1)
+        return asgf.positive(raw, self.lambda_min)
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``(B, 3, S, S)`` -> ``matrix`` ``(B, 3, 3)`` (raw expected vectors as columns),
+        ``asg`` ``(B, 3, 2)``, ``logits`` and ``probs`` ``(B, 3, M)``."""
+        out = self.head(self.backbone(x))
+        m = self.m
+        logits, probs, vecs, params = [], [], [], []
+        for k in range(3):
+            s = k * (m + 2)
+            lk = out[:, s:s + m]
+            pk = F.softmax(lk, dim=1)
+            logits.append(lk)
+            probs.append(pk)
+            vecs.append(pk @ self.lattice)
+            params.append(self._params(out[:, s + m:s + m + 2]))
+        return {
+            "matrix": columns_to_matrix(vecs),
+            "asg": torch.stack(params, dim=1),
+            "logits": torch.stack(logits, dim=1),
+            "probs": torch.stack(probs, dim=1),
+        }
+
+    def loss(self, outputs: dict[str, torch.Tensor],
+             R_true: torch.Tensor) -> dict[str, torch.Tensor]:
+        """-> ``total``, ``kl``, ``mse`` (and ``prior`` when it is active)."""
+        cfg = self.config
+        R_true = R_true.to(outputs["matrix"].dtype)
+        params = outputs["asg"]
+        log_t = asgf.target_log_probs(self.lattice, R_true, params, self.target,
+                                      cfg["temperature"])
+        log_p = F.log_softmax(outputs["logits"], dim=-1)
+        kl = asgf.kl_divergence(log_t, log_p).mean()
+        mse = F.mse_loss(outputs["matrix"], R_true)
+        total = kl + cfg["alpha"] * mse
+        parts = {"kl": kl, "mse": mse}
+        if self.adaptive and self.target != "official" and cfg["prior_weight"] > 0:
+            prior = asgf.log_normal_prior(params, self.fixed_params[0])
+            total = total + cfg["prior_weight"] * prior
+            parts["prior"] = prior
+        return {"total": total, **parts}

@@ -1,0 +1,138 @@
+"""``asgpose synth`` and ``asgpose synth-video``: typer commands, registered by ``asgpose.cli``.
+
+Importing this module is cheap (no numba, no torch): the renderer loads when a command runs.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import typer
+
+ASSETS_ENV = "ASGPOSE_ASSETS"
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def resolve_assets(assets: Path | None, procedural: bool) -> str | None:
+    """The assets folder (``--assets``, else ``$ASGPOSE_ASSETS``); None with ``--procedural``."""
+    if procedural:
+        return None
+    if assets is None:
+        env = os.environ.get(ASSETS_ENV)
+        if not env:
+            _fail(f"no MakeHuman assets: pass --assets DIR or set {ASSETS_ENV}")
+        assets = Path(env)
+    if not assets.is_dir():
+        _fail(f"assets folder not found: {assets}")
+    try:
+        from asgpose.synth.makehuman import load_assets
+
+        load_assets(assets)  # validates, and forked workers inherit the loaded assets
+    except (FileNotFoundError, ValueError) as e:
+        _fail(f"bad assets folder {assets}: {str(e).splitlines()[0] if str(e) else e}")
+    return str(assets)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        _fail(f"--size must look like 640x480, not {text!r}")
+    w, h = int(m.group(1)), int(m.group(2))
+    if not (32 <= w <= 4096 and 32 <= h <= 4096):
+        _fail(f"--size {w}x{h} is out of range (32..4096)")
+    return w, h
+
+
+def synth(
+    n: int = typer.Option(..., "--n", help="number of images"),
+    out: Path = typer.Option(..., "--out", help="output folder (shard_XXXXX/ + manifest.json)"),
+    size: int = typer.Option(128, "--size", help="crop size S (S x S JPEG)"),
+    workers: int = typer.Option(1, "--workers", help="rendering processes"),
+    seed: int = typer.Option(0, "--seed", help="dataset seed"),
+    split: str = typer.Option("train", "--split", help="train | val | test (disjoint seeds)"),
+    assets: Path = typer.Option(None, "--assets", help=f"MakeHuman assets (default ${ASSETS_ENV})"),
+    shard_size: int = typer.Option(1000, "--shard-size", help="images per shard folder"),
+    procedural: bool = typer.Option(False, "--procedural",
+                                    help="procedural test head, no assets (smoke tests only)"),
+) -> None:
+    """Render a synthetic training set of labelled face crops (resumable, deterministic)."""
+    from asgpose.synth.engine import SPLIT_TAGS, DatasetSpec, ManifestMismatch, write_dataset
+
+    if n < 1:
+        _fail("--n must be >= 1")
+    if not 16 <= size <= 1024:
+        _fail("--size must be in 16..1024")
+    if workers < 1:
+        _fail("--workers must be >= 1")
+    if split not in SPLIT_TAGS:
+        _fail(f"--split must be one of {', '.join(SPLIT_TAGS)}")
+    if shard_size < 1:
+        _fail("--shard-size must be >= 1")
+    if out.exists() and not out.is_dir():
+        _fail(f"--out {out} exists and is not a folder")
+    assets_dir = resolve_assets(assets, procedural)
+    spec = DatasetSpec(n=n, seed=seed, size=size, split=split, shard_size=shard_size,
+                       assets=assets_dir)
+    from tqdm import tqdm
+
+    with tqdm(total=n, unit="img", desc="synth") as bar:
+        try:
+            write_dataset(out, spec, workers=workers, progress=bar.update)
+        except ManifestMismatch as e:
+            _fail(str(e))
+    typer.echo(f"wrote {n} images to {out}")
+
+
+def synth_video(
+    out: Path = typer.Option(..., "--out", help="output video (.mp4, mp4v codec)"),
+    seconds: float = typer.Option(6.0, "--seconds"),
+    fps: float = typer.Option(10.0, "--fps"),
+    size: str = typer.Option("640x480", "--size", help="WxH"),
+    people: int = typer.Option(1, "--people", help="1 or 2"),
+    seed: int = typer.Option(0, "--seed"),
+    assets: Path = typer.Option(None, "--assets", help=f"MakeHuman assets (default ${ASSETS_ENV})"),
+    gt: Path = typer.Option(None, "--gt", help="ground-truth CSV (default: OUT with .csv)"),
+    procedural: bool = typer.Option(False, "--procedural",
+                                    help="procedural test head, no assets (smoke tests only)"),
+) -> None:
+    """Render a synthetic video with smooth head motion and its per-frame ground-truth CSV."""
+    from asgpose.synth.video import make_video
+
+    wh = parse_size(size)
+    if people not in (1, 2):
+        _fail("--people must be 1 or 2")
+    if not 0 < seconds <= 600:
+        _fail("--seconds must be in (0, 600]")
+    if not 1 <= fps <= 120:
+        _fail("--fps must be in 1..120")
+    if out.suffix.lower() != ".mp4":
+        _fail("--out must end in .mp4")
+    assets_dir = resolve_assets(assets, procedural)
+    from tqdm import tqdm
+
+    total = max(int(round(seconds * fps)), 1)
+    with tqdm(total=total, unit="frame", desc="synth-video") as bar:
+        try:
+            csv_path = make_video(out, seconds, fps, wh, people, seed, assets_dir, gt,
+                                  progress=bar.update)
+        except RuntimeError as e:
+            _fail(str(e))
+    typer.echo(f"wrote {out} and {csv_path}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``synth`` and ``synth-video`` to the ``asgpose`` CLI."""
+    app.command("synth")(synth)
+    app.command("synth-video")(synth_video)
+
+
+def main() -> None:  # pragma: no cover - manual use without the project CLI
+    app = typer.Typer(add_completion=False)
+    register(app)
+    app()

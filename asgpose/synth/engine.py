@@ -1,0 +1,384 @@
+"""Synthetic training data: one labelled crop per ``(seed, split, index)``, and sharded datasets.
+
+Determinism: every random choice of sample ``index`` comes from one generator seeded by
+``SeedSequence([SPLIT_TAGS[split], seed, index])``; the head identity it shows comes from
+``SeedSequence([SPLIT_TAGS[split], IDENTITY_TAG, seed, identity])`` with
+``identity = index // SAMPLES_PER_IDENTITY``. Nothing depends on which process renders what or in
+which order, so the images are the same for any number of workers, and train and val never share
+a sample seed or a head identity (the split tag is part of every seed).
+
+Dataset on disk (``write_dataset``)::
+
+    OUT/manifest.json                  n, seed, split, size, version, assets hash, shards
+    OUT/shard_00000/000000000.jpg ...  n_per_shard crops (S x S JPEG)
+    OUT/shard_00000/labels.csv         the generic CSV of docs/ARCHITECTURE.md plus extras
+
+A shard is complete when its ``labels.csv`` exists: the folder is built as ``shard_XXXXX.tmp``,
+renamed, and its ``labels.csv`` renamed into place last; an interrupted run resumes by skipping the
+complete shards and redoing the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import shutil
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from asgpose import geometry
+from asgpose.synth import backgrounds, occluders, poses, post, scene
+
+#: Bumped when the same (seed, index) would render a different image.
+VERSION = "1"
+SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
+IDENTITY_TAG = 0x1D
+#: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
+#: render ~10 ms. 100k images still show 3k different heads (each at 32 random poses, lights...).
+SAMPLES_PER_IDENTITY = 32
+#: Samples per shard folder.
+SHARD_SIZE = 1000
+#: Samples per multiprocessing task (a multiple of SAMPLES_PER_IDENTITY: cache hits).
+CHUNK = 64
+
+CSV_FIELDS = (["image", "pitch", "yaw", "roll"] + [f"r{i}{j}" for i in range(3) for j in range(3)]
+              + ["index", "seed", "split", "identity", "framing", "occluder", "look"])
+
+
+def _split_tag(split: str) -> int:
+    if split not in SPLIT_TAGS:
+        raise ValueError(f"split must be one of {sorted(SPLIT_TAGS)}, not {split!r}")
+    return SPLIT_TAGS[split]
+
+
+def sample_seed_sequence(seed: int, index: int, split: str = "train") -> np.random.SeedSequence:
+    """The seed of sample ``index``: a pure function of ``(split, seed, index)``."""
+    return np.random.SeedSequence([_split_tag(split), int(seed), int(index)])
+
+
+def identity_seed_sequence(seed: int, identity: int, split: str = "train"
+                           ) -> np.random.SeedSequence:
+    """The seed of head identity ``identity``; disjoint from every sample seed (extra tag)."""
+    return np.random.SeedSequence([_split_tag(split), IDENTITY_TAG, int(seed), int(identity)])
+
+
+def sample_rng(seed: int, index: int, split: str = "train") -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(sample_seed_sequence(seed, index, split)))
+
+
+class HeadSource:
+    """Head identities by number, with a small per-process LRU cache.
+
+    ``assets``: a MakeHuman assets folder, or None for the renderer's procedural test head.
+    """
+
+    def __init__(self, assets: str | Path | None = None, cache_size: int = 8):
+        self.assets = None if assets is None else Path(assets)
+        self.cache_size = cache_size
+        self._cache: OrderedDict[tuple, object] = OrderedDict()
+        self._mh = None
+
+    def _make(self, seed: int, identity: int, split: str):
+        ss = identity_seed_sequence(seed, identity, split)
+        if self.assets is None:
+            from asgpose.synth.mesh import procedural_head
+
+            return procedural_head(int(ss.generate_state(1)[0] % (2 ** 31)))
+        if self._mh is None:
+            from asgpose.synth.makehuman import load_assets
+
+            self._mh = load_assets(self.assets)
+        return self._mh.sample(np.random.Generator(np.random.PCG64(ss)))
+
+    def get(self, seed: int, identity: int, split: str = "train"):
+        key = (int(seed), int(identity), split)
+        inst = self._cache.get(key)
+        if inst is None:
+            inst = self._make(seed, identity, split)
+            self._cache[key] = inst
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return inst
+
+
+@dataclass
+class Sample:
+    """One rendered training crop and its label."""
+
+    image: np.ndarray  #: (S, S, 3) uint8 BGR
+    R: np.ndarray  #: (3, 3) label, project convention
+    angles: np.ndarray  #: (3,) pitch, yaw, roll degrees; euler_deg_to_matrix(angles) == R
+    meta: dict = field(default_factory=dict)
+
+
+def _fallback_face_box(cam, t: np.ndarray) -> np.ndarray:
+    """Box of a ~0.16 m wide face at the head centre, for views where no face point is visible."""
+    c = cam.project(t)
+    half = 0.08 * cam.fx / max(float(t[2]), 1e-6)
+    return np.array([c[0] - half, c[1] - half, c[0] + half, c[1] + half])
+
+
+def _eye_centres(points: np.ndarray) -> tuple[np.ndarray, float]:
+    from asgpose.synth.mesh import AFLW21_NAMES
+
+    idx = [AFLW21_NAMES.index("right_eye_center"), AFLW21_NAMES.index("left_eye_center")]
+    eyes = points[idx]
+    p = points[np.isfinite(points).all(axis=1)]
+    size = float(np.ptp(p[:, 0])) if len(p) >= 2 else 0.0
+    return eyes, 0.035 * size
+
+
+def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
+                  heads: HeadSource | None = None, detector_p: float = 0.5,
+                  occluder_p: float = 0.3, effects: bool = True) -> Sample:
+    """Render sample ``index`` of the dataset ``(seed, split)`` as an ``size`` x ``size`` crop.
+
+    Pose from :func:`asgpose.synth.poses.sample_pose` (used as the apparent pose, i.e. the label
+    the crop shows), identity ``index // SAMPLES_PER_IDENTITY`` from ``heads`` (procedural head
+    when None), camera, lights, background, framing, occluder and image effects from
+    :mod:`asgpose.synth.scene`, :mod:`~asgpose.synth.backgrounds`, :mod:`~asgpose.synth.occluders`
+    and :mod:`~asgpose.synth.post`.
+    """
+    from asgpose.synth.render import face_points_2d, place_head, render_head
+
+    heads = HeadSource() if heads is None else heads
+    rng = sample_rng(seed, index, split)
+    identity = int(index) // SAMPLES_PER_IDENTITY
+    inst = heads.get(seed, identity, split)
+
+    angles = poses.sample_pose(rng)
+    R = geometry.euler_deg_to_matrix(angles)
+    cam, t = scene.sample_camera(rng)
+    Q, t = place_head(inst, R, cam, t, pose_frame="apparent")
+    pts = face_points_2d(inst, Q, t, cam)
+    ok = np.isfinite(pts).all(axis=1)
+    face_points = pts if ok.sum() >= 3 else None
+    if face_points is None:
+        b = _fallback_face_box(cam, t)
+        face_points = np.array([[b[0], b[1]], [b[2], b[3]]])
+    box, framing, _ = scene.sample_crop_box(face_points, rng, detector_p=detector_p)
+    lighting = scene.sample_lighting(rng).to_lighting()
+    bg = backgrounds.random_background(rng, size, size)
+    res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
+                      pose_frame="apparent")
+    img = res.image
+    occ = ""
+    if occluder_p > 0:
+        tex = backgrounds.random_background(rng, size, size) if rng.random() < 0.5 else None
+        occ = occluders.random_occluder(img, res.face_points_2d, rng, p=occluder_p, texture=tex)
+    info: dict = {"look": "color"}
+    if effects:
+        eyes, radius = _eye_centres(res.face_points_2d)
+        img, info = post.random_effects(img, rng, mask=res.mask, eyes=eyes, eye_radius=radius)
+    meta = {"index": int(index), "seed": int(seed), "split": split, "identity": identity,
+            "framing": framing, "occluder": occ, "look": info.get("look", "color"),
+            "head": getattr(inst, "name", "")}
+    return Sample(image=np.ascontiguousarray(img), R=res.R, angles=np.asarray(angles), meta=meta)
+
+
+# --------------------------------------------------------------------------------------------
+# Sharded dataset on disk.
+
+def assets_fingerprint(assets: str | Path | None) -> str:
+    """sha256 over the relative paths and sizes of the asset files ("procedural" when None).
+
+    Sizes, not contents: hashing 64 MB of PNGs on every run would cost more than it protects.
+    """
+    if assets is None:
+        return "procedural"
+    root = Path(assets)
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(f"{p.relative_to(root).as_posix()}\0{p.stat().st_size}\n".encode())
+    return h.hexdigest()
+
+
+def shard_name(k: int) -> str:
+    return f"shard_{k:05d}"
+
+
+def image_name(index: int) -> str:
+    return f"{index:09d}.jpg"
+
+
+def label_row(sample: Sample) -> dict:
+    """The CSV row of a sample (image path relative to the shard's labels.csv)."""
+    m = sample.meta
+    row = {"image": image_name(m["index"])}
+    for k, v in zip(("pitch", "yaw", "roll"), sample.angles, strict=True):
+        row[k] = f"{float(v):.6f}"
+    for i in range(3):
+        for j in range(3):
+            row[f"r{i}{j}"] = f"{float(sample.R[i, j]):.9f}"
+    for k in ("index", "seed", "split", "identity", "framing", "occluder", "look"):
+        row[k] = m[k]
+    return row
+
+
+def write_csv_atomic(path: Path, rows: list[dict], fields: list[str] | tuple[str, ...]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+# Per-process state of the pool workers.
+_WORKER: dict = {}
+
+
+def _init_worker(assets: str | None, threads: int = 1) -> None:
+    cv2.setNumThreads(threads)
+    _WORKER["heads"] = HeadSource(assets)
+
+
+def _render_chunk(task: tuple) -> list[dict]:
+    """Render indices [start, stop) into the shard's temporary folder. -> CSV rows."""
+    start, stop, seed, split, size, tmp_dir, quality = task
+    heads = _WORKER.get("heads") or HeadSource(None)
+    rows = []
+    for i in range(start, stop):
+        s = render_sample(i, seed, size, split, heads=heads)
+        ok, buf = cv2.imencode(".jpg", s.image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            raise RuntimeError(f"could not encode sample {i}")
+        (Path(tmp_dir) / image_name(i)).write_bytes(buf.tobytes())
+        rows.append(label_row(s))
+    return rows
+
+
+@dataclass
+class DatasetSpec:
+    n: int
+    seed: int
+    size: int
+    split: str = "train"
+    shard_size: int = SHARD_SIZE
+    jpeg_quality: int = 95
+    assets: str | None = None
+
+    def manifest(self) -> dict:
+        n_shards = (self.n + self.shard_size - 1) // self.shard_size
+        return {"n": self.n, "seed": self.seed, "size": self.size, "split": self.split,
+                "shard_size": self.shard_size, "jpeg_quality": self.jpeg_quality,
+                "version": VERSION, "assets_hash": assets_fingerprint(self.assets),
+                "shards": [shard_name(k) for k in range(n_shards)],
+                "format": "csv", "labels": "shard_XXXXX/labels.csv"}
+
+
+class ManifestMismatch(ValueError):
+    """The output folder holds a dataset made with other parameters."""
+
+
+def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
+                  progress: Callable[[int], None] | None = None) -> dict:
+    """Render the dataset ``spec`` into ``out`` (resumable; see the module docstring).
+
+    ``progress(k)`` is called with the number of samples finished (including skipped shards).
+    Returns the manifest. Raises :class:`ManifestMismatch` when ``out`` holds another dataset.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    man = spec.manifest()
+    mpath = out / "manifest.json"
+    if mpath.exists():
+        old = json.loads(mpath.read_text())
+        old.pop("complete", None)
+        if old != man:
+            diff = sorted(k for k in set(man) | set(old) if man.get(k) != old.get(k))
+            raise ManifestMismatch(f"{out} holds a different synthetic dataset "
+                                   f"(differs in: {', '.join(diff)}); use another --out")
+    write_json_atomic(mpath, {**man, "complete": False})
+
+    todo: dict[int, list[tuple]] = {}
+    for k in range(len(man["shards"])):
+        lo, hi = k * spec.shard_size, min((k + 1) * spec.shard_size, spec.n)
+        final = out / shard_name(k)
+        if (final / "labels.csv").exists():
+            if progress:
+                progress(hi - lo)
+            continue
+        tmp = out / (shard_name(k) + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(final, ignore_errors=True)
+        tmp.mkdir()
+        todo[k] = [(a, min(a + CHUNK, hi), spec.seed, spec.split, spec.size, str(tmp),
+                    spec.jpeg_quality) for a in range(lo, hi, CHUNK)]
+
+    tasks = [(k, t) for k, ts in todo.items() for t in ts]
+    pending = {k: len(ts) for k, ts in todo.items()}
+    rows: dict[int, list[dict]] = {k: [] for k in todo}
+
+    def finish(k: int, r: list[dict]) -> None:
+        rows[k].extend(r)
+        pending[k] -= 1
+        if progress:
+            progress(len(r))
+        if pending[k] == 0:
+            tmp = out / (shard_name(k) + ".tmp")
+            shard_rows = sorted(rows.pop(k), key=lambda x: int(x["index"]))
+            # labels.csv appears last, after the folder got its final name: a shard folder
+            # with labels.csv is complete, whatever moment a crash happened at.
+            write_csv_atomic(tmp / "labels.csv.part", shard_rows, CSV_FIELDS)
+            final = out / shard_name(k)
+            os.replace(tmp, final)
+            os.replace(final / "labels.csv.part", final / "labels.csv")
+
+    if workers <= 1 or len(tasks) <= 1:
+        _init_worker(spec.assets, threads=max(cv2.getNumThreads(), 1))
+        for k, t in tasks:
+            finish(k, _render_chunk(t))
+    else:
+        import multiprocessing as mp
+
+        # Compile the renderer once in the parent so forked workers inherit it.
+        render_sample(0, spec.seed, 32, spec.split, heads=HeadSource(spec.assets, cache_size=1))
+        ctx = mp.get_context("fork")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(spec.assets,)) as pool:
+            it = pool.imap_unordered(_tagged_chunk, tasks)
+            for k, r in it:
+                finish(k, r)
+    man["complete"] = True
+    write_json_atomic(mpath, man)
+    return man
+
+
+def _tagged_chunk(kt: tuple) -> tuple[int, list[dict]]:
+    k, t = kt
+    return k, _render_chunk(t)
+
+
+def iter_dataset_rows(root: str | Path) -> Iterator[tuple[Path, dict]]:
+    """``(csv_folder, row)`` for every row of every shard of a written dataset."""
+    root = Path(root)
+    for d in sorted(root.glob("shard_*")):
+        if d.suffix == ".tmp" or not (d / "labels.csv").exists():
+            continue
+        with open(d / "labels.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                yield d, row
+
+
+def row_matrix(row: dict) -> np.ndarray:
+    """``(3, 3)`` label of a CSV row."""
+    return np.array([[float(row[f"r{i}{j}"]) for j in range(3)] for i in range(3)])
+

@@ -1,0 +1,639 @@
+"""MakeHuman (CC0) assets -> random head instances for the renderer.
+
+Everything that does not depend on the sampled identity is done once in
+:class:`MakeHumanAssets` (mesh crop, target tables restricted to the vertices in use, proxy
+parsing, landmark vertex ids, texture cache). :meth:`MakeHumanAssets.sample` then costs a few
+milliseconds: apply morphs, fit proxies, assemble arrays.
+
+MakeHuman's frame: x = subject's left, y up, z forward (the face looks toward +z), decimetres.
+The head frame of the renderer (``mesh`` module) is ``(x, -y, -z) * 0.1`` about the head centre.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from asgpose.synth.mesh import AFLW21_NAMES, LANDMARK_NAMES, HeadInstance, Material, vertex_normals
+
+#: Base-mesh height (MakeHuman y, dm) above which body faces are kept: the neck above the
+#: shoulders. Chin is at y ~ 6.2, head top at 8.5.
+NECK_CUT_Y = 5.55
+#: The neck fades (alpha / collar colour) over this height (dm) above the cut.
+NECK_FADE_DM = 0.35
+TARGET_SCALE = 1e-3  # int16 target offsets -> decimetres
+DM = 0.1  # decimetres -> metres
+#: Shape-target groups sampled for identity (small random weights).
+SHAPE_GROUPS = ("head", "nose", "chin", "cheek", "eyes", "mouth", "forehead", "ears", "eyebrows",
+                "neck")
+RACES = ("african", "asian", "caucasian")
+#: Expression units usable on a closed-mouth head without a rig (weights kept small).
+EXPRESSION_UNITS = (
+    "eye-left-opened-up", "eye-right-opened-up", "eye-left-slit", "eye-right-slit",
+    "eyebrows-left-down", "eyebrows-left-extern-up", "eyebrows-left-inner-up", "eyebrows-left-up",
+    "eyebrows-right-down", "eyebrows-right-extern-up", "eyebrows-right-inner-up",
+    "eyebrows-right-up", "mouth-compression", "mouth-corner-puller", "mouth-depression",
+    "mouth-elevation", "mouth-open", "mouth-pursing", "mouth-retraction",
+    "mouth-upward-retraction", "nose-compression", "nose-left-dilatation",
+    "nose-right-dilatation",
+)
+_TEX_EXT = (".png", ".jpg")
+
+
+# ---------------------------------------------------------------------------------------------
+# File formats
+
+
+@dataclass
+class ObjMesh:
+    """Wavefront OBJ as polygons: quads/triangles are split into triangles."""
+
+    vertices: np.ndarray  #: (N, 3) float64
+    texcoords: np.ndarray  #: (M, 2) float64, OBJ convention (v up)
+    faces: np.ndarray  #: (F, 3) int64 vertex ids
+    face_uvs: np.ndarray  #: (F, 3) int64 texcoord ids
+
+
+def read_obj(path: Path) -> ObjMesh:
+    """Minimal OBJ reader (v, vt, f with v/vt[/vn]); polygons fan-triangulated."""
+    verts, tcs, faces, fuvs = [], [], [], []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            if line.startswith("v "):
+                verts.append([float(x) for x in line.split()[1:4]])
+            elif line.startswith("vt "):
+                tcs.append([float(x) for x in line.split()[1:3]])
+            elif line.startswith("f "):
+                items = [it.split("/") for it in line.split()[1:]]
+                vi = [int(it[0]) - 1 for it in items]
+                ti = [int(it[1]) - 1 if len(it) > 1 and it[1] else 0 for it in items]
+                for k in range(1, len(vi) - 1):
+                    if len({vi[0], vi[k], vi[k + 1]}) == 3:
+                        faces.append((vi[0], vi[k], vi[k + 1]))
+                        fuvs.append((ti[0], ti[k], ti[k + 1]))
+    return ObjMesh(np.asarray(verts, np.float64), np.asarray(tcs or [[0.0, 0.0]], np.float64),
+                   np.asarray(faces, np.int64).reshape(-1, 3),
+                   np.asarray(fuvs, np.int64).reshape(-1, 3))
+
+
+@dataclass
+class Mhclo:
+    """A proxy fitting: each proxy vertex = sum of 3 weighted base vertices + scaled offset."""
+
+    name: str
+    obj_file: str
+    refs: np.ndarray  #: (N, 3) int64 base vertex ids
+    weights: np.ndarray  #: (N, 3) float64
+    offsets: np.ndarray  #: (N, 3) float64, MakeHuman frame, in units of the reference scale
+    scales: dict[int, tuple[int, int, float]]  #: axis -> (vertex a, vertex b, reference distance)
+
+
+def read_mhclo(path: Path) -> Mhclo:
+    """Parse the header (``name``, ``obj_file``, ``x/y/z_scale``) and the ``verts`` block."""
+    name, obj_file = path.stem, path.stem + ".obj"
+    scales: dict[int, tuple[int, int, float]] = {}
+    refs, weights, offsets = [], [], []
+    in_verts = False
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for raw in fh:
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            parts = line.split()
+            key = parts[0]
+            if key[0].isdigit() or key[0] == "-":
+                if not in_verts:
+                    continue  # numbers of another block (delete_verts ...)
+                if len(parts) >= 9:
+                    refs.append([int(p) for p in parts[:3]])
+                    weights.append([float(p) for p in parts[3:6]])
+                    offsets.append([float(p) for p in parts[6:9]])
+                else:  # a vertex glued to one base vertex
+                    refs.append([int(parts[0])] * 3)
+                    weights.append([1.0, 0.0, 0.0])
+                    offsets.append([0.0, 0.0, 0.0])
+                continue
+            if key in ("delete_verts", "weights", "vertexgroups", "end"):
+                in_verts = False
+            elif key == "verts":
+                in_verts = True
+            elif key == "name" and len(parts) > 1:
+                name = parts[1]
+            elif key == "obj_file" and len(parts) > 1:
+                obj_file = parts[1]
+            elif key in ("x_scale", "y_scale", "z_scale") and len(parts) >= 4:
+                scales["xyz".index(key[0])] = (int(parts[1]), int(parts[2]), float(parts[3]))
+    return Mhclo(name, obj_file, np.asarray(refs, np.int64), np.asarray(weights, np.float64),
+                 np.asarray(offsets, np.float64), scales)
+
+
+def fit_proxy(clo: Mhclo, coords: np.ndarray) -> np.ndarray:
+    """Proxy vertex positions on a (morphed) base mesh ``coords`` ``(V, 3)`` -> ``(N, 3)``.
+
+    Offsets were authored on a reference body: each axis is scaled by the current distance
+    between the header's two vertices over the reference distance (MakeHuman's rule), so
+    the proxy follows a wider/taller head.
+    """
+    scale = np.ones(3)
+    for axis, (a, b, ref) in clo.scales.items():
+        if ref > 0:
+            scale[axis] = abs(coords[a, axis] - coords[b, axis]) / ref
+    p = np.einsum("nk,nkd->nd", clo.weights, coords[clo.refs])
+    return p + clo.offsets * scale
+
+
+def _to_head_frame(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """MakeHuman dm (x left, y up, z forward) -> head frame metres (x left, y down, z back)."""
+    return ((p - centre) * np.array([DM, -DM, -DM])).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=64)
+def load_texture(path: str, size: int) -> np.ndarray:
+    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255."""
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FileNotFoundError(f"cannot read texture {path}")
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.dtype != np.uint8:
+        img = (img / 257).astype(np.uint8)
+    if img.shape[2] == 3:
+        img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    if img.shape[:2] != (size, size):
+        interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
+        img = cv2.resize(img, (size, size), interpolation=interp)
+    img = np.ascontiguousarray(img)
+    img.setflags(write=False)
+    return img
+
+
+# ---------------------------------------------------------------------------------------------
+# Assets
+
+
+@dataclass
+class _Proxy:
+    clo: Mhclo
+    faces: np.ndarray  #: (F, 3)
+    uvs: np.ndarray  #: (F, 3, 2) texture coords, v down
+    texture: str | None
+
+
+def _load_proxy(mhclo_path: Path, texture: Path | None) -> _Proxy:
+    clo = read_mhclo(mhclo_path)
+    obj = read_obj(mhclo_path.parent / clo.obj_file)
+    if len(obj.vertices) != len(clo.refs):
+        raise ValueError(f"{mhclo_path}: {len(clo.refs)} fitted vertices, obj has "
+                         f"{len(obj.vertices)}")
+    uv = obj.texcoords[obj.face_uvs].copy()
+    uv[..., 1] = 1.0 - uv[..., 1]
+    return _Proxy(clo, obj.faces, uv.astype(np.float32), str(texture) if texture else None)
+
+
+def _group_names(npz) -> list[str]:
+    s = npz["fgstr"].tobytes()
+    idx = list(npz["fgidx"]) + [len(s)]
+    return [s[idx[i]:idx[i + 1]].decode() for i in range(len(idx) - 1)]
+
+
+class MakeHumanAssets:
+    """A MakeHuman asset folder prepared for sampling head instances.
+
+    ``assets_dir`` holds ``3dobjs/base.npz`` (or ``base.obj``), ``targets.npz``,
+    ``skins/textures``, ``eyes``, ``eyebrows``, ``hair``.
+    """
+
+    def __init__(self, assets_dir: str | Path, texture_size: int = 512,
+                 eyes: str = "low-poly") -> None:
+        root = Path(assets_dir).expanduser()
+        base = root / "3dobjs" / "base.npz"
+        if not base.is_file() or not (root / "targets.npz").is_file():
+            raise FileNotFoundError(f"{root} is not a MakeHuman asset folder "
+                                    "(needs 3dobjs/base.npz and targets.npz)")
+        self.root = root
+        self.texture_size = int(texture_size)
+        z = np.load(base, allow_pickle=False)
+        coord = z["coord"].astype(np.float64)
+        fvert = z["fvert"].astype(np.int64)
+        fuvs = z["fuvs"].astype(np.int64)
+        texco = z["texco"].astype(np.float64)
+        group = z["group"].astype(np.int64)
+        names = _group_names(z)
+        gid = {n: i for i, n in enumerate(names)}
+
+        # Head and neck of the body, plus teeth and tongue (seen when the mouth opens).
+        body = group == gid["body"]
+        keep = body & (coord[fvert][:, :, 1].min(axis=1) > NECK_CUT_Y)
+        extra = np.isin(group, [gid[g] for g in ("helper-upper-teeth", "helper-lower-teeth",
+                                                 "helper-tongue") if g in gid])
+        quads = np.concatenate([fvert[keep], fvert[extra]])
+        quv = np.concatenate([fuvs[keep], fuvs[extra]])
+        self._n_body_quads = int(keep.sum())
+        tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+        tuv = np.concatenate([quv[:, [0, 1, 2]], quv[:, [0, 2, 3]]])
+        kind = np.concatenate([np.zeros(int(keep.sum)) if False else
+                               np.zeros(int(keep.sum()), np.int64),
+                               np.ones(int(extra.sum()), np.int64)])
+        kind = np.concatenate([kind, kind])
+        ok = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+        tri, tuv, kind = tri[ok], tuv[ok], kind[ok]
+        # The tongue/teeth groups share no vertices with the skin; shade them flat.
+        extra_groups = group[np.concatenate([np.where(keep)[0], np.where(extra)[0]])]
+        extra_groups = np.concatenate([extra_groups, extra_groups])[ok]
+
+        # Landmarks on the base mesh (MakeHuman ids), found from geometry and targets.
+        self._targets_file = root / "targets.npz"
+        tz = np.load(self._targets_file, allow_pickle=False)
+        self.base_landmarks = _find_landmarks(coord, fvert, group, gid, tz)
+
+        # Proxies.
+        eye_dir = root / "eyes" / eyes
+        self.eye_proxy = _load_proxy(eye_dir / f"{eyes}.mhclo", None) \
+            if (eye_dir / f"{eyes}.mhclo").is_file() else None
+        self.eye_colors = sorted(p.stem for p in (root / "eyes" / "materials").glob("*_eye.png"))
+        self.eyebrows = sorted(p.name for p in (root / "eyebrows").glob("*")
+                               if (p / f"{p.name}.mhclo").is_file()
+                               and (p / f"{p.name}.png").is_file())
+        self.hairs = sorted(p.name for p in (root / "hair").glob("*")
+                            if (p / f"{p.name}.mhclo").is_file() and _hair_texture(p))
+        self.skins = sorted(str(p.relative_to(root / "skins" / "textures"))
+                            for p in (root / "skins" / "textures").glob("*.png"))
+        if not self.skins:
+            raise FileNotFoundError(f"{root}/skins/textures has no skin texture")
+        self._proxy_cache: dict[str, _Proxy] = {}
+
+        # Vertex set in use: kept faces, proxy references, landmark and scale vertices.
+        used = [tri.ravel(), np.array(list(self.base_landmarks["vertex_ids"]), np.int64)]
+        for _, clo in self._all_clos():
+            used += [clo.refs.ravel(), np.array([v for a, b, _ in clo.scales.values()
+                                                 for v in (a, b)], np.int64)]
+        used += [self.base_landmarks["ear_l"], self.base_landmarks["ear_r"]]
+        self.used = np.unique(np.concatenate(used))
+        self.remap = np.full(len(coord), -1, np.int64)
+        self.remap[self.used] = np.arange(len(self.used))
+        self.coord = coord[self.used]
+        self.faces = self.remap[tri]
+        uv = texco[tuv].copy()
+        uv[..., 1] = 1.0 - uv[..., 1]
+        self.uvs = uv.astype(np.float32)
+        self.face_kind = kind  # 0 skin, 1 mouth interior (teeth, tongue)
+        self.face_group = extra_groups
+        self.gid = gid
+        self.n_render_verts = int(self.faces.max()) + 1 if len(self.faces) else 0
+        # Visibility normals from the whole base mesh, smoothed (morphs barely change them).
+        nb = vertex_normals(coord, np.concatenate([fvert[body][:, [0, 1, 2]],
+                                                   fvert[body][:, [0, 2, 3]]]))
+        self.base_normals = nb[self.used]
+
+        # Target tables restricted to the vertices in use.
+        self.targets: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for key in tz.files:
+            if not key.endswith(".index"):
+                continue
+            name = key[len("targets/"):-len(".index")]
+            grp = name.split("/", 1)[0]
+            if grp not in SHAPE_GROUPS and grp not in ("macrodetails", "expression"):
+                continue
+            if grp == "macrodetails" and "/" in name[len("macrodetails/"):]:
+                continue  # height / proportions: body only
+            idx = tz[key].astype(np.int64)
+            r = self.remap[idx]
+            m = r >= 0
+            if not m.any():
+                continue
+            vec = tz[key[:-6] + ".vector"].astype(np.float32)[m] * TARGET_SCALE
+            self.targets[name] = (r[m], vec)
+        self.shape_targets = sorted(k for k in self.targets if k.split("/", 1)[0] in SHAPE_GROUPS)
+
+    def _all_clos(self):
+        if self.eye_proxy is not None:
+            yield "eyes", self.eye_proxy.clo
+        for b in self.eyebrows:
+            yield b, self._proxy("eyebrows", b).clo
+        for h in self.hairs:
+            yield h, self._proxy("hair", h).clo
+
+    def _proxy(self, kind: str, name: str) -> _Proxy:
+        key = f"{kind}/{name}"
+        if key not in self._proxy_cache:
+            d = self.root / kind / name
+            tex = d / f"{name}.png" if kind == "eyebrows" else _hair_texture(d)
+            self._proxy_cache[key] = _load_proxy(d / f"{name}.mhclo", tex)
+        return self._proxy_cache[key]
+
+    # -----------------------------------------------------------------------------------------
+    def morph(self, weights: dict[str, float]) -> np.ndarray:
+        """Base coordinates of the used vertices with targets applied. -> ``(U, 3)`` dm."""
+        c = self.coord.copy()
+        for name, w in weights.items():
+            if w == 0.0 or name not in self.targets:
+                continue
+            idx, vec = self.targets[name]
+            c[idx] += w * vec
+        return c
+
+    def sample_weights(self, rng: np.random.Generator, morph_scale: float = 1.0,
+                       expression: bool = True) -> tuple[dict[str, float], dict]:
+        """Random macro (gender, age, race, muscle, weight), shape and expression weights."""
+        gender = float(rng.uniform(0.0, 1.0))
+        age = float(rng.uniform(0.35, 1.0))  # ~17 to 90 years (MakeHuman's age scale)
+        muscle = float(rng.uniform(0.2, 0.8))
+        weight = float(rng.uniform(0.15, 0.85))
+        race = rng.dirichlet(np.full(3, 0.6))
+        w: dict[str, float] = {}
+        gw = {"female": 1.0 - gender, "male": gender}
+        aw = _age_weights(age)
+        mw = _tri_weights(muscle, "muscle")
+        ww = _tri_weights(weight, "weight")
+        for g, a_ in gw.items():
+            for a, b_ in aw.items():
+                for r, rw in zip(RACES, race, strict=True):
+                    _add(w, f"macrodetails/{r}-{g}-{a}", rw * a_ * b_)
+                for m, c_ in mw.items():
+                    for x, d_ in ww.items():
+                        _add(w, f"macrodetails/universal-{g}-{a}-{m}-{x}", a_ * b_ * c_ * d_)
+        # Face shape: a handful of small local targets (pairs like -incr/-decr are exclusive).
+        k = int(rng.integers(6, 16))
+        for name in rng.choice(self.shape_targets, size=min(k, len(self.shape_targets)),
+                               replace=False):
+            _add(w, str(name), float(rng.uniform(0.0, 0.6)) * morph_scale)
+        expr = {}
+        if expression:
+            for unit in rng.choice(EXPRESSION_UNITS, size=int(rng.integers(0, 4)), replace=False):
+                s = float(rng.uniform(0.0, 0.5 if unit == "mouth-open" else 0.7))
+                expr[str(unit)] = s
+                for r, rw in zip(RACES, race, strict=True):
+                    _add(w, f"expression/units/{r}/{unit}", rw * s)
+        meta = {"gender": gender, "age": age, "muscle": muscle, "weight": weight,
+                "race": [float(x) for x in race], "expression": expr}
+        return w, meta
+
+    def sample(self, rng: np.random.Generator, *, morph_scale: float = 1.0,
+               expression: bool = True, hair: str | None = None, skin: str | None = None,
+               eyebrows: str | None = None, eye_color: str | None = None,
+               neck: str = "fade", collar_color: tuple[float, float, float] | None = None,
+               ) -> HeadInstance:
+        """A random identity. ``hair="none"`` for bald; names as in ``self.hairs`` etc.
+
+        ``neck``: ``"fade"`` (the neck fades out toward the cut) or ``"collar"`` (the lower neck
+        takes ``collar_color``, a random shirt colour by default, then fades).
+        """
+        weights, meta = self.sample_weights(rng, morph_scale, expression)
+        skin = skin or str(rng.choice(self.skins))
+        hair = hair or str(rng.choice(self.hairs + ["none"]))
+        eyebrows = eyebrows or (str(rng.choice(self.eyebrows)) if self.eyebrows else None)
+        eye_color = eye_color or (str(rng.choice(self.eye_colors)) if self.eye_colors else None)
+        if neck == "collar" and collar_color is None:
+            collar_color = tuple(float(x) for x in rng.uniform(0.05, 0.8, size=3))
+        meta.update(skin=skin, hair=hair, eyebrows=eyebrows, eye_color=eye_color, neck=neck,
+                    skin_specular=float(rng.uniform(0.05, 0.25)),
+                    skin_shininess=float(rng.uniform(8.0, 30.0)))
+        return self.build(weights, meta, collar_color)
+
+    def build(self, weights: dict[str, float], meta: dict,
+              collar_color: tuple[float, float, float] | None = None) -> HeadInstance:
+        """Assemble the instance for given target weights and choices (see :meth:`sample`)."""
+        S = self.texture_size
+        c_used = self.morph(weights)
+        full = np.zeros((len(self.remap), 3))  # proxies index the full base mesh
+        full[self.used] = c_used
+        lm = self.base_landmarks
+        centre = 0.5 * (full[lm["ear_l"]].mean(axis=0) + full[lm["ear_r"]].mean(axis=0))
+
+        parts_v = [c_used[: self.n_render_verts]]
+        parts_f = [self.faces]
+        parts_uv = [self.uvs]
+        mat_ids = [np.where(self.face_kind == 0, 0, 1)]
+        skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S)
+        materials = [
+            Material(skin_tex, specular=meta.get("skin_specular", 0.15),
+                     shininess=meta.get("skin_shininess", 20.0), cull=False,
+                     back_color=(0.08, 0.08, 0.22), kind="skin"),
+            Material(_mouth_texture(S), specular=0.3, shininess=30.0, cull=True, kind="other"),
+        ]
+        # Teeth and tongue: pick texels of the flat-colour texture.
+        teeth = np.isin(self.face_group, [self.gid.get("helper-upper-teeth", -1),
+                                          self.gid.get("helper-lower-teeth", -1)])
+        parts_uv[0] = parts_uv[0].copy()
+        parts_uv[0][self.face_kind == 1] = np.array([0.75, 0.5], np.float32)
+        parts_uv[0][teeth] = np.array([0.25, 0.5], np.float32)
+        offset = self.n_render_verts
+
+        def add_proxy(px: _Proxy, tex: np.ndarray, mat: Material, lift: float = 0.0):
+            nonlocal offset
+            p = fit_proxy(px.clo, full)
+            if lift:
+                n = vertex_normals(p, px.faces).astype(np.float64)
+                p = p + lift * n
+            parts_v.append(p)
+            parts_f.append(px.faces + offset)
+            parts_uv.append(px.uvs)
+            materials.append(mat)
+            mat_ids.append(np.full(len(px.faces), len(materials) - 1, np.int64))
+            offset += len(p)
+            return p
+
+        eye_v = None
+        if self.eye_proxy is not None and meta.get("eye_color"):
+            tex = load_texture(str(self.root / "eyes" / "materials" / f"{meta['eye_color']}.png"),
+                               S)
+            eye_v = add_proxy(self.eye_proxy, tex, Material(tex, specular=0.6, shininess=60.0,
+                                                            kind="eye"))
+        if meta.get("eyebrows"):
+            px = self._proxy("eyebrows", meta["eyebrows"])
+            tex = load_texture(px.texture, S)
+            # Lifted 0.1 mm off the skin: brows are authored almost on it (z-fighting).
+            add_proxy(px, tex, Material(tex, specular=0.05, shininess=10.0, alpha_test=0.5,
+                                        blend=True, cull=False, kind="brow"), lift=0.01)
+        if meta.get("hair") and meta["hair"] != "none":
+            px = self._proxy("hair", meta["hair"])
+            tex = load_texture(px.texture, S)
+            add_proxy(px, tex, Material(tex, specular=0.12, shininess=12.0, alpha_test=0.5,
+                                        blend=True, cull=False, kind="hair"))
+        # Extra (face-less) landmark vertices.
+        extra_names = ["head_center", "right_eye_center", "left_eye_center"]
+        extra = [centre, full[lm["eye_center_r"]], full[lm["eye_center_l"]]]
+        parts_v.append(np.asarray(extra))
+        verts_mh = np.concatenate(parts_v)
+        verts = _to_head_frame(verts_mh, centre)
+        faces = np.concatenate(parts_f).astype(np.int32)
+        uvs = np.concatenate(parts_uv).astype(np.float32)
+        fmat = np.concatenate(mat_ids).astype(np.int32)
+        normals = vertex_normals(verts, faces)
+        # Winding: MakeHuman is counter-clockwise in a right-handed frame; the head frame flips
+        # y and z (a rotation), so the outward test still holds and nothing is reversed.
+
+        V = len(verts)
+        ids = {}
+        for k, v in lm["named"].items():
+            ids[k] = int(self.remap[v])
+        first_extra = V - len(extra)
+        for k, name in enumerate(extra_names):
+            ids[name] = first_extra + k
+        vis_n = normals.copy()
+        vis_n[: self.n_render_verts] = _to_head_frame(self.base_normals[: self.n_render_verts]
+                                                      + 0.0, np.zeros(3)) / DM
+        vis_n[first_extra + 1:] = np.array([0.0, 0.0, -1.0], np.float32)  # eye centres face front
+        if eye_v is not None:
+            pass
+
+        # Neck fade / collar (base-mesh heights, so morphs do not move the band).
+        alpha = np.ones(V, np.float32)
+        vcol = np.zeros((V, 4), np.float32)
+        y0 = self.coord[: self.n_render_verts, 1]
+        ramp = np.clip((y0 - NECK_CUT_Y) / NECK_FADE_DM, 0.0, 1.0)
+        if meta.get("neck") == "collar" and collar_color is not None:
+            band = np.clip((y0 - NECK_CUT_Y) / (2.0 * NECK_FADE_DM), 0.0, 1.0)
+            vcol[: self.n_render_verts, :3] = collar_color
+            vcol[: self.n_render_verts, 3] = np.clip((1.0 - band) * 3.0, 0.0, 1.0)
+            alpha[: self.n_render_verts] = np.clip(ramp * 3.0, 0.0, 1.0)
+        else:
+            alpha[: self.n_render_verts] = ramp * ramp * (3 - 2 * ramp)
+        alpha[: self.n_render_verts][self.face_kind_vertex_mask()] = 1.0
+
+        missing = [k for k in LANDMARK_NAMES if k not in ids]
+        if missing:
+            raise RuntimeError(f"landmarks not found: {missing}")
+        meta = dict(meta)
+        meta["weights"] = {k: round(float(v), 4) for k, v in weights.items() if v}
+        return HeadInstance(
+            vertices=verts, normals=normals, faces=faces, uvs=uvs, face_material=fmat,
+            vertex_alpha=alpha, vertex_color=vcol, materials=materials,
+            landmarks={k: ids[k] for k in LANDMARK_NAMES},
+            face_points=np.array([ids[k] for k in AFLW21_NAMES], np.int32),
+            name=f"mh:{meta.get('skin')}:{meta.get('hair')}:{meta.get('eyebrows')}",
+            meta=meta, visibility_normals=vis_n,
+        )
+
+    def face_kind_vertex_mask(self) -> np.ndarray:
+        """Vertices of teeth and tongue (never faded). ``(n_render_verts,)`` bool."""
+        m = np.zeros(self.n_render_verts, bool)
+        m[self.faces[self.face_kind == 1].ravel()] = True
+        return m
+
+
+@functools.lru_cache(maxsize=4)
+def load_assets(assets_dir: str | Path, texture_size: int = 512) -> MakeHumanAssets:
+    """:class:`MakeHumanAssets`, cached per process (loading takes about a second)."""
+    return MakeHumanAssets(assets_dir, texture_size)
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+
+
+def _add(w: dict[str, float], key: str, value: float) -> None:
+    if value:
+        w[key] = w.get(key, 0.0) + float(value)
+
+
+def _age_weights(a: float) -> dict[str, float]:
+    """MakeHuman's age blend: baby 0, child 0.1875, young 0.5, old 1."""
+    if a < 0.1875:
+        return {"baby": 1 - a / 0.1875, "child": a / 0.1875}
+    if a < 0.5:
+        t = (a - 0.1875) / (0.5 - 0.1875)
+        return {"child": 1 - t, "young": t}
+    t = (a - 0.5) / 0.5
+    return {"young": 1 - t, "old": t}
+
+
+def _tri_weights(v: float, what: str) -> dict[str, float]:
+    """min / average / max blend of a [0, 1] slider (MakeHuman's muscle and weight)."""
+    if v < 0.5:
+        return {f"min{what}": 1 - 2 * v, f"average{what}": 2 * v}
+    return {f"average{what}": 2 - 2 * v, f"max{what}": 2 * v - 1}
+
+
+def _hair_texture(d: Path) -> Path | None:
+    for p in sorted(d.glob("*.png")):
+        if "normal" not in p.stem and "spec" not in p.stem and "thumb" not in p.stem:
+            return p
+    return None
+
+
+@functools.lru_cache(maxsize=4)
+def _mouth_texture(size: int) -> np.ndarray:
+    """Flat colours: teeth (left half), tongue (right half)."""
+    t = np.empty((size, size, 4), np.uint8)
+    t[:, : size // 2] = (200, 215, 225, 255)
+    t[:, size // 2:] = (90, 90, 170, 255)
+    t.setflags(write=False)
+    return t
+
+
+def _target_peak(tz, name: str, coord: np.ndarray, side: int | None = None) -> int:
+    """Base vertex most displaced by target ``name`` (optionally on one side: sign of x)."""
+    idx = tz[f"targets/{name}.index"].astype(np.int64)
+    d = np.linalg.norm(tz[f"targets/{name}.vector"].astype(np.float64), axis=1)
+    if side is not None:
+        m = np.sign(coord[idx, 0]) == side
+        idx, d = idx[m], d[m]
+    return int(idx[np.argmax(d)])
+
+
+def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
+                    gid: dict[str, int], tz) -> dict:
+    """Landmark vertex ids of the base mesh, from geometry and the targets that move them.
+
+    - eye corners: peaks of the eye-corner targets (corner1 = outer, corner2 = inner);
+    - mouth corners: peaks of ``mouth-angles-up``; nostril wings: peaks of ``nose-flaring``;
+    - ear points: peaks of ``ear-lobe``; ear centres: mean of the ``ear-scale`` regions
+      (the head centre is their midpoint);
+    - nose tip: most forward vertex of the head;
+    - chin: the midline point touched by a 45-degree down-forward tangent (gnathion);
+    - brows: the region moved by ``eyebrows-trans-up``: inner / outer ends and the top middle;
+    - eye centres: the most forward vertex of each eye helper (the cornea).
+    """
+    named: dict[str, int] = {}
+    x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
+    body_v = np.unique(fvert[group == gid["body"]])
+    head_v = body_v[y[body_v] > 6.0]
+    for side, s in (("left", 1), ("right", -1)):
+        p = side[0]
+        named[f"{side}_eye_outer"] = _target_peak(tz, f"eyes/{p}-eye-corner1-up", coord, s)
+        named[f"{side}_eye_inner"] = _target_peak(tz, f"eyes/{p}-eye-corner2-up", coord, s)
+        named[f"mouth_{side}"] = _target_peak(tz, "mouth/mouth-angles-up", coord, s)
+        named[f"nose_{side}"] = _target_peak(tz, "nose/nose-flaring-incr", coord, s)
+        named[f"{side}_ear"] = _target_peak(tz, f"ears/{p}-ear-lobe-incr", coord, s)
+    named["nose_tip"] = int(head_v[np.argmax(z[head_v])])
+    mid = head_v[(np.abs(x[head_v]) < 1e-3) & (y[head_v] < y[named["mouth_left"]])
+                 & (z[head_v] > 0.9)]
+    named["chin"] = int(mid[np.argmax(z[mid] - y[mid])])
+    named["mouth_center"] = int(mid[np.argmax(y[mid])]) if False else _mouth_center(
+        coord, head_v, named)
+    # Brows.
+    bidx = tz["targets/eyebrows/eyebrows-trans-up.index"].astype(np.int64)
+    bd = np.linalg.norm(tz["targets/eyebrows/eyebrows-trans-up.vector"].astype(np.float64), 1)
+    strong = bidx[bd >= 0.8 * bd.max()]
+    strong = strong[np.isin(strong, body_v)]
+    for side, s in (("left", 1), ("right", -1)):
+        v = strong[np.sign(x[strong]) == s]
+        ax = np.abs(x[v])
+        inner, outer = v[np.argmin(ax)], v[np.argmax(ax)]
+        xm = 0.5 * (ax.min() + ax.max())
+        near = v[np.abs(ax - xm) < 0.25 * (ax.max() - ax.min())]
+        named[f"{side}_brow_inner"] = int(inner)
+        named[f"{side}_brow_outer"] = int(outer)
+        named[f"{side}_brow_center"] = int(near[np.argmax(y[near])])
+    ears = {}
+    for side, p in (("l", "l"), ("r", "r")):
+        ears[f"ear_{side}"] = tz[f"targets/ears/{p}-ear-scale-incr.index"].astype(np.int64)
+    eye_c = {}
+    for side in ("l", "r"):
+        hv = np.unique(fvert[group == gid[f"helper-{side}-eye"]])
+        eye_c[f"eye_center_{side}"] = int(hv[np.argmax(z[hv])])
+    ids = set(named.values()) | set(eye_c.values())
+    return {"named": named, "vertex_ids": sorted(ids), **ears, **eye_c}
+
+
+def _mouth_center(coord: np.ndarray, head_v: np.ndarray, named: dict[str, int]) -> int:
+    """Midline body vertex nearest the midpoint of the mouth corners, in front of the lips."""
+    target = 0.5 * (coord[named["mouth_left"]] + coord[named["mouth_right"]])
+    cand = head_v[np.abs(coord[head_v, 0]) < 1e-3]
+    d = np.abs(coord[cand, 1] - target[1]) - 0.5 * (coord[cand, 2] - target[2])
+    return int(cand[np.argmin(d)])

@@ -1,0 +1,361 @@
+"""CPU z-buffer rasterizer (numba): no GL, no display.
+
+Three passes over one packed triangle list (see :func:`rasterize`):
+
+1. visibility: z-buffer of opaque and alpha-tested triangles, storing per pixel the face id
+   and perspective-correct barycentrics (deferred shading: overdraw costs a depth compare);
+2. shading of the visible pixel: bilinear texture, per-pixel Lambert + Blinn-Phong with coloured
+   ambient and directional lights;
+3. blending of the fractional alpha left below the alpha test (hair, brow edges) over pass 2,
+   without depth writes.
+
+Depth key per pixel: ``1/z`` for perspective (linear in screen space), ``-z`` for orthographic;
+larger is nearer. Pixel centres are at integer coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# Material parameter columns (``mat_params``).
+P_SPEC, P_SHINE, P_ATEST, P_BLEND, P_CULL, P_BACK_B, P_BACK_G, P_BACK_R = range(8)
+#: Fractional alpha below which a blended fragment is ignored.
+BLEND_MIN = 0.04
+_NEAR = 1e-3
+
+
+@njit(cache=True, fastmath=False)
+def _sample(tex, m, u, v, out):
+    """Bilinear BGRA lookup of texture ``m`` at normalised (u right, v down); clamps at edges."""
+    S = tex.shape[1]
+    x = u * S - 0.5
+    y = v * S - 0.5
+    if x < 0.0:
+        x = 0.0
+    if y < 0.0:
+        y = 0.0
+    if x > S - 1.0:
+        x = S - 1.0
+    if y > S - 1.0:
+        y = S - 1.0
+    x0 = int(x)
+    y0 = int(y)
+    x1 = x0 + 1 if x0 + 1 < S else x0
+    y1 = y0 + 1 if y0 + 1 < S else y0
+    fx = x - x0
+    fy = y - y0
+    for c in range(4):
+        a = tex[m, y0, x0, c] * (1.0 - fx) + tex[m, y0, x1, c] * fx
+        b = tex[m, y1, x0, c] * (1.0 - fx) + tex[m, y1, x1, c] * fx
+        out[c] = (a * (1.0 - fy) + b * fy) * (1.0 / 255.0)
+
+
+@njit(cache=True)
+def _alpha_at(tex, m, u, v):
+    """Nearest-texel alpha, cheap enough for the visibility pass."""
+    S = tex.shape[1]
+    x = int(u * S)
+    y = int(v * S)
+    x = min(max(x, 0), S - 1)
+    y = min(max(y, 0), S - 1)
+    return tex[m, y, x, 3] * (1.0 / 255.0)
+
+
+@njit(cache=True)
+def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol, amb, mix,
+           rgba):
+    """Shaded BGR (in rgba[:3]) and texture alpha (rgba[3]) of one fragment.
+
+    ``mix`` (4,): BGR and weight of a colour blended into the albedo (neck collar, tints).
+    """
+    _sample(tex, m, u, v, rgba)
+    if mix[3] > 0.0:
+        for c in range(3):
+            rgba[c] = (1.0 - mix[3]) * rgba[c] + mix[3] * mix[c]
+    if back and params[m, P_BACK_B] >= 0.0:
+        # Inside of a surface (mouth cavity, neck opening): dark flat colour.
+        for c in range(3):
+            rgba[c] = params[m, P_BACK_B + c] * (amb[c] + 0.3)
+        return
+    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if ln > 0.0:
+        nx /= ln
+        ny /= ln
+        nz /= ln
+    if ortho:
+        vx, vy, vz = 0.0, 0.0, -1.0
+    else:
+        lp = np.sqrt(px * px + py * py + pz * pz)
+        vx, vy, vz = -px / lp, -py / lp, -pz / lp
+    if nx * vx + ny * vy + nz * vz < 0.0:  # two-sided lighting (hair cards, back faces)
+        nx, ny, nz = -nx, -ny, -nz
+    dr = amb[0]
+    dg = amb[1]
+    db = amb[2]
+    sr = 0.0
+    sg = 0.0
+    sb = 0.0
+    spec = params[m, P_SPEC]
+    shine = params[m, P_SHINE]
+    for k in range(ldir.shape[0]):
+        lx, ly, lz = ldir[k, 0], ldir[k, 1], ldir[k, 2]
+        nl = nx * lx + ny * ly + nz * lz
+        if nl <= 0.0:
+            continue
+        dr += nl * lcol[k, 0]
+        dg += nl * lcol[k, 1]
+        db += nl * lcol[k, 2]
+        if spec > 0.0:
+            hx, hy, hz = lx + vx, ly + vy, lz + vz
+            hl = np.sqrt(hx * hx + hy * hy + hz * hz)
+            if hl > 0.0:
+                nh = (nx * hx + ny * hy + nz * hz) / hl
+                if nh > 0.0:
+                    s = spec * nh**shine
+                    sr += s * lcol[k, 0]
+                    sg += s * lcol[k, 1]
+                    sb += s * lcol[k, 2]
+    rgba[0] = rgba[0] * dr + sr
+    rgba[1] = rgba[1] * dg + sg
+    rgba[2] = rgba[2] * db + sb
+
+
+@njit(cache=True)
+def _project(verts, fx, fy, cx, cy, ortho):
+    V = verts.shape[0]
+    scr = np.empty((V, 4), np.float64)  # x, y, depth key, perspective weight q = 1/z
+    for i in range(V):
+        X = verts[i, 0]
+        Y = verts[i, 1]
+        Z = verts[i, 2]
+        if ortho:
+            scr[i, 0] = fx * X + cx
+            scr[i, 1] = fy * Y + cy
+            scr[i, 2] = -Z
+            scr[i, 3] = 1.0
+        else:
+            zz = Z if Z > _NEAR else _NEAR
+            scr[i, 0] = fx * X / zz + cx
+            scr[i, 1] = fy * Y / zz + cy
+            scr[i, 2] = 1.0 / zz
+            scr[i, 3] = 1.0 / zz
+    return scr
+
+
+@njit(cache=True)
+def _setup(scr, verts, faces, f, W, H, ortho):
+    """Screen-space setup of face f: returns (ok, area, xmin, xmax, ymin, ymax)."""
+    i0 = faces[f, 0]
+    i1 = faces[f, 1]
+    i2 = faces[f, 2]
+    if not ortho and (verts[i0, 2] <= _NEAR or verts[i1, 2] <= _NEAR or verts[i2, 2] <= _NEAR):
+        return False, 0.0, 0, 0, 0, 0
+    x0, y0 = scr[i0, 0], scr[i0, 1]
+    x1, y1 = scr[i1, 0], scr[i1, 1]
+    x2, y2 = scr[i2, 0], scr[i2, 1]
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    if area == 0.0:
+        return False, 0.0, 0, 0, 0, 0
+    xmin = int(np.ceil(min(x0, min(x1, x2))))
+    xmax = int(np.floor(max(x0, max(x1, x2))))
+    ymin = int(np.ceil(min(y0, min(y1, y2))))
+    ymax = int(np.floor(max(y0, max(y1, y2))))
+    if xmin < 0:
+        xmin = 0
+    if ymin < 0:
+        ymin = 0
+    if xmax > W - 1:
+        xmax = W - 1
+    if ymax > H - 1:
+        ymax = H - 1
+    if xmin > xmax or ymin > ymax:
+        return False, 0.0, 0, 0, 0, 0
+    return True, area, xmin, xmax, ymin, ymax
+
+
+@njit(cache=True)
+def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, K, ortho, W, H,
+                   ldir, lcol, amb):
+    fx, fy, cx, cy = K[0], K[1], K[2], K[3]
+    scr = _project(verts, fx, fy, cx, cy, ortho)
+    F = faces.shape[0]
+    depth = np.full((H, W), -np.inf, np.float64)
+    fid = np.full((H, W), -1, np.int64)  # face id; back faces stored as -(f + 2)
+    bary = np.zeros((H, W, 2), np.float32)
+
+    # Pass 1: visibility. Front faces have negative screen area (y down flips the winding).
+    for f in range(F):
+        m = fmat[f]
+        if params[m, P_ATEST] <= 0.0 and params[m, P_BLEND] > 0.5:
+            continue
+        ok, area, xmin, xmax, ymin, ymax = _setup(scr, verts, faces, f, W, H, ortho)
+        if not ok:
+            continue
+        back = area > 0.0
+        if back and params[m, P_CULL] > 0.5:
+            continue
+        i0 = faces[f, 0]
+        i1 = faces[f, 1]
+        i2 = faces[f, 2]
+        x0, y0 = scr[i0, 0], scr[i0, 1]
+        x1, y1 = scr[i1, 0], scr[i1, 1]
+        x2, y2 = scr[i2, 0], scr[i2, 1]
+        d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
+        q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
+        inv = 1.0 / area
+        atest = params[m, P_ATEST]
+        for py in range(ymin, ymax + 1):
+            for px in range(xmin, xmax + 1):
+                # Edge functions at the pixel centre, normalised to barycentrics.
+                b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
+                b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                b2 = 1.0 - b0 - b1
+                if b0 < 0.0 or b1 < 0.0 or b2 < 0.0:
+                    continue
+                dk = b0 * d0 + b1 * d1 + b2 * d2
+                if dk <= depth[py, px]:
+                    continue
+                w0 = b0 * q0
+                w1 = b1 * q1
+                w2 = b2 * q2
+                ws = w0 + w1 + w2
+                w1 /= ws
+                w2 /= ws
+                w0 = 1.0 - w1 - w2
+                if atest > 0.0:
+                    u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
+                    v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
+                    if _alpha_at(tex, m, u, v) < atest:
+                        continue
+                depth[py, px] = dk
+                fid[py, px] = -(f + 2) if back else f
+                bary[py, px, 0] = w1
+                bary[py, px, 1] = w2
+
+    # Pass 2: shade visible pixels (premultiplied colour).
+    color = np.zeros((H, W, 3), np.float32)
+    alpha = np.zeros((H, W), np.float32)
+    rgba = np.empty(4, np.float64)
+    mix = np.zeros(4, np.float64)
+    for py in range(H):
+        for px in range(W):
+            g = fid[py, px]
+            if g == -1:
+                continue
+            back = g < -1
+            f = -g - 2 if back else g
+            m = fmat[f]
+            w1 = bary[py, px, 0]
+            w2 = bary[py, px, 1]
+            w0 = 1.0 - w1 - w2
+            i0 = faces[f, 0]
+            i1 = faces[f, 1]
+            i2 = faces[f, 2]
+            u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
+            v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
+            nx = w0 * normals[i0, 0] + w1 * normals[i1, 0] + w2 * normals[i2, 0]
+            ny = w0 * normals[i0, 1] + w1 * normals[i1, 1] + w2 * normals[i2, 1]
+            nz = w0 * normals[i0, 2] + w1 * normals[i1, 2] + w2 * normals[i2, 2]
+            X = w0 * verts[i0, 0] + w1 * verts[i1, 0] + w2 * verts[i2, 0]
+            Y = w0 * verts[i0, 1] + w1 * verts[i1, 1] + w2 * verts[i2, 1]
+            Z = w0 * verts[i0, 2] + w1 * verts[i1, 2] + w2 * verts[i2, 2]
+            for c in range(4):
+                mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
+            _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol, amb,
+                   mix, rgba)
+            a = w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2]
+            color[py, px, 0] = rgba[0] * a
+            color[py, px, 1] = rgba[1] * a
+            color[py, px, 2] = rgba[2] * a
+            alpha[py, px] = a
+
+    # Pass 3: fractional alpha of blended materials, in front of the z-buffer, no depth write.
+    for f in range(F):
+        m = fmat[f]
+        if params[m, P_BLEND] <= 0.5:
+            continue
+        ok, area, xmin, xmax, ymin, ymax = _setup(scr, verts, faces, f, W, H, ortho)
+        if not ok:
+            continue
+        back = area > 0.0
+        if back and params[m, P_CULL] > 0.5:
+            continue
+        i0 = faces[f, 0]
+        i1 = faces[f, 1]
+        i2 = faces[f, 2]
+        x0, y0 = scr[i0, 0], scr[i0, 1]
+        x1, y1 = scr[i1, 0], scr[i1, 1]
+        x2, y2 = scr[i2, 0], scr[i2, 1]
+        d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
+        q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
+        inv = 1.0 / area
+        atest = params[m, P_ATEST]
+        for py in range(ymin, ymax + 1):
+            for px in range(xmin, xmax + 1):
+                b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
+                b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                b2 = 1.0 - b0 - b1
+                if b0 < 0.0 or b1 < 0.0 or b2 < 0.0:
+                    continue
+                dk = b0 * d0 + b1 * d1 + b2 * d2
+                if dk <= depth[py, px]:
+                    continue
+                w0 = b0 * q0
+                w1 = b1 * q1
+                w2 = b2 * q2
+                ws = w0 + w1 + w2
+                w0 /= ws
+                w1 /= ws
+                w2 /= ws
+                u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
+                v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
+                ta = _alpha_at(tex, m, u, v)
+                if ta < BLEND_MIN or (atest > 0.0 and ta >= atest):
+                    continue
+                nx = w0 * normals[i0, 0] + w1 * normals[i1, 0] + w2 * normals[i2, 0]
+                ny = w0 * normals[i0, 1] + w1 * normals[i1, 1] + w2 * normals[i2, 1]
+                nz = w0 * normals[i0, 2] + w1 * normals[i1, 2] + w2 * normals[i2, 2]
+                X = w0 * verts[i0, 0] + w1 * verts[i1, 0] + w2 * verts[i2, 0]
+                Y = w0 * verts[i0, 1] + w1 * verts[i1, 1] + w2 * verts[i2, 1]
+                Z = w0 * verts[i0, 2] + w1 * verts[i1, 2] + w2 * verts[i2, 2]
+                for c in range(4):
+                    mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
+                _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol,
+                       amb, mix, rgba)
+                a = ta * (w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2])
+                color[py, px, 0] = a * rgba[0] + (1.0 - a) * color[py, px, 0]
+                color[py, px, 1] = a * rgba[1] + (1.0 - a) * color[py, px, 1]
+                color[py, px, 2] = a * rgba[2] + (1.0 - a) * color[py, px, 2]
+                alpha[py, px] = a + (1.0 - a) * alpha[py, px]
+    return color, alpha, depth, fid
+
+
+def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.ndarray,
+              vertex_color: np.ndarray, faces: np.ndarray, uvs: np.ndarray, face_mat: np.ndarray, textures: np.ndarray,
+              mat_params: np.ndarray, K: np.ndarray, ortho: bool, width: int, height: int,
+              light_dirs: np.ndarray, light_cols: np.ndarray, ambient: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Render one packed mesh in camera coordinates.
+
+    Shapes: ``verts_cam``, ``normals_cam`` ``(V, 3)``; ``vertex_alpha`` ``(V,)``;
+    ``vertex_color`` ``(V, 4)`` (BGR + weight mixed into the albedo); ``faces``
+    ``(F, 3)``; ``uvs`` ``(F, 3, 2)``; ``face_mat`` ``(F,)``; ``textures`` ``(T, S, S, 4)`` uint8
+    BGRA; ``mat_params`` ``(T, 8)`` (columns ``P_*``); ``K`` = ``(fx, fy, cx, cy)``;
+    ``light_dirs`` (toward the light, camera frame), ``light_cols`` ``(L, 3)``; ``ambient`` ``(3,)``.
+
+    Returns premultiplied BGR colour ``(H, W, 3)`` float32 (linear, may exceed 1), coverage
+    ``(H, W)`` float32, the depth key ``(H, W)`` float64 (-inf = empty) and the face-id buffer
+    ``(H, W)`` int64 (-1 empty, ``-(f + 2)`` for a back face).
+    """
+    f32 = np.float32
+    return _raster_kernel(
+        np.ascontiguousarray(verts_cam, f32), np.ascontiguousarray(normals_cam, f32),
+        np.ascontiguousarray(vertex_alpha, f32), np.ascontiguousarray(vertex_color, f32),
+        np.ascontiguousarray(faces, np.int32),
+        np.ascontiguousarray(uvs, f32), np.ascontiguousarray(face_mat, np.int32),
+        np.ascontiguousarray(textures, np.uint8), np.ascontiguousarray(mat_params, f32),
+        np.ascontiguousarray(K, np.float64), bool(ortho), int(width), int(height),
+        np.ascontiguousarray(light_dirs, f32).reshape(-1, 3),
+        np.ascontiguousarray(light_cols, f32).reshape(-1, 3), np.ascontiguousarray(ambient, f32),
+    )

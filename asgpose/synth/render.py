@@ -1,0 +1,174 @@
+"""``render_head``: one head, one pose, one camera -> image, coverage and labels.
+
+See ``asgpose/synth/api_notes.md`` for the frames. The head is placed as
+``X_cam = Q @ X_head + t`` with ``Q = geometry.to_camera_orientation(R)``; the label is the
+apparent pose (:func:`asgpose.synth.camera.apparent_pose`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from asgpose import geometry
+from asgpose.crop import LANDMARK_MARGIN, landmark_box, landmark_crop_box
+from asgpose.synth.camera import Camera, apparent_pose, ray_rotation
+from asgpose.synth.mesh import HeadInstance
+from asgpose.synth.raster import rasterize
+
+#: A face point counts as visible when its smoothed normal makes at least this cosine with the
+#: direction toward the camera (slightly negative: points on the silhouette still count).
+VISIBILITY_COS = -0.05
+
+
+@dataclass
+class Lighting:
+    """Coloured ambient plus directional lights, in the camera frame. Colours BGR."""
+
+    ambient: np.ndarray = field(default_factory=lambda: np.array([0.35, 0.35, 0.35]))
+    #: (L, 3) unit vectors from the surface toward each light
+    directions: np.ndarray = field(default_factory=lambda: np.array([[0.3, -0.4, -0.87]]))
+    colors: np.ndarray = field(default_factory=lambda: np.array([[0.75, 0.75, 0.75]]))
+    specular: float = 1.0  #: multiplies every material's specular strength
+
+
+def default_lighting() -> Lighting:
+    """One key light from the upper right of the camera plus grey ambient."""
+    return Lighting()
+
+
+@dataclass
+class RenderResult:
+    """Image and labels of one render. Pixel coordinates are those of ``image``."""
+
+    image: np.ndarray  #: (H, W, 3) uint8 BGR
+    alpha: np.ndarray  #: (H, W) float32 head coverage
+    landmarks_2d: dict[str, np.ndarray]  #: name -> (2,)
+    face_points_2d: np.ndarray  #: (21, 2) AFLW21-like points, NaN where not visible
+    head_center_2d: np.ndarray  #: (2,)
+    face_box: np.ndarray  #: (4,) tight box of the visible face points
+    R: np.ndarray  #: (3, 3) label (apparent pose)
+    Q: np.ndarray  #: (3, 3) rendered orientation in the camera frame
+    t: np.ndarray  #: (3,) head centre in the camera frame
+    camera: Camera  #: camera of ``image``
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool coverage > 0.5."""
+        return self.alpha > 0.5
+
+
+def default_translation(instance: HeadInstance, camera: Camera, fill: float = 0.35) -> np.ndarray:
+    """Head centre on the optical axis at the distance where the face box is ``fill`` of the width."""
+    pts = instance.vertices[instance.face_points].astype(np.float64)
+    width = float(np.ptp(pts[:, 0]))
+    if camera.ortho:
+        return np.array([0.0, 0.0, 1.0])
+    return np.array([0.0, 0.0, camera.fx * width / (fill * camera.width)])
+
+
+def place_head(instance: HeadInstance, R: np.ndarray, camera: Camera, t: np.ndarray | None = None,
+               pose_frame: str = "camera") -> tuple[np.ndarray, np.ndarray]:
+    """Orientation ``Q`` and translation ``t`` of the head in the camera frame.
+
+    ``pose_frame="camera"``: R is the camera-frame pose. ``"apparent"``: R is the label wanted
+    in the crop, so the rendered orientation is ``Q_ray @ to_camera_orientation(R)``.
+    """
+    t = default_translation(instance, camera) if t is None else np.asarray(t, np.float64)
+    Q = geometry.to_camera_orientation(np.asarray(R, np.float64))
+    if pose_frame == "apparent" and not camera.ortho:
+        Q = ray_rotation(t) @ Q
+    elif pose_frame not in ("camera", "apparent"):
+        raise ValueError(f"pose_frame must be 'camera' or 'apparent', not {pose_frame!r}")
+    return Q, t
+
+
+def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
+                   camera: Camera) -> np.ndarray:
+    """Projected AFLW21-like points, NaN where the surface faces away. ``(21, 2)``.
+
+    Visibility by the smoothed normal (like an annotator skipping self-occluded points), not
+    by the z-buffer, so a crop box can be framed before rendering.
+    """
+    ids = instance.face_points
+    X = instance.vertices[ids].astype(np.float64) @ Q.T + t
+    n_src = instance.visibility_normals if instance.visibility_normals is not None \
+        else instance.normals
+    n = n_src[ids].astype(np.float64) @ Q.T
+    view = np.broadcast_to([0.0, 0.0, -1.0], X.shape) if camera.ortho else -X
+    view = view / np.linalg.norm(view, axis=1, keepdims=True)
+    vis = np.sum(n * view, axis=1) >= VISIBILITY_COS
+    p = camera.project(X)
+    p[~vis] = np.nan
+    return p
+
+
+def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
+                lighting: Lighting | None = None, size: int | None = None,
+                background: np.ndarray | None = None, ssaa: int = 1, *,
+                t: np.ndarray | None = None, crop_box: np.ndarray | None = None,
+                margin: float = LANDMARK_MARGIN, pose_frame: str = "camera") -> RenderResult:
+    """Render ``instance`` with pose ``R`` seen by ``camera``.
+
+    ``size=None`` renders the camera's full frame; ``size=S`` renders the S x S crop of
+    ``crop_box`` (full-frame pixels; default: the protocol box of the visible face points with
+    ``margin``), exactly what ``crop.crop(full_render, box, S)`` would show. ``background``:
+    ``(H, W, 3)`` uint8 of the output size, or None for black. ``ssaa``: supersampling factor.
+    Deterministic: no randomness inside.
+    """
+    lighting = default_lighting() if lighting is None else lighting
+    Q, t = place_head(instance, R, camera, t, pose_frame)
+    cam = camera
+    if size is not None:
+        if crop_box is None:
+            pts = face_points_2d(instance, Q, t, camera)
+            crop_box = landmark_crop_box(pts, None, margin)
+        cam = camera.crop(np.asarray(crop_box, np.float64), int(size))
+    s = max(int(ssaa), 1)
+    rcam = cam.scaled(s) if s > 1 else cam
+
+    packed = instance.packed()
+    Qf = Q.astype(np.float32)
+    verts = instance.vertices @ Qf.T + t.astype(np.float32)
+    normals = instance.normals @ Qf.T
+    color, alpha, _, _ = rasterize(
+        verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces, instance.uvs,
+        instance.face_material, packed["textures"], _lit_params(packed["params"], lighting),
+        np.array([rcam.fx, rcam.fy, rcam.cx, rcam.cy]), rcam.ortho, rcam.width, rcam.height,
+        lighting.directions, lighting.colors, np.asarray(lighting.ambient, np.float32))
+    if s > 1:
+        color = cv2.resize(color, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        alpha = cv2.resize(alpha, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    image = _composite(color, alpha, background)
+
+    pts = face_points_2d(instance, Q, t, cam)
+    lm = {k: cam.project(verts[i].astype(np.float64)) for k, i in instance.landmarks.items()}
+    try:
+        box = landmark_box(pts)
+    except ValueError:
+        box = np.full(4, np.nan)
+    return RenderResult(image=image, alpha=alpha, landmarks_2d=lm, face_points_2d=pts,
+                        head_center_2d=cam.project(t), face_box=box,
+                        R=apparent_pose(Q, t, cam.ortho), Q=Q, t=t, camera=cam)
+
+
+def _lit_params(params: np.ndarray, lighting: Lighting) -> np.ndarray:
+    if lighting.specular == 1.0:
+        return params
+    p = params.copy()
+    p[:, 0] *= lighting.specular
+    return p
+
+
+def _composite(color: np.ndarray, alpha: np.ndarray, background: np.ndarray | None) -> np.ndarray:
+    """Premultiplied colour over the background -> uint8 BGR."""
+    if background is None:
+        out = color * 255.0
+    else:
+        bg = np.asarray(background)
+        if bg.shape[:2] != alpha.shape:
+            raise ValueError(f"background is {bg.shape[:2]}, the render is {alpha.shape}")
+        out = color * 255.0 + (1.0 - alpha[..., None]) * bg.astype(np.float32)
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)

@@ -1,0 +1,161 @@
+"""Synthetic videos with per-frame ground truth, for end-to-end tests of the runtime.
+
+One or two rendered people move their heads along smooth trajectories
+(:func:`asgpose.synth.poses.trajectory`: turns, nods, tilts, looking down at a phone, mirror
+checks) in front of a fixed photo background. Writes an mp4v video (what pip OpenCV can write)
+and a CSV in the app's schema (:data:`GT_FIELDS`), one row per face per frame, ordered by frame
+then ``face_id``:
+
+* ``x, y, w, h``: the box of the visible face points (AFLW-21-like: brows to chin, ear to ear),
+  the framing a face detector reports;
+* ``yaw, pitch, roll`` degrees and ``r00..r22``: the label of the face (its apparent pose, what a
+  crop around it shows), project convention (``asgpose.geometry``);
+* ``det_score`` and ``confidence``: 1.0 (ground truth).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from asgpose import geometry
+from asgpose.synth import backgrounds, poses, scene
+
+GT_FIELDS = (["frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw", "pitch",
+              "roll"] + [f"r{i}{j}" for i in range(3) for j in range(3)] + ["confidence"])
+#: Seed tag of videos: disjoint from the training and validation seeds of ``engine``.
+VIDEO_TAG = 0x51D
+
+
+@dataclass
+class Person:
+    head: object
+    angles: np.ndarray  # (T, 3) pitch, yaw, roll degrees (camera-frame pose)
+    centre: np.ndarray  # (T, 3) head centre, metres, camera frame
+
+
+def _people(n: int, seconds: float, fps: float, rng: np.random.Generator, heads: list,
+            wh: tuple[int, int], fov: float) -> list[Person]:
+    out = []
+    w, h = wh
+    half_w = np.tan(np.deg2rad(fov) / 2)
+    for k in range(n):
+        dist = rng.uniform(0.55, 0.75) if n == 1 else rng.uniform(0.75, 0.95)
+        # Two people: one on each side of the frame; one person: near the middle.
+        x = rng.uniform(-0.05, 0.05) if n == 1 else (-1) ** (k + 1) * rng.uniform(0.4, 0.5)
+        x *= half_w * dist
+        y = rng.uniform(-0.05, 0.1) * half_w * dist * h / w
+        drift = poses.position_track(seconds, fps, rng, amp=0.03)
+        T = len(drift)
+        c = np.empty((T, 3))
+        c[:, 0] = x + drift[:, 0] * dist
+        c[:, 1] = y + drift[:, 1] * dist
+        c[:, 2] = dist + 0.04 * np.sin(np.linspace(0, rng.uniform(1, 3), T) + rng.uniform(0, 6))
+        start = np.array([rng.uniform(-5, 5), -x / abs(x) * 15 if n > 1 else 0.0, 0.0])
+        out.append(Person(heads[k], poses.trajectory(seconds, fps, rng, start=start), c))
+    return out
+
+
+def _row(frame: int, fps: float, face_id: int, box: np.ndarray, R: np.ndarray) -> dict:
+    pitch, yaw, roll = geometry.matrix_to_euler_deg(R)
+    x0, y0, x1, y1 = box
+    row = {"frame": frame, "time_s": f"{frame / fps:.4f}", "face_id": face_id,
+           "x": f"{x0:.2f}", "y": f"{y0:.2f}", "w": f"{x1 - x0:.2f}", "h": f"{y1 - y0:.2f}",
+           "det_score": "1.0", "yaw": f"{yaw:.4f}", "pitch": f"{pitch:.4f}", "roll": f"{roll:.4f}"}
+    for i in range(3):
+        for j in range(3):
+            row[f"r{i}{j}"] = f"{R[i, j]:.7f}"
+    row["confidence"] = "1.0"
+    return row
+
+
+def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
+               size: tuple[int, int] = (640, 480), people: int = 1, seed: int = 0,
+               assets: str | Path | None = None, gt_csv: str | Path | None = None,
+               noise: float = 2.0, progress: Callable[[int], None] | None = None) -> Path:
+    """Render the clip to ``out`` (mp4v) and its ground truth to ``gt_csv`` (default: .csv next).
+
+    Both files are written atomically. Returns the CSV path.
+    """
+    from asgpose.synth.camera import perspective_camera
+    from asgpose.synth.engine import HeadSource
+    from asgpose.synth.render import render_head
+
+    if people not in (1, 2):
+        raise ValueError(f"--people must be 1 or 2, not {people}")
+    out = Path(out)
+    gt = out.with_suffix(".csv") if gt_csv is None else Path(gt_csv)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([VIDEO_TAG, int(seed)])))
+    w, h = size
+    fov = float(rng.uniform(55, 70))
+    cam = perspective_camera(w, h, fov)
+    src = HeadSource(assets)
+    # Identities from the video seed space (never the training identities).
+    heads = [src.get(seed, VIDEO_TAG * 16 + k, "test") for k in range(people)]
+    persons = _people(people, seconds, fps, rng, heads, (w, h), fov)
+    T = len(persons[0].angles)
+    bg = backgrounds.photo_background(rng, h, w)
+    bg = cv2.GaussianBlur(bg, (0, 0), 1.2)  # a real lens is rarely focused on the wall
+    light = scene.sample_lighting(rng)
+    # Videos are lit for people: keep the key light in front, no coloured extremes.
+    light = scene.LightingParams(ambient=np.clip(light.ambient, 0.25, 0.5),
+                                 directions=light.directions,
+                                 colors=np.clip(light.colors, 0.3, 0.9), specular=light.specular)
+    lighting = light.to_lighting()
+
+    tmp_video = out.with_name(out.stem + ".tmp" + out.suffix)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV cannot write mp4v video to {tmp_video}")
+    rows = []
+    try:
+        for f in range(T):
+            frame = bg
+            # Farthest first, so the nearer person is drawn over.
+            order = sorted(range(people), key=lambda k: -persons[k].centre[f, 2])
+            labels = {}
+            for k in order:
+                p = persons[k]
+                R = geometry.euler_deg_to_matrix(p.angles[f])
+                res = render_head(p.head, R, cam, lighting, background=frame, t=p.centre[f],
+                                  pose_frame="camera")
+                frame = res.image
+                labels[k] = (res.face_box, res.R)
+            if noise > 0:
+                n = rng.normal(0, noise, frame.shape).astype(np.float32)
+                frame = np.clip(frame.astype(np.float32) + n, 0, 255).astype(np.uint8)
+            writer.write(frame)
+            for k in range(people):
+                rows.append(_row(f, fps, k, *labels[k]))
+            if progress:
+                progress(1)
+    finally:
+        writer.release()
+    os.replace(tmp_video, out)
+    buf = io.StringIO()
+    wr = csv.DictWriter(buf, fieldnames=GT_FIELDS, lineterminator="\n")
+    wr.writeheader()
+    wr.writerows(rows)
+    tmp_csv = gt.with_name(gt.name + ".tmp")
+    tmp_csv.write_text(buf.getvalue())
+    os.replace(tmp_csv, gt)
+    return gt
+
+
+def read_ground_truth(path: str | Path) -> list[dict]:
+    """Rows of a ground-truth CSV, numbers as floats (``frame``, ``face_id`` as ints)."""
+    rows = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            d = {k: float(v) for k, v in r.items()}
+            d["frame"], d["face_id"] = int(d["frame"]), int(d["face_id"])
+            rows.append(d)
+    return rows

@@ -1,0 +1,584 @@
+"""Training with PyTorch's own machinery: Adam, ExponentialLR, autocast, DDP, DistributedSampler.
+
+The paper's recipe (ECCV 2022 ASG-LDL): Adam, lr 1e-4, batch 64, 50 epochs, lr x0.95 per epoch,
+224 px. The configuration is data (YAML / JSON, ``configs/``), see :data:`DEFAULTS`.
+
+Resuming is exact: a checkpoint holds model, optimizer, scheduler, the RNG states of torch,
+numpy and python, the epoch and the position inside the epoch. Two choices make that possible
+whatever the number of data-loader workers:
+
+* the sample order of an epoch is a pure function of ``(seed, epoch)`` (``DistributedSampler``
+  with ``set_epoch``), and a resumed epoch skips the samples already seen;
+* every sample's augmentation is seeded from ``(seed, epoch, index)`` (:class:`EpochSeeded`),
+  so it does not depend on which worker draws it or on how many batches came before.
+
+Multi-GPU: ``torchrun --nproc_per_node=N -m asgpose.cli train --config CFG``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import random
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+
+#: Paper defaults. Every key can be overridden by the config file or ``--set key=value``.
+DEFAULTS: dict[str, Any] = {
+    "seed": 0,
+    "model": {"name": "asg", "backbone": "resnet18", "input_size": 224, "pretrained": None},
+    "data": {
+        # List of {format, root}: concatenated. Formats are those of asgpose.datasets.
+        "train": [],
+        # One {format, root} chosen by the user (a validation split, never the test set), or None.
+        "val": None,
+        # Passed to asgpose.datasets' augmentation; {} = its defaults, None = no augmentation.
+        "aug": {},
+        "num_workers": 4,
+        # Cap on validation images (None = all): validation runs every epoch.
+        "val_limit": None,
+    },
+    "train": {
+        "epochs": 50,
+        "batch_size": 64,
+        "lr": 1.0e-4,
+        "weight_decay": 0.0,
+        "lr_gamma": 0.95,
+        # "auto": bf16 autocast and channels_last on CUDA only; true/false force them.
+        "amp": "auto",
+        "channels_last": "auto",
+        # A checkpoint (last.pt) every N optimizer steps, besides the one at each epoch end.
+        "checkpoint_every_steps": 500,
+        "val_batch_size": 128,
+        # Metric that picks best.pt ("auto": mae for full-pose validation, yaw for yaw-only).
+        "select_metric": "auto",
+        "threads": None,
+    },
+}
+
+CHECKPOINT_VERSION = 1
+
+
+class ConfigError(ValueError):
+    """A configuration the user wrote is invalid (reported as one line by the CLI)."""
+
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def merge_config(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge; ``override`` wins. Unknown top-level sections are errors."""
+    out = copy.deepcopy(base)
+    for k, v in override.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "aug":
+            out[k] = merge_config(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_config(path: str | Path | None) -> dict[str, Any]:
+    """Defaults merged with a YAML or JSON file (``None``: the defaults)."""
+    if path is None:
+        return copy.deepcopy(DEFAULTS)
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    text = p.read_text()
+    try:
+        if p.suffix.lower() == ".json":
+            data = json.loads(text)
+        else:
+            import yaml
+
+            data = yaml.safe_load(text)
+    except Exception as e:  # noqa: BLE001 - any parse failure is the user's file
+        raise ConfigError(f"cannot parse {p}: {' '.join(str(e).split())}") from e
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: top level must be a mapping")
+    unknown = set(data) - set(DEFAULTS)
+    if unknown:
+        raise ConfigError(f"{p}: unknown section(s) {sorted(unknown)}; expected {sorted(DEFAULTS)}")
+    return merge_config(DEFAULTS, data)
+
+
+def _leaf_paths(cfg: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    out = []
+    for k, v in cfg.items():
+        path = prefix + (k,)
+        out.append(path)
+        if isinstance(v, dict):
+            out.extend(_leaf_paths(v, path))
+    return out
+
+
+def apply_overrides(cfg: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """``["epochs=3", "model.backbone=tiny", "data.val={format: csv, root: v}"]`` -> new config.
+
+    Values are parsed as YAML. A key without dots names the unique key of that name in any
+    section (``epochs`` -> ``train.epochs``); a dotted key may create new entries.
+    """
+    import yaml
+
+    cfg = copy.deepcopy(cfg)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not KEY=VALUE")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"override {item!r}: {' '.join(str(e).split())}") from e
+        if "." in key:
+            path = tuple(key.split("."))
+        else:
+            matches = [p for p in _leaf_paths(cfg) if p[-1] == key]
+            if len(matches) != 1:
+                where = "no" if not matches else "several"
+                raise ConfigError(f"override {key!r}: {where} config key of that name; use "
+                                  "section.key")
+            path = matches[0]
+        node = cfg
+        for part in path[:-1]:
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+        node[path[-1]] = value
+    return cfg
+
+
+def validate_config(cfg: dict[str, Any]) -> None:
+    """Cheap checks with one-line messages, before anything heavy starts."""
+    t, d = cfg["train"], cfg["data"]
+    for k in ("epochs", "batch_size"):
+        if not isinstance(t[k], int) or t[k] < 1:
+            raise ConfigError(f"train.{k} must be a positive integer, got {t[k]!r}")
+    for k in ("lr", "lr_gamma"):
+        if not isinstance(t[k], int | float) or t[k] <= 0:
+            raise ConfigError(f"train.{k} must be a positive number, got {t[k]!r}")
+    if not isinstance(d["train"], list) or not d["train"]:
+        raise ConfigError("data.train must list at least one {format, root} source")
+    for src in d["train"] + ([d["val"]] if d["val"] else []):
+        if not isinstance(src, dict) or "format" not in src or "root" not in src:
+            raise ConfigError(f"a data source must be {{format, root}}, got {src!r}")
+        if not Path(src["root"]).exists():
+            raise ConfigError(f"data root not found: {src['root']}")
+
+
+# ----------------------------------------------------------------------------- RNG and files
+
+
+def capture_rng() -> dict[str, Any]:
+    """RNG states of python, numpy, torch (and CUDA) as ``weights_only``-loadable values."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    state = {
+        "python": random.getstate(),
+        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "gauss": float(gauss)},
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    """Inverse of :func:`capture_rng`."""
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"],
+                         n["has_gauss"], n["gauss"]))
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def save_atomic(obj: Any, path: str | Path) -> None:
+    """``torch.save`` to a temporary file beside ``path``, then ``os.replace``: a kill mid-write
+    leaves the previous checkpoint intact."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------- data order
+
+
+class SkipSampler(Sampler[int]):
+    """The indices of ``base`` from position ``skip`` on: resumes an epoch mid-way."""
+
+    def __init__(self, base: Sampler[int], skip: int = 0):
+        self.base, self.skip = base, int(skip)
+
+    def __iter__(self) -> Iterator[int]:
+        for i, idx in enumerate(self.base):
+            if i >= self.skip:
+                yield idx
+
+    def __len__(self) -> int:
+        return max(len(self.base) - self.skip, 0)  # type: ignore[arg-type]
+
+
+def sample_seed(seed: int, epoch: int, index: int) -> int:
+    """A 32-bit seed that depends only on ``(seed, epoch, index)``."""
+    return int(np.random.SeedSequence([seed, epoch, index]).generate_state(1)[0])
+
+
+class EpochSeeded(Dataset):
+    """Wraps a dataset so that item ``i`` of epoch ``e`` is drawn with python, numpy and torch
+    global RNGs seeded from ``(seed, e, i)``; the caller's RNG states are left untouched.
+
+    Set :attr:`epoch` before creating each epoch's ``DataLoader`` iterator (non-persistent
+    workers receive a fresh copy of the wrapper).
+    """
+
+    def __init__(self, dataset: Dataset, seed: int):
+        self.dataset, self.seed, self.epoch = dataset, int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Also forwarded to the wrapped dataset when it has ``set_epoch``."""
+        self.epoch = int(epoch)
+        if hasattr(self.dataset, "set_epoch"):
+            self.dataset.set_epoch(self.epoch)
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int):
+        s = sample_seed(self.seed, self.epoch, int(index))
+        py, npy = random.getstate(), np.random.get_state()
+        with torch.random.fork_rng(devices=[]):
+            random.seed(s)
+            np.random.seed(s)
+            torch.manual_seed(s)
+            try:
+                return self.dataset[index]
+            finally:
+                random.setstate(py)
+                np.random.set_state(npy)
+
+
+# ----------------------------------------------------------------------------- data building
+
+
+def _resolve_bool(value: Any, on_cuda: bool) -> bool:
+    if value == "auto" or value is None:
+        return on_cuda
+    return bool(value)
+
+
+def read_source(src: dict[str, Any]) -> list:
+    """``{format, root[, options]}`` -> list of ``PoseRecord`` (:func:`asgpose.datasets.read_dataset`).
+
+    Extra keys of the source (``max_abs_deg``, ``margin``...) go to the reader.
+    """
+    from asgpose.datasets import read_dataset
+
+    options = {k: v for k, v in src.items() if k not in ("format", "root")}
+    try:
+        return read_dataset(src["root"], src["format"], **options)
+    except (OSError, ValueError, TypeError) as e:
+        raise ConfigError(f"cannot read {src['format']} data at {src['root']}: "
+                          f"{' '.join(str(e).split())}") from e
+
+
+def augment_config(aug: dict[str, Any] | None):
+    """``data.aug`` -> ``AugmentConfig`` (None: no augmentation)."""
+    from asgpose.datasets.augment import AugmentConfig
+
+    if aug is None or aug is False:
+        return None
+    if aug is True:
+        aug = {}
+    fields = AugmentConfig.__dataclass_fields__
+    unknown = sorted(set(aug) - set(fields))
+    if unknown:
+        raise ConfigError(f"data.aug: unknown key(s) {unknown}; allowed: {sorted(fields)}")
+    return AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in aug.items()})
+
+
+def build_train_dataset(cfg: dict[str, Any]) -> Dataset:
+    """Training dataset of all ``data.train`` sources, augmented, at the model's input size."""
+    from asgpose.datasets.torch_dataset import PoseDataset
+
+    records = []
+    for src in cfg["data"]["train"]:
+        records.extend(read_source(src))
+    if not records:
+        raise ConfigError("the training sources hold no labelled image")
+    if any(r.R is None for r in records):
+        raise ConfigError("training needs full rotations; a source has yaw-only labels")
+    return PoseDataset(records, size=int(cfg["model"]["input_size"]),
+                       augment=augment_config(cfg["data"]["aug"]), seed=int(cfg["seed"]))
+
+
+def _split_batch(batch: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """A batch of the torch dataset -> ``(x (B,3,S,S), R (B,3,3))``."""
+    if isinstance(batch, dict):
+        return batch["image"], batch["R"]
+    return batch[0], batch[1]
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def _is_main() -> bool:
+    return not dist.is_initialized() or dist.get_rank() == 0
+
+
+def _setup_distributed() -> tuple[int, int, torch.device]:
+    """torchrun sets WORLD_SIZE / RANK / LOCAL_RANK; one process otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend)
+    rank = dist.get_rank() if dist.is_initialized() else 0
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = torch.device("cuda", local)
+    else:
+        device = torch.device("cpu")
+    return rank, world, device
+
+
+def select_metric(cfg: dict[str, Any], metrics: dict[str, Any]) -> str:
+    name = cfg["train"]["select_metric"]
+    if name != "auto":
+        return name
+    return "mae" if metrics.get("mae") is not None else "yaw"
+
+
+def _checkpoint(model: nn.Module, optimizer, scheduler, cfg, state: dict[str, Any]) -> dict:
+    return {
+        "version": CHECKPOINT_VERSION,
+        "model_config": dict(model.config),
+        "state_dict": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "rng": capture_rng(),
+        "train_config": cfg,
+        **state,
+    }
+
+
+def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
+          progress: bool = True, stop_at_step: int | None = None) -> dict[str, Any]:
+    """Train per ``cfg`` into ``out_dir`` (``last.pt``, ``best.pt``, ``metrics.jsonl``,
+    ``config.json``). Returns the final training state (epoch, global_step, history, best).
+
+    ``resume``: continue from ``out_dir/last.pt`` exactly where it stopped.
+    ``stop_at_step``: stop after that many optimizer steps overall (simulates a kill; tests).
+    """
+    from asgpose.models import create_model
+
+    out = Path(out_dir)
+    last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "metrics.jsonl"
+    ckpt = None
+    if resume:
+        if not last_path.is_file():
+            raise ConfigError(f"--resume: no checkpoint at {last_path}")
+        try:
+            ckpt = torch.load(last_path, map_location="cpu", weights_only=True)
+        except Exception as e:  # noqa: BLE001 - a truncated or foreign file
+            raise ConfigError(f"--resume: {last_path} is not readable: {e}") from e
+        if not isinstance(ckpt, dict) or "train_config" not in ckpt:
+            raise ConfigError(f"--resume: {last_path} is not a training checkpoint")
+        # The run goes on with the configuration it started with.
+        cfg = ckpt["train_config"]
+    elif last_path.exists():
+        raise ConfigError(f"{out} already holds a run (last.pt); pass --resume or another --out")
+    validate_config(cfg)
+    t = cfg["train"]
+    if t.get("threads"):
+        torch.set_num_threads(int(t["threads"]))
+    rank, world, device = _setup_distributed()
+    on_cuda = device.type == "cuda"
+    amp = _resolve_bool(t["amp"], on_cuda)
+    channels_last = _resolve_bool(t["channels_last"], on_cuda)
+
+    seed = int(cfg["seed"])
+    seed_everything(seed + rank)
+    model_cfg = dict(cfg["model"])
+    if ckpt is not None:
+        # The weights come from the checkpoint; the ImageNet file may be gone by now.
+        model_cfg["pretrained"] = None
+    try:
+        model = create_model(model_cfg.pop("name"), **model_cfg)
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        raise ConfigError(f"model: {' '.join(str(e).split())}") from e
+    model.to(device)
+    if channels_last:
+        model.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=float(t["lr"]),
+                                 weight_decay=float(t["weight_decay"]))
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=float(t["lr_gamma"]))
+
+    state: dict[str, Any] = {"epoch": 0, "step_in_epoch": 0, "global_step": 0,
+                             "loss_sum": {}, "history": [], "best": None}
+    if ckpt is not None:
+        model.load_state_dict(ckpt["state_dict"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        state = {k: ckpt[k] for k in state}
+        restore_rng(ckpt["rng"])
+        if rank != 0:
+            # Each rank had its own stream; the checkpoint is rank 0's. Re-derive the others.
+            seed_everything(seed + rank + 7919 * state["global_step"])
+
+    if _is_main():
+        out.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(out / "config.json", json.dumps(cfg, indent=2) + "\n")
+        # The log is rebuilt from the checkpoint: lines of epochs after it are redone.
+        write_text_atomic(log_path, "".join(json.dumps(h) + "\n" for h in state["history"]))
+
+    net: nn.Module = model
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if on_cuda else None)
+
+    train_ds = EpochSeeded(build_train_dataset(cfg), seed)
+    batch = int(t["batch_size"])
+    base_sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
+                                      seed=seed, drop_last=True)
+    steps_per_epoch = len(base_sampler) // batch
+    if steps_per_epoch == 0:
+        raise ConfigError(f"fewer training images per process ({len(base_sampler)}) than "
+                          f"train.batch_size ({batch})")
+    val_records = None
+    if cfg["data"]["val"]:
+        val_records = read_source(cfg["data"]["val"])
+        if cfg["data"].get("val_limit"):
+            val_records = val_records[: int(cfg["data"]["val_limit"])]
+    elif _is_main():
+        print("note: no data.val: best.pt is not written (last.pt only)")
+
+    every = int(t["checkpoint_every_steps"] or 0)
+    workers = int(cfg["data"]["num_workers"])
+
+    run_sum: dict[str, torch.Tensor] = {}
+
+    def fold_sums() -> None:
+        """Move the device-side loss sums into ``state`` (plain floats, checkpointable)."""
+        for k, v in run_sum.items():
+            state["loss_sum"][k] = state["loss_sum"].get(k, 0.0) + float(v)
+        run_sum.clear()
+
+    def save_last() -> None:
+        if _is_main():
+            save_atomic(_checkpoint(model, optimizer, scheduler, cfg, state), last_path)
+
+    while state["epoch"] < int(t["epochs"]):
+        epoch = state["epoch"]
+        train_ds.set_epoch(epoch)
+        base_sampler.set_epoch(epoch)
+        sampler = SkipSampler(base_sampler, state["step_in_epoch"] * batch)
+        loader_gen = torch.Generator().manual_seed(sample_seed(seed, epoch, 2**31 - 1))
+        loader = DataLoader(train_ds, batch_size=batch, sampler=sampler, drop_last=True,
+                            num_workers=workers, pin_memory=on_cuda, generator=loader_gen,
+                            persistent_workers=False)
+        net.train()
+        bar = None
+        if progress and _is_main():
+            from tqdm import tqdm
+
+            bar = tqdm(total=steps_per_epoch, initial=state["step_in_epoch"],
+                       desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
+        for b in loader:
+            x, R = _split_batch(b)
+            x = x.to(device, non_blocking=True)
+            if channels_last:
+                x = x.contiguous(memory_format=torch.channels_last)
+            R = R.to(device, non_blocking=True).float()
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+                outputs = net(x)
+            # The loss (softmax, KL, normalisations) runs in float32.
+            outputs = {k: v.float() for k, v in outputs.items()}
+            losses = model.loss(outputs, R)
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            optimizer.step()
+            # Summed on the device: no host sync per step.
+            for k, v in losses.items():
+                run_sum[k] = run_sum[k] + v.detach() if k in run_sum else v.detach().clone()
+            state["step_in_epoch"] += 1
+            state["global_step"] += 1
+            if bar is not None:
+                bar.update(1)
+                if state["step_in_epoch"] % 10 == 1:
+                    bar.set_postfix(loss=f"{float(losses['total'].detach()):.4f}")
+            if every and state["global_step"] % every == 0:
+                fold_sums()
+                save_last()
+            if stop_at_step is not None and state["global_step"] >= stop_at_step:
+                if bar is not None:
+                    bar.close()
+                return state
+        if bar is not None:
+            bar.close()
+
+        fold_sums()
+        n = max(state["step_in_epoch"], 1)
+        record: dict[str, Any] = {"epoch": epoch + 1, "global_step": state["global_step"],
+                                  "lr": optimizer.param_groups[0]["lr"]}
+        record.update({f"loss_{k}" if k != "total" else "loss": v / n
+                       for k, v in state["loss_sum"].items()})
+        scheduler.step()
+        improved = False
+        if val_records is not None and _is_main():
+            from asgpose.evaluate import TorchPredictor, evaluate_records
+
+            metrics = evaluate_records(TorchPredictor(model, device=device), val_records,
+                                       batch_size=int(t["val_batch_size"]), progress=False)
+            name = select_metric(cfg, metrics)
+            record["val"] = {k: v for k, v in metrics.items() if k != "crop"}
+            value = metrics.get(name)
+            if value is not None and math.isfinite(value):
+                best = state["best"]
+                improved = best is None or value < best["value"]
+                if improved:
+                    state["best"] = {"metric": name, "value": float(value), "epoch": epoch + 1}
+        state["history"].append(record)
+        state["epoch"] = epoch + 1
+        state["step_in_epoch"] = 0
+        state["loss_sum"] = {}
+        if _is_main():
+            if improved:
+                save_atomic({"version": CHECKPOINT_VERSION, "model_config": dict(model.config),
+                             "state_dict": model.state_dict(), "epoch": epoch + 1,
+                             "val": record.get("val"), "best": state["best"]}, best_path)
+            save_last()
+            with open(log_path, "a") as f:
+                f.write(json.dumps(record) + "\n")
+        if dist.is_initialized():
+            dist.barrier()
+    if dist.is_initialized():
+        dist.destroy_process_group()
+    return state

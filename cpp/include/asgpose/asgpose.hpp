@@ -1,0 +1,292 @@
+// asgpose: facial head-pose estimation (ASG-LDL) for C++ programs.
+//
+// The C++ mirror of the Python runtime `asgapp` (docs/PIPELINE.md is the spec both follow):
+//   frame -> Detector (YuNet) -> crop box -> crop -> input -> Estimator (pose ONNX)
+//         -> nearest rotation -> Tracker (ids) -> optional Smoother -> FacePose
+// Depends on OpenCV (core, imgproc, dnn) only; Eigen is private to the library.
+#pragma once
+
+#include <opencv2/core.hpp>
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace asgpose {
+
+// ---------------------------------------------------------------- errors
+// Exit codes shared with the Python CLI (docs/PIPELINE.md, "Exit codes").
+enum class ExitCode : int {
+  kOk = 0,
+  kInternal = 1,          // a bug: an exception nobody anticipated (still one line)
+  kUsage = 2,             // bad command line
+  kInputUnreadable = 3,   // input missing, unreadable, not a video; camera cannot be opened
+  kInputCorrupt = 4,      // the video opens but its frames cannot be decoded
+  kInputEmpty = 5,        // a valid container with no frame at all
+  kUnsupportedUrl = 6,    // a URL scheme the runtime does not read
+  kModelInvalid = 7,      // model file missing, not ONNX, wrong inputs/outputs
+  kNoModel = 8,           // no --model and no default model shipped
+  kOutputUnwritable = 9,  // an output path cannot be written
+  kInterrupted = 130,     // SIGINT
+  kTerminated = 143,      // SIGTERM
+};
+
+// Every error the library throws: a one-line message and the CLI exit code it maps to.
+class Error : public std::runtime_error {
+ public:
+  Error(ExitCode code, const std::string& msg) : std::runtime_error(msg), code_(code) {}
+  ExitCode code() const noexcept { return code_; }
+
+ private:
+  ExitCode code_;
+};
+
+// ---------------------------------------------------------------- geometry
+// Same conventions as asgpose/geometry.py: R = Rz(roll) Ry(yaw) Rx(pitch), angles in radians,
+// (pitch, yaw, roll) order, matrices row-major cv::Matx33d.
+namespace geometry {
+cv::Matx33d euler_to_matrix(const cv::Vec3d& pitch_yaw_roll);
+// Inverse with yaw in [-pi/2, pi/2]; at gimbal lock roll = 0 and the in-plane angle goes to pitch.
+cv::Vec3d matrix_to_euler(const cv::Matx33d& R);
+cv::Matx33d euler_deg_to_matrix(const cv::Vec3d& pitch_yaw_roll_deg);
+cv::Vec3d matrix_to_euler_deg(const cv::Matx33d& R);
+// Closest proper rotation (SVD with the determinant correction: det = +1).
+cv::Matx33d nearest_rotation(const cv::Matx33d& M);
+// Q = D R^T D with D = diag(1, -1, -1): the head's axes in the OpenCV camera frame.
+cv::Matx33d to_camera_orientation(const cv::Matx33d& R);
+// Mean column norm of the raw expected-vector matrix: the model's confidence.
+double confidence(const cv::Matx33d& M);
+}  // namespace geometry
+
+// ---------------------------------------------------------------- crop / preprocessing
+namespace crop {
+// Same constants as asgpose/crop.py (DETECTION_SCALE, DETECTION_SHIFT).
+constexpr double kDetectionScale = 1.6;
+constexpr double kDetectionShiftX = 0.0;
+constexpr double kDetectionShiftY = 0.0;
+// Boxes are (x0, y0, x1, y1) in full-image pixels.
+cv::Vec4d square_box(const cv::Vec4d& box, double scale, double shift_x, double shift_y);
+cv::Vec4d crop_box_from_detection(const cv::Vec4d& box, double scale = kDetectionScale,
+                                  double shift_x = kDetectionShiftX,
+                                  double shift_y = kDetectionShiftY);
+// (2, 3) affine mapping the box onto a size x size image (aspect not kept).
+cv::Matx23d crop_affine(const cv::Vec4d& box, int size);
+// warpAffine, bilinear, black border; writes into `out` (reused when already size x size).
+void crop(const cv::Mat& image, const cv::Vec4d& box, int size, cv::Mat& out);
+}  // namespace crop
+
+// What the pose network expects; read from the ONNX metadata_props (asgpose.* keys).
+struct Preprocessing {
+  int input_size = 224;
+  bool rgb = true;                                // asgpose.color_order == "rgb"
+  std::array<float, 3> mean{0.485f, 0.456f, 0.406f};  // RGB order, applied to pixel*scale
+  std::array<float, 3> std{0.229f, 0.224f, 0.225f};
+  float scale = 1.0f / 255.0f;
+  bool from_metadata = false;  // false: defaults (the file had no asgpose.* keys)
+};
+
+// (S, S, 3) uint8 BGR crop -> (1, 3, S, S) float32 blob, same float ops as preprocess.to_input.
+void to_input(const cv::Mat& crop_bgr, const Preprocessing& pp, cv::Mat& blob);
+
+// metadata_props of an ONNX file, read straight from its protobuf encoding (cv::dnn 4.6 does not
+// expose them). Throws Error(kModel) when the file is not a readable ONNX model.
+std::map<std::string, std::string> read_onnx_metadata(const std::string& path);
+// Declared shape of the graph input `name` (-1 for a symbolic dim); empty when not found.
+std::vector<int64_t> read_onnx_input_shape(const std::string& path, const std::string& name);
+Preprocessing preprocessing_from_metadata(const std::map<std::string, std::string>& meta);
+
+// ---------------------------------------------------------------- detector
+struct Detection {
+  cv::Vec4d box;                          // (x0, y0, x1, y1), full-frame pixels
+  float score = 0.f;
+  std::array<cv::Point2f, 5> landmarks;   // YuNet order (see shared/models/yunet/NOTES.md)
+};
+
+// Same defaults as app/detector.py.
+struct DetectorOptions {
+  float score_threshold = 0.6f;  // score = sqrt(cls * obj) kept when >= this
+  double nms_iou = 0.3;          // a box is dropped when its IoU with a kept one is above this
+  double min_face = 16.0;        // boxes whose shorter side (frame pixels) is below are dropped
+  int det_size = 640;            // long side of the detector input; frames are never enlarged
+};
+
+// YuNet 2023mar through cv::dnn::readNetFromONNX and our own decode of its 12 outputs.
+class Detector {
+ public:
+  explicit Detector(const std::string& onnx_path, DetectorOptions opt = {});
+  ~Detector();
+  Detector(const Detector&) = delete;
+  Detector& operator=(const Detector&) = delete;
+  // Detections sorted by descending score (after NMS).
+  void detect(const cv::Mat& frame_bgr, std::vector<Detection>& out);
+  const DetectorOptions& options() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// ---------------------------------------------------------------- pose estimator
+struct EstimatorOptions {
+  int backend = -1;  // cv::dnn::Backend; -1: library default (OpenCV's own CPU backend)
+  int target = -1;   // cv::dnn::Target; -1: CPU
+  int input_size_override = 0;  // > 0: ignore asgpose.input_size
+};
+
+struct PoseOutput {
+  cv::Matx33d raw;       // "matrix" output: columns = expected left, down, front vectors
+  cv::Matx33d R;         // nearest rotation
+  cv::Vec3d pyr_deg;     // (pitch, yaw, roll), degrees
+  double confidence = 0;
+};
+
+class Estimator {
+ public:
+  explicit Estimator(const std::string& onnx_path, EstimatorOptions opt = {});
+  ~Estimator();
+  Estimator(const Estimator&) = delete;
+  Estimator& operator=(const Estimator&) = delete;
+  const Preprocessing& preprocessing() const;
+  // Crop `crop_box` out of the frame and run the network on it.
+  void estimate(const cv::Mat& frame_bgr, const cv::Vec4d& crop_box, PoseOutput& out);
+  // Run the network on an already cropped (S, S, 3) BGR image.
+  void estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// ---------------------------------------------------------------- tracker / smoother
+// app/tracker.py IoUTracker (docs/PIPELINE.md, "Tracker"): greedy IoU matching, ids 1, 2, ...
+struct TrackerOptions {
+  double iou_min = 0.3;  // a pair matches when IoU >= this
+  int max_misses = 15;   // detection frames a confirmed track survives unseen
+  int min_hits = 3;      // fewer hits: tentative, removed by its first miss
+};
+
+// Faces of one frame, sorted by id ascending.
+struct Tracked {
+  std::vector<int> ids;
+  std::vector<cv::Vec4d> boxes;
+  std::vector<float> scores;
+  std::vector<int> index;    // detection each came from (-1 when held)
+  std::vector<int> removed;  // ids removed by this update
+};
+
+class Tracker {
+ public:
+  explicit Tracker(TrackerOptions opt = {});
+  // One detection frame: `boxes`/`scores` best first (the detector's order).
+  void update(const std::vector<cv::Vec4d>& boxes, const std::vector<float>& scores,
+              Tracked& out);
+  // A frame without detection (--every N): tracks matched on the last detection frame.
+  void hold(Tracked& out) const;
+  void reset();
+
+ private:
+  struct Track {
+    int id;
+    cv::Vec4d box;
+    float score;
+    int hits, misses;
+  };
+  TrackerOptions opt_;
+  std::vector<Track> tracks_, kept_;
+  int next_id_ = 1;
+  // scratch buffers reused between frames
+  struct Pair {
+    double iou;
+    int track, det;
+  };
+  std::vector<Pair> pairs_;
+  std::vector<int> det_to_track_, det_ids_;
+  std::vector<char> track_matched_;
+  std::vector<size_t> order_;
+};
+
+// app/smoothing.py: One-Euro filter per track on the tangent space of SO(3).
+struct SmootherOptions {
+  double min_cutoff = 1.0;  // Hz
+  double beta = 0.5;
+  double d_cutoff = 1.0;  // Hz
+  double fps = 30.0;      // dt used when timestamps do not increase
+};
+
+class Smoother {
+ public:
+  explicit Smoother(SmootherOptions opt = {});
+  cv::Matx33d update(int track_id, const cv::Matx33d& R, double t);
+  void forget(const std::vector<int>& ids);
+  void reset();
+  // so(3) maps (public for tests): rotation vector <-> rotation.
+  static cv::Vec3d so3_log(const cv::Matx33d& R);
+  static cv::Matx33d so3_exp(const cv::Vec3d& w);
+
+ private:
+  struct State {
+    cv::Matx33d R;
+    double w = 0, t = 0;
+  };
+  SmootherOptions opt_;
+  std::map<int, State> state_;
+};
+
+// ---------------------------------------------------------------- pipeline
+struct FacePose {
+  int face_id = -1;
+  cv::Vec4d box;          // detector box (x0, y0, x1, y1)
+  float det_score = 0.f;
+  double yaw = 0, pitch = 0, roll = 0;  // degrees
+  cv::Matx33d R;          // pose matrix (smoothed when smoothing is on)
+  double confidence = 0;
+};
+
+struct PipelineOptions {
+  std::string detector_model;
+  std::string pose_model;
+  int max_faces = 0;     // 0: no limit; otherwise the K highest-scoring detections
+  int detect_every = 1;  // detect on every N-th frame; the others reuse the tracks' boxes
+  bool smooth = false;
+  double fps = 30.0;     // time of frame i when process() is given no time: i / fps
+  DetectorOptions detector;
+  EstimatorOptions estimator;
+  TrackerOptions tracker;
+  SmootherOptions smoother;
+};
+
+// Per-stage wall times of the last process() call, milliseconds.
+struct StageTimes {
+  double detect_ms = 0, track_ms = 0, crop_ms = 0, pose_ms = 0, smooth_ms = 0;
+  bool detected = false;  // false on the frames --every N skips
+};
+
+class Pipeline {
+ public:
+  explicit Pipeline(const PipelineOptions& opt);
+  ~Pipeline();
+  Pipeline(const Pipeline&) = delete;
+  Pipeline& operator=(const Pipeline&) = delete;
+  // Frame in, poses out (sorted by face_id). No per-frame allocation in steady state: the
+  // detector blobs, crops, network inputs, tracker scratch and `out` are reused (cv::dnn's
+  // own forward() keeps its buffers between calls of the same input shape).
+  // Frame i (counted from construction or reset()) has time i / fps.
+  void process(const cv::Mat& frame_bgr, std::vector<FacePose>& out);
+  // The same with the frame's time in seconds (used by the smoother).
+  void process(const cv::Mat& frame_bgr, double time_s, std::vector<FacePose>& out);
+  const StageTimes& last_times() const;
+  const Preprocessing& preprocessing() const;
+  void reset();  // forget tracks (a new video)
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+const char* version();
+
+}  // namespace asgpose

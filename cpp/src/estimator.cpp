@@ -1,0 +1,89 @@
+// Pose network through cv::dnn: crop -> input blob -> "matrix" -> nearest rotation -> Euler.
+#include <opencv2/dnn.hpp>
+
+#include <fstream>
+
+#include "asgpose/asgpose.hpp"
+
+namespace asgpose {
+
+struct Estimator::Impl {
+  Preprocessing pp;
+  cv::dnn::Net net;
+  std::vector<std::string> out_names{"matrix"};
+  cv::Mat crop, blob;
+  std::vector<cv::Mat> outs;
+};
+
+Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
+    : impl_(std::make_unique<Impl>()) {
+  if (!std::ifstream(onnx_path, std::ios::binary))
+    throw Error(ExitCode::kModelInvalid, "pose model not found: " + onnx_path);
+  // app/estimator.py: asgpose.input_size, else the declared (B, 3, S, S) input's S.
+  impl_->pp = preprocessing_from_metadata(read_onnx_metadata(onnx_path));
+  if (!impl_->pp.from_metadata) {
+    const auto shape = read_onnx_input_shape(onnx_path, "input");
+    if (shape.size() != 4)
+      throw Error(ExitCode::kModelInvalid,
+                  "expected one input 'input' (B, 3, S, S) in pose model " + onnx_path);
+    if (shape[2] < 16 || shape[2] > 4096)
+      throw Error(ExitCode::kModelInvalid,
+                  "pose model has no asgpose.input_size metadata and no fixed input size: " +
+                      onnx_path);
+    impl_->pp.input_size = static_cast<int>(shape[2]);
+  }
+  if (opt.input_size_override > 0) impl_->pp.input_size = opt.input_size_override;
+  try {
+    impl_->net = cv::dnn::readNetFromONNX(onnx_path);
+  } catch (const cv::Exception&) {
+    throw Error(ExitCode::kModelInvalid, "cannot load pose model (cv::dnn rejected it): " + onnx_path);
+  }
+  if (impl_->net.empty()) throw Error(ExitCode::kModelInvalid, "cannot load pose model: " + onnx_path);
+  if (opt.backend >= 0) impl_->net.setPreferableBackend(opt.backend);
+  if (opt.target >= 0) impl_->net.setPreferableTarget(opt.target);
+  if (impl_->net.getLayerId("matrix") < 0) {
+    // The output may be named after a layer with another name; accept an unconnected output
+    // whose name is "matrix".
+    bool found = false;
+    for (const auto& n : impl_->net.getUnconnectedOutLayersNames()) found = found || n == "matrix";
+    if (!found) throw Error(ExitCode::kModelInvalid, "pose model has no output 'matrix': " + onnx_path);
+  }
+  // One dry run: shape errors surface here as a model error instead of on the first face.
+  try {
+    const int s = impl_->pp.input_size;
+    impl_->crop = cv::Mat::zeros(s, s, CV_8UC3);
+    PoseOutput tmp;
+    estimate_crop(impl_->crop, tmp);
+  } catch (const cv::Exception&) {
+    throw Error(ExitCode::kModelInvalid, "pose model does not run on a (1, 3, " +
+                                      std::to_string(impl_->pp.input_size) + ", " +
+                                      std::to_string(impl_->pp.input_size) +
+                                      ") input: " + onnx_path);
+  }
+}
+
+Estimator::~Estimator() = default;
+
+const Preprocessing& Estimator::preprocessing() const { return impl_->pp; }
+
+void Estimator::estimate(const cv::Mat& frame, const cv::Vec4d& crop_box, PoseOutput& out) {
+  crop::crop(frame, crop_box, impl_->pp.input_size, impl_->crop);
+  estimate_crop(impl_->crop, out);
+}
+
+void Estimator::estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out) {
+  Impl& d = *impl_;
+  to_input(crop_bgr, d.pp, d.blob);
+  d.net.setInput(d.blob);
+  d.net.forward(d.outs, d.out_names);
+  const cv::Mat& m = d.outs[0];
+  if (m.total() != 9 || m.depth() != CV_32F)
+    throw Error(ExitCode::kModelInvalid, "pose model output 'matrix' is not (1, 3, 3) float32");
+  const float* p = m.ptr<float>();
+  for (int i = 0; i < 9; ++i) out.raw.val[i] = p[i];
+  out.R = geometry::nearest_rotation(out.raw);
+  out.pyr_deg = geometry::matrix_to_euler_deg(out.R);
+  out.confidence = geometry::confidence(out.raw);
+}
+
+}  // namespace asgpose

@@ -1,0 +1,250 @@
+// ONNX metadata_props without libprotobuf: OpenCV 4.6's dnn module parses the model but does not
+// expose ModelProto.metadata_props, so we walk the protobuf wire format of the top-level message
+// ourselves. Only field 14 (repeated StringStringEntryProto {1: key, 2: value}) is decoded; every
+// other top-level field is skipped by its wire type, so the (large) graph is never loaded.
+#include <cstdint>
+#include <fstream>
+#include <sstream>
+
+#include "asgpose/asgpose.hpp"
+
+namespace asgpose {
+namespace {
+
+constexpr int kMetadataProps = 14;
+constexpr int kGraph = 7;
+
+bool read_varint(std::istream& in, uint64_t& v) {
+  v = 0;
+  for (int shift = 0; shift < 64; shift += 7) {
+    const int c = in.get();
+    if (c == EOF) return false;
+    v |= static_cast<uint64_t>(c & 0x7f) << shift;
+    if (!(c & 0x80)) return true;
+  }
+  return false;  // more than 10 bytes: not a varint
+}
+
+bool read_varint(const std::string& s, size_t& pos, uint64_t& v) {
+  v = 0;
+  for (int shift = 0; shift < 64; shift += 7) {
+    if (pos >= s.size()) return false;
+    const auto c = static_cast<unsigned char>(s[pos++]);
+    v |= static_cast<uint64_t>(c & 0x7f) << shift;
+    if (!(c & 0x80)) return true;
+  }
+  return false;
+}
+
+// StringStringEntryProto -> (key, value); false on a malformed entry.
+bool parse_entry(const std::string& msg, std::string& key, std::string& value) {
+  size_t pos = 0;
+  while (pos < msg.size()) {
+    uint64_t tag = 0, len = 0;
+    if (!read_varint(msg, pos, tag)) return false;
+    const int wire = static_cast<int>(tag & 7), field = static_cast<int>(tag >> 3);
+    if (wire == 0) {
+      if (!read_varint(msg, pos, len)) return false;
+      continue;
+    }
+    if (wire != 2 || !read_varint(msg, pos, len) || len > msg.size() - pos) return false;
+    if (field == 1) key.assign(msg, pos, len);
+    if (field == 2) value.assign(msg, pos, len);
+    pos += len;
+  }
+  return true;
+}
+
+[[noreturn]] void bad(const std::string& path, const std::string& why) {
+  throw Error(ExitCode::kModelInvalid, "not a readable ONNX model: " + path + " (" + why + ")");
+}
+
+}  // namespace
+
+namespace {
+struct TopLevel {
+  std::map<std::string, std::string> meta;
+  uint64_t graph_offset = 0, graph_size = 0;
+};
+
+TopLevel scan_model(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) bad(path, "cannot open");
+  in.seekg(0, std::ios::end);
+  const auto size = static_cast<uint64_t>(in.tellg());
+  in.seekg(0);
+  if (size == 0) bad(path, "empty file");
+  TopLevel top;
+  bool saw_graph = false;
+  while (true) {
+    uint64_t tag = 0;
+    if (!read_varint(in, tag)) bad(path, "truncated field tag");
+    const int wire = static_cast<int>(tag & 7), field = static_cast<int>(tag >> 3);
+    if (field == 0) bad(path, "field number 0");
+    uint64_t len = 0;
+    switch (wire) {
+      case 0:
+        if (!read_varint(in, len)) bad(path, "truncated varint");
+        break;
+      case 1:
+        in.seekg(8, std::ios::cur);
+        break;
+      case 5:
+        in.seekg(4, std::ios::cur);
+        break;
+      case 2: {
+        if (!read_varint(in, len)) bad(path, "truncated length");
+        const auto here = static_cast<uint64_t>(in.tellg());
+        if (len > size - here) bad(path, "field runs past the end of the file");
+        if (field == kMetadataProps) {
+          std::string msg(len, '\0');
+          in.read(msg.data(), static_cast<std::streamsize>(len));
+          std::string key, value;
+          if (!parse_entry(msg, key, value)) bad(path, "malformed metadata entry");
+          top.meta[key] = value;
+        } else {
+          if (field == kGraph) {
+            saw_graph = true;
+            top.graph_offset = here;
+            top.graph_size = len;
+          }
+          in.seekg(static_cast<std::streamoff>(len), std::ios::cur);
+        }
+        break;
+      }
+      default:
+        bad(path, "unsupported wire type " + std::to_string(wire));
+    }
+    if (!in) bad(path, "truncated");
+    if (static_cast<uint64_t>(in.tellg()) == size) break;
+  }
+  if (!saw_graph) bad(path, "no graph");
+  return top;
+}
+
+// Length-delimited sub-messages of `msg` with field number `field`, in order.
+std::vector<std::string> submessages(const std::string& msg, int field) {
+  std::vector<std::string> out;
+  size_t pos = 0;
+  while (pos < msg.size()) {
+    uint64_t tag = 0, v = 0;
+    if (!read_varint(msg, pos, tag)) break;
+    const int wire = static_cast<int>(tag & 7);
+    if (wire == 0) {
+      if (!read_varint(msg, pos, v)) break;
+    } else if (wire == 1) {
+      pos += 8;
+    } else if (wire == 5) {
+      pos += 4;
+    } else if (wire == 2) {
+      if (!read_varint(msg, pos, v) || v > msg.size() - pos) break;
+      if (static_cast<int>(tag >> 3) == field) out.emplace_back(msg, pos, v);
+      pos += v;
+    } else {
+      break;
+    }
+  }
+  return out;
+}
+
+// First varint field `field` of `msg`, or -1.
+int64_t varint_field(const std::string& msg, int field) {
+  size_t pos = 0;
+  while (pos < msg.size()) {
+    uint64_t tag = 0, v = 0;
+    if (!read_varint(msg, pos, tag)) break;
+    const int wire = static_cast<int>(tag & 7);
+    if (wire == 0) {
+      if (!read_varint(msg, pos, v)) break;
+      if (static_cast<int>(tag >> 3) == field) return static_cast<int64_t>(v);
+    } else if (wire == 2) {
+      if (!read_varint(msg, pos, v) || v > msg.size() - pos) break;
+      pos += v;
+    } else if (wire == 1) {
+      pos += 8;
+    } else if (wire == 5) {
+      pos += 4;
+    } else {
+      break;
+    }
+  }
+  return -1;
+}
+}  // namespace
+
+std::map<std::string, std::string> read_onnx_metadata(const std::string& path) {
+  return scan_model(path).meta;
+}
+
+std::vector<int64_t> read_onnx_input_shape(const std::string& path, const std::string& name) {
+  const TopLevel top = scan_model(path);
+  std::ifstream in(path, std::ios::binary);
+  std::string graph(top.graph_size, '\0');
+  in.seekg(static_cast<std::streamoff>(top.graph_offset));
+  in.read(graph.data(), static_cast<std::streamsize>(top.graph_size));
+  if (!in) bad(path, "truncated graph");
+  // GraphProto.input (11) -> ValueInfoProto {1: name, 2: TypeProto {1: Tensor {2: Shape {1: Dim
+  // {1: dim_value}}}}}; a symbolic dim (dim_param) reads as -1.
+  for (const auto& vi : submessages(graph, 11)) {
+    const auto names = submessages(vi, 1);
+    if (names.empty() || names[0] != name) continue;
+    std::vector<int64_t> shape;
+    for (const auto& type : submessages(vi, 2))
+      for (const auto& tensor : submessages(type, 1))
+        for (const auto& shp : submessages(tensor, 2))
+          for (const auto& dim : submessages(shp, 1)) shape.push_back(varint_field(dim, 1));
+    return shape;
+  }
+  return {};
+}
+
+namespace {
+std::array<float, 3> parse3(const std::string& key, const std::string& s) {
+  std::array<float, 3> v{};
+  std::stringstream ss(s);
+  std::string item;
+  int n = 0;
+  while (std::getline(ss, item, ',')) {
+    if (n == 3) break;
+    try {
+      v[n++] = std::stof(item);
+    } catch (const std::exception&) {
+      n = -1;
+      break;
+    }
+  }
+  if (n != 3) throw Error(ExitCode::kModelInvalid, "bad model metadata " + key + "='" + s + "'");
+  return v;
+}
+}  // namespace
+
+Preprocessing preprocessing_from_metadata(const std::map<std::string, std::string>& meta) {
+  Preprocessing pp;
+  auto get = [&](const char* k) -> const std::string* {
+    const auto it = meta.find(k);
+    return it == meta.end() ? nullptr : &it->second;
+  };
+  try {
+    if (const auto* v = get("asgpose.input_size")) {
+      pp.input_size = std::stoi(*v);
+      pp.from_metadata = true;
+    }
+    // asgpose.scale is informative: the Python runtime always uses 1/255, so do we.
+  } catch (const std::exception&) {
+    throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.input_size");
+  }
+  if (pp.from_metadata && (pp.input_size < 16 || pp.input_size > 4096))
+    throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.input_size");
+  if (const auto* v = get("asgpose.color_order")) {
+    if (*v != "rgb" && *v != "bgr")
+      throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.color_order='" + *v + "'");
+    pp.rgb = *v == "rgb";
+  }
+  if (const auto* v = get("asgpose.mean")) pp.mean = parse3("asgpose.mean", *v);
+  if (const auto* v = get("asgpose.std")) pp.std = parse3("asgpose.std", *v);
+  for (float s : pp.std)
+    if (!(s > 0)) throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.std");
+  return pp;
+}
+
+}  // namespace asgpose

@@ -1,0 +1,61 @@
+// Geometry parity probe: reads lines from a file written by Python, prints results at full
+// precision for tests/test_cpp_parity.py to compare with asgpose.geometry.
+//   "M m00 ... m22"  -> "R <nearest_rotation 9> E <matrix_to_euler 3> Q <to_camera 9> C <conf>"
+//   "E pitch yaw roll" (radians) -> "R <euler_to_matrix 9>"
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+#include <string>
+
+#include "asgpose/asgpose.hpp"
+
+namespace g = asgpose::geometry;
+
+static void put(const char* tag, const double* v, int n) {
+  std::printf(" %s", tag);
+  for (int i = 0; i < n; ++i) std::printf(" %.17g", v[i]);
+}
+
+int main(int argc, char** argv) {
+  if (argc != 2) {
+    std::fprintf(stderr, "usage: geometry_io FILE\n");
+    return 2;
+  }
+  std::ifstream in(argv[1]);
+  if (!in) {
+    std::fprintf(stderr, "cannot open %s\n", argv[1]);
+    return 2;
+  }
+  std::string line;
+  while (std::getline(in, line)) {
+    std::istringstream ss(line);
+    std::string kind;
+    ss >> kind;
+    if (kind == "M") {
+      cv::Matx33d M;
+      for (double& v : M.val) ss >> v;
+      const cv::Matx33d R = g::nearest_rotation(M);
+      const cv::Vec3d e = g::matrix_to_euler(M);  // on the input itself (exact rotations)
+      const cv::Matx33d Q = g::to_camera_orientation(M);
+      const double c = g::confidence(M);
+      put("R", R.val, 9);
+      put("E", e.val, 3);
+      put("Q", Q.val, 9);
+      put("C", &c, 1);
+    } else if (kind == "E") {
+      cv::Vec3d a;
+      ss >> a[0] >> a[1] >> a[2];
+      const cv::Matx33d R = g::euler_to_matrix(a);
+      put("R", R.val, 9);
+    } else {
+      continue;
+    }
+    if (ss.fail()) {
+      std::fprintf(stderr, "bad line: %s\n", line.c_str());
+      return 2;
+    }
+    std::printf("\n");
+  }
+  return 0;
+}

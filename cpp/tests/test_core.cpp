@@ -1,0 +1,204 @@
+// Known-answer tests of the library pieces that need no model and no Python.
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "asgpose/asgpose.hpp"
+
+namespace g = asgpose::geometry;
+static int failures = 0;
+
+#define CHECK(cond)                                                     \
+  do {                                                                  \
+    if (!(cond)) {                                                      \
+      std::fprintf(stderr, "%s:%d: CHECK failed: %s\n", __FILE__, __LINE__, #cond); \
+      ++failures;                                                       \
+    }                                                                   \
+  } while (0)
+
+static bool near(double a, double b, double tol = 1e-9) { return std::fabs(a - b) <= tol; }
+
+static void test_geometry() {
+  const double d2r = M_PI / 180.0;
+  // R = Rz(roll) Ry(yaw) Rx(pitch): yaw 90 maps x to -z (R20 = -sin(yaw)).
+  const cv::Matx33d Ry = g::euler_to_matrix({0, 90 * d2r, 0});
+  CHECK(near(Ry(2, 0), -1.0) && near(Ry(0, 2), 1.0));
+  const cv::Vec3d a(10 * d2r, -35 * d2r, 70 * d2r);
+  const cv::Vec3d b = g::matrix_to_euler(g::euler_to_matrix(a));
+  for (int i = 0; i < 3; ++i) CHECK(near(a[i], b[i], 1e-12));
+  // Gimbal lock: roll goes to 0 and the in-plane angle into pitch.
+  const cv::Vec3d lock = g::matrix_to_euler_deg(g::euler_deg_to_matrix({20, 90, 15}));
+  CHECK(near(lock[1], 90, 1e-6) && near(lock[2], 0, 1e-9));
+  CHECK(near(lock[0], 20 - 15, 1e-5) || near(lock[0], 20 + 15, 1e-5));
+  // Nearest rotation of a reflection is proper; of a scaled rotation is the rotation.
+  const cv::Matx33d refl(1, 0, 0, 0, 1, 0, 0, 0, -0.5);
+  CHECK(near(cv::determinant(g::nearest_rotation(refl)), 1.0, 1e-12));
+  const cv::Matx33d R = g::euler_to_matrix(a);
+  const cv::Matx33d Rn = g::nearest_rotation(R * 0.7);
+  for (int i = 0; i < 9; ++i) CHECK(near(Rn.val[i], R.val[i], 1e-12));
+  CHECK(near(g::confidence(R * 0.7), 0.7, 1e-12));
+  // Q = D R^T D is an involution.
+  const cv::Matx33d QQ = g::to_camera_orientation(g::to_camera_orientation(R));
+  for (int i = 0; i < 9; ++i) CHECK(near(QQ.val[i], R.val[i], 1e-15));
+}
+
+static void test_crop() {
+  const cv::Vec4d c = asgpose::crop::crop_box_from_detection({10, 20, 30, 60});
+  // side 1.6 * 40 = 64 around the centre (20, 40).
+  CHECK(near(c[0], -12) && near(c[1], 8) && near(c[2], 52) && near(c[3], 72));
+  const cv::Matx23d A = asgpose::crop::crop_affine(c, 32);
+  CHECK(near(A(0, 0), 0.5) && near(A(0, 2), 6) && near(A(1, 2), -4));
+  cv::Mat img(100, 100, CV_8UC3, cv::Scalar(10, 20, 30)), out;
+  asgpose::crop::crop(img, c, 32, out);
+  CHECK(out.rows == 32 && out.cols == 32);
+  CHECK(out.at<cv::Vec3b>(16, 0)[0] == 0);    // x = -12: outside the image, black
+  CHECK(out.at<cv::Vec3b>(16, 20)[2] == 30);  // inside
+  // Preprocessing: BGR (10, 20, 30) -> RGB channel 0 = (30/255 - 0.485) / 0.229.
+  asgpose::Preprocessing pp;
+  cv::Mat blob;
+  asgpose::to_input(out, pp, blob);
+  CHECK(blob.dims == 4 && blob.size[1] == 3 && blob.size[2] == 32);
+  const float expect = (30.f * (1.f / 255.f) - 0.485f) / 0.229f;
+  CHECK(blob.ptr<float>(0, 0)[16 * 32 + 20] == expect);
+}
+
+static void put_varint(std::string& s, uint64_t v) {
+  while (v >= 0x80) {
+    s += static_cast<char>((v & 0x7f) | 0x80);
+    v >>= 7;
+  }
+  s += static_cast<char>(v);
+}
+static void put_ld(std::string& s, int field, const std::string& payload) {
+  put_varint(s, (static_cast<uint64_t>(field) << 3) | 2);
+  put_varint(s, payload.size());
+  s += payload;
+}
+
+static void test_metadata() {
+  // ModelProto {ir_version: 8, graph: {input: [{name: "input", type: {tensor: {shape:
+  // [?, 3, 96, 96]}}}]}, metadata_props: [...]} written by hand.
+  std::string dims, shape, tensor, type, vi, graph, model;
+  std::string d;
+  put_ld(d, 2, "B");
+  put_ld(shape, 1, d);
+  for (int v : {3, 96, 96}) {
+    d.clear();
+    put_varint(d, 8);  // field 1, varint
+    put_varint(d, static_cast<uint64_t>(v));
+    put_ld(shape, 1, d);
+  }
+  put_ld(tensor, 2, shape);
+  put_ld(type, 1, tensor);
+  put_ld(vi, 1, "input");
+  put_ld(vi, 2, type);
+  put_ld(graph, 11, vi);
+  put_varint(model, 8);
+  put_varint(model, 8);
+  put_ld(model, 7, graph);
+  auto entry = [](const std::string& k, const std::string& v) {
+    std::string e;
+    put_ld(e, 1, k);
+    put_ld(e, 2, v);
+    return e;
+  };
+  put_ld(model, 14, entry("asgpose.input_size", "96"));
+  put_ld(model, 14, entry("asgpose.mean", "0.5,0.25,0.125"));
+  put_ld(model, 14, entry("asgpose.color_order", "bgr"));
+  const std::string path = "test_core_model.onnx";
+  std::ofstream(path, std::ios::binary) << model;
+  const auto meta = asgpose::read_onnx_metadata(path);
+  CHECK(meta.size() == 3 && meta.at("asgpose.input_size") == "96");
+  const auto pp = asgpose::preprocessing_from_metadata(meta);
+  CHECK(pp.input_size == 96 && !pp.rgb && pp.mean[1] == 0.25f && pp.std[0] == 0.229f);
+  const auto shp = asgpose::read_onnx_input_shape(path, "input");
+  CHECK(shp.size() == 4 && shp[0] == -1 && shp[1] == 3 && shp[2] == 96);
+  // Truncated file: a model error, not a crash.
+  std::ofstream(path, std::ios::binary) << model.substr(0, model.size() - 5);
+  bool threw = false;
+  try {
+    asgpose::read_onnx_metadata(path);
+  } catch (const asgpose::Error& e) {
+    threw = e.code() == asgpose::ExitCode::kModelInvalid;
+  }
+  CHECK(threw);
+  std::ofstream(path, std::ios::binary) << "this is not a model";
+  threw = false;
+  try {
+    asgpose::Estimator est(path);
+  } catch (const asgpose::Error& e) {
+    threw = e.code() == asgpose::ExitCode::kModelInvalid;
+  }
+  CHECK(threw);
+  std::remove(path.c_str());
+}
+
+static void test_tracker() {
+  // app/tracker.py rules: ids from 1, output sorted by id, tentative tracks die on one miss.
+  asgpose::Tracker tr;
+  asgpose::Tracked out;
+  tr.update({{0, 0, 10, 10}, {50, 50, 70, 70}}, {0.9f, 0.8f}, out);
+  CHECK(out.ids == std::vector<int>({1, 2}));
+  tr.update({{52, 51, 72, 71}, {1, 0, 11, 10}, {200, 200, 220, 220}}, {0.9f, 0.8f, 0.7f}, out);
+  CHECK(out.ids == std::vector<int>({1, 2, 3}));
+  CHECK(out.index == std::vector<int>({1, 0, 2}));
+  CHECK(out.scores[0] == 0.8f && out.boxes[1][0] == 52);
+  tr.hold(out);
+  CHECK(out.ids == std::vector<int>({1, 2, 3}) && out.index[0] == -1);
+  // Track 3 has 1 hit (tentative): its first miss removes it; 1 and 2 (2 hits) too.
+  tr.update({{1, 0, 11, 10}}, {0.9f}, out);
+  CHECK(out.ids == std::vector<int>({1}));
+  CHECK(out.removed == std::vector<int>({2, 3}));
+  tr.update({{1, 0, 11, 10}}, {0.9f}, out);  // hits 4: confirmed
+  for (int i = 0; i < 15; ++i) tr.update({}, {}, out);
+  CHECK(out.removed.empty());
+  tr.update({}, {}, out);  // 16th miss > max_misses
+  CHECK(out.removed == std::vector<int>({1}));
+  tr.update({{1, 0, 11, 10}}, {0.9f}, out);
+  CHECK(out.ids == std::vector<int>({4}));  // ids are never reused
+}
+
+static void test_smoother() {
+  using S = asgpose::Smoother;
+  const cv::Matx33d R = g::euler_deg_to_matrix({10, -40, 25});
+  const cv::Matx33d R2 = S::so3_exp(S::so3_log(R));
+  for (int i = 0; i < 9; ++i) CHECK(near(R2.val[i], R.val[i], 1e-12));
+  const cv::Matx33d Rpi = g::euler_deg_to_matrix({180, 0, 0});
+  const cv::Vec3d w = S::so3_log(Rpi);
+  CHECK(near(cv::norm(w), M_PI, 1e-9));
+  S sm;
+  for (int k = 0; k < 5; ++k) {
+    const cv::Matx33d out = sm.update(1, R, k / 30.0);
+    for (int i = 0; i < 9; ++i) CHECK(near(out.val[i], R.val[i], 1e-12));  // constant stays
+  }
+  // A step is followed part of the way, not jumped to.
+  const cv::Matx33d step = g::euler_deg_to_matrix({10, -20, 25});
+  const cv::Vec3d e = g::matrix_to_euler_deg(sm.update(1, step, 5 / 30.0));
+  CHECK(e[1] > -40 && e[1] < -20);
+}
+
+static void test_exit_codes() {
+  // Same numbers as app/errors.py.
+  CHECK(static_cast<int>(asgpose::ExitCode::kUsage) == 2);
+  CHECK(static_cast<int>(asgpose::ExitCode::kInputUnreadable) == 3);
+  CHECK(static_cast<int>(asgpose::ExitCode::kInputCorrupt) == 4);
+  CHECK(static_cast<int>(asgpose::ExitCode::kInputEmpty) == 5);
+  CHECK(static_cast<int>(asgpose::ExitCode::kUnsupportedUrl) == 6);
+  CHECK(static_cast<int>(asgpose::ExitCode::kModelInvalid) == 7);
+  CHECK(static_cast<int>(asgpose::ExitCode::kNoModel) == 8);
+  CHECK(static_cast<int>(asgpose::ExitCode::kOutputUnwritable) == 9);
+}
+
+int main() {
+  test_geometry();
+  test_crop();
+  test_metadata();
+  test_tracker();
+  test_smoother();
+  test_exit_codes();
+  if (failures) std::fprintf(stderr, "%d check(s) failed\n", failures);
+  else std::printf("all checks passed\n");
+  return failures ? 1 : 0;
+}

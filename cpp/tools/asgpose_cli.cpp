@@ -1,0 +1,547 @@
+// asgpose-cli: the C++ twin of `asgapp video` (same CSV, same exit codes; docs/PIPELINE.md).
+//
+//   asgpose-cli video IN --out poses.csv [--annotate OUT.mp4] [--model PATH] [--detector PATH]
+//                        [--max-faces K] [--smooth] [--every N] [--det-size N] [--threads N]
+//                        [--times FILE]
+#include <opencv2/core/utils/logger.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cerrno>
+#include <chrono>
+#include <csignal>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <iostream>
+#include <string>
+#include <vector>
+
+#include "asgpose/asgpose.hpp"
+
+namespace {
+
+using asgpose::Error;
+using asgpose::ExitCode;
+
+// ---- the schema and formatting of app's CSV sink (docs/PIPELINE.md, "CSV")
+constexpr const char* kHeader =
+    "frame,time_s,face_id,x,y,w,h,det_score,yaw,pitch,roll,"
+    "r00,r01,r02,r10,r11,r12,r20,r21,r22,confidence";
+
+// Python's f"{v:.{n}f}" for finite v (printf rounds the exact binary value the same way).
+void put_fixed(std::string& line, double v, int decimals) {
+  char buf[64];
+  std::snprintf(buf, sizeof(buf), "%.*f", decimals, v);
+  line += buf;
+}
+
+// app/sinks.py format_rows: time_s %.4f, x y w h %.2f, det_score %.4f, angles %.3f,
+// r %.6f, confidence %.4f.
+struct CsvFormat {
+  int time = 4, box = 2, score = 4, angle = 3, matrix = 6, confidence = 4;
+};
+
+void append_row(std::string& line, int frame, double t, const asgpose::FacePose* p,
+                const CsvFormat& f) {
+  line.clear();
+  line += std::to_string(frame);
+  line += ',';
+  put_fixed(line, t, f.time);
+  if (!p) {
+    line += std::string(19, ',');
+    line += '\n';
+    return;
+  }
+  line += ',';
+  line += std::to_string(p->face_id);
+  const double box[4] = {p->box[0], p->box[1], p->box[2] - p->box[0], p->box[3] - p->box[1]};
+  for (double v : box) {
+    line += ',';
+    put_fixed(line, v, f.box);
+  }
+  line += ',';
+  put_fixed(line, p->det_score, f.score);
+  for (double v : {p->yaw, p->pitch, p->roll}) {
+    line += ',';
+    put_fixed(line, v, f.angle);
+  }
+  for (int i = 0; i < 9; ++i) {
+    line += ',';
+    put_fixed(line, p->R.val[i], f.matrix);
+  }
+  line += ',';
+  put_fixed(line, p->confidence, f.confidence);
+  line += '\n';
+}
+
+// ---- command line
+struct Args {
+  std::string input, out, annotate, model, detector, times;
+  int max_faces = 0, every = 1, det_size = 640, threads = -1;
+  bool smooth = false, quiet = false;
+};
+
+[[noreturn]] void usage_error(const std::string& msg) { throw Error(ExitCode::kUsage, msg); }
+
+const char* kUsage =
+    "usage: asgpose-cli video IN [--out poses.csv] [--annotate OUT.mp4] [--model PATH]\n"
+    "                    [--detector PATH] [--max-faces K] [--smooth] [--every N]\n"
+    "                    [--det-size N] [--threads N] [--times FILE] [--quiet]\n";
+
+int to_int(const std::string& opt, const std::string& v, int lo) {
+  char* end = nullptr;
+  errno = 0;
+  const long x = std::strtol(v.c_str(), &end, 10);
+  if (v.empty() || *end || errno || x < lo || x > 1000000)
+    usage_error("invalid value for " + opt + ": '" + v + "' (an integer >= " +
+                std::to_string(lo) + ")");
+  return static_cast<int>(x);
+}
+
+Args parse(int argc, char** argv) {
+  Args a;
+  std::vector<std::string> pos;
+  for (int i = 1; i < argc; ++i) {
+    const std::string s = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) usage_error("option " + s + " needs a value");
+      return argv[++i];
+    };
+    if (s == "--out" || s == "-o") a.out = value();
+    else if (s == "--annotate") a.annotate = value();
+    else if (s == "--model") a.model = value();
+    else if (s == "--detector") a.detector = value();
+    else if (s == "--times") a.times = value();
+    else if (s == "--max-faces") a.max_faces = to_int(s, value(), 1);
+    else if (s == "--every") a.every = to_int(s, value(), 1);
+    else if (s == "--det-size") a.det_size = to_int(s, value(), 32);
+    else if (s == "--threads") a.threads = to_int(s, value(), 0);
+    else if (s == "--smooth") a.smooth = true;
+    else if (s == "--quiet" || s == "-q") a.quiet = true;
+    else if (s == "--help" || s == "-h") {
+      std::cout << kUsage;
+      std::exit(0);
+    } else if (s.size() > 1 && s[0] == '-') usage_error("no such option: " + s);
+    else pos.push_back(s);
+  }
+  if (pos.empty() || pos[0] != "video") usage_error("expected the command 'video'");
+  if (pos.size() != 2) usage_error("'video' takes exactly one input (got " +
+                                   std::to_string(pos.size() - 1) + ")");
+  a.input = pos[1];
+  return a;
+}
+
+bool file_exists(const std::string& p) {
+  struct stat st{};
+  return ::stat(p.c_str(), &st) == 0 && S_ISREG(st.st_mode);
+}
+
+std::string exe_dir() {
+  char buf[4096];
+  const ssize_t n = ::readlink("/proc/self/exe", buf, sizeof(buf) - 1);
+  if (n <= 0) return ".";
+  std::string p(buf, static_cast<size_t>(n));
+  return p.substr(0, p.find_last_of('/'));
+}
+
+// First existing candidate: installed share/asgpose, then the source tree's app/models.
+std::string find_data(const std::string& file, const std::string& build_path,
+                      const std::string& install_path) {
+  const std::string dir = exe_dir();
+  for (const std::string& c : {dir + "/../share/asgpose/" + file, install_path, build_path,
+                               dir + "/../../app/models/" + file}) {
+    if (!c.empty() && file_exists(c)) return c;
+  }
+  return {};
+}
+
+// ---- input checks that mirror app/sources.py
+constexpr const char* kLiveSchemes[] = {"rtsp", "rtsps", "rtmp", "udp", "tcp",
+                                        "srt",  "http",  "https"};
+
+std::string url_scheme(const std::string& s) {
+  const auto k = s.find("://");
+  if (k == std::string::npos) return {};
+  std::string scheme = s.substr(0, k);
+  for (char& c : scheme) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  for (char c : scheme)
+    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '+' || c == '-' || c == '.'))
+      return {};
+  return scheme;
+}
+
+struct Source {
+  cv::VideoCapture cap;
+  double fps = 30.0;
+  int header_frames = 0;
+  std::string path;
+  bool live = false;
+};
+
+void open_source(const std::string& spec, Source& src) {
+  std::string path = spec;
+  const std::string scheme = url_scheme(spec);
+  if (!scheme.empty()) {
+    if (scheme == "file") {
+      path = spec.substr(7);
+    } else {
+      if (std::find(std::begin(kLiveSchemes), std::end(kLiveSchemes), scheme) ==
+          std::end(kLiveSchemes))
+        throw Error(ExitCode::kUnsupportedUrl,
+                    "unsupported URL scheme '" + scheme +
+                        "://' (supported: rtsp://, rtsps://, rtmp://, udp://, tcp://, srt://, "
+                        "http://, https://, file://)");
+      if (!src.cap.open(spec, cv::CAP_FFMPEG))
+        throw Error(ExitCode::kInputUnreadable, "cannot open " + spec);
+      src.path = spec;
+      src.live = true;
+      const double fps = src.cap.get(cv::CAP_PROP_FPS);
+      src.fps = std::isfinite(fps) && fps > 0 && fps < 1000 ? fps : 30.0;
+      return;
+    }
+  }
+  struct stat st{};
+  if (::stat(path.c_str(), &st) != 0)
+    throw Error(ExitCode::kInputUnreadable, "input not found: " + path);
+  if (S_ISDIR(st.st_mode)) throw Error(ExitCode::kInputUnreadable, "not a video file: " + path);
+  if (::access(path.c_str(), R_OK) != 0)
+    throw Error(ExitCode::kInputUnreadable, "input not readable: " + path);
+  if (st.st_size == 0)
+    throw Error(ExitCode::kInputUnreadable, "not a video (empty file): " + path);
+  bool ok = false;
+  try {
+    ok = src.cap.open(path);
+  } catch (const cv::Exception&) {
+    ok = false;
+  }
+  if (!ok)
+    throw Error(ExitCode::kInputUnreadable,
+                "not a readable video (cannot open or corrupt header): " + path);
+  const double fps = src.cap.get(cv::CAP_PROP_FPS);
+  src.fps = std::isfinite(fps) && fps > 0 && fps < 1000 ? fps : 30.0;
+  const double count = src.cap.get(cv::CAP_PROP_FRAME_COUNT);
+  src.header_frames = std::isfinite(count) && count > 0 ? static_cast<int>(count) : 0;
+  src.path = path;
+}
+
+void check_complete(const Source& src, int n) {
+  const int h = src.header_frames;
+  if (n == 0) {
+    if (h > 0)
+      throw Error(ExitCode::kInputCorrupt, "corrupt video: no frame decodes (header says " +
+                                               std::to_string(h) + "): " + src.path);
+    throw Error(ExitCode::kInputEmpty, "video has zero frames: " + src.path);
+  }
+  if (h > 0 && n < h - std::max(3.0, 0.05 * h))
+    throw Error(ExitCode::kInputCorrupt, "corrupt or truncated video: decoded " +
+                                             std::to_string(n) + " of " + std::to_string(h) +
+                                             " frames: " + src.path);
+}
+
+// ---- atomic output (app/sinks.py open_atomic): a hidden temporary sibling, renamed on commit
+std::string parent_dir(const std::string& p) {
+  const auto k = p.find_last_of('/');
+  if (k == std::string::npos) return ".";
+  return k == 0 ? "/" : p.substr(0, k);
+}
+std::string base_name(const std::string& p) {
+  const auto k = p.find_last_of('/');
+  return k == std::string::npos ? p : p.substr(k + 1);
+}
+
+// Checks the target and reserves `tmp` (an empty file); throws OUTPUT_UNWRITABLE.
+std::string reserve_tmp(const std::string& path, const std::string& suffix) {
+  struct stat st{};
+  if (::stat(path.c_str(), &st) == 0 && S_ISDIR(st.st_mode))
+    throw Error(ExitCode::kOutputUnwritable, "output path is a directory: " + path);
+  const std::string parent = parent_dir(path);
+  if (::stat(parent.c_str(), &st) != 0 || !S_ISDIR(st.st_mode))
+    throw Error(ExitCode::kOutputUnwritable, "output folder does not exist: " + parent);
+  std::string tmpl = parent + "/." + base_name(path) + ".XXXXXX" + suffix;
+  std::vector<char> buf(tmpl.begin(), tmpl.end());
+  buf.push_back('\0');
+  const int fd = ::mkstemps(buf.data(), static_cast<int>(suffix.size()));
+  if (fd < 0)
+    throw Error(ExitCode::kOutputUnwritable, "cannot write to " + parent + ": " + std::strerror(errno));
+  ::close(fd);
+  const std::string tmp(buf.data());
+  if (::access(path.c_str(), F_OK) == 0 && ::access(path.c_str(), W_OK) != 0) {
+    std::remove(tmp.c_str());
+    throw Error(ExitCode::kOutputUnwritable, "output not writable: " + path);
+  }
+  const mode_t um = ::umask(0);
+  ::umask(um);
+  ::chmod(tmp.c_str(), 0666 & ~um);
+  return tmp;
+}
+
+struct AtomicFile {
+  std::string path, tmp;
+  FILE* f = nullptr;
+  bool to_stdout = false;
+  explicit AtomicFile(const std::string& p) : path(p) {
+    if (p.empty()) {
+      f = stdout;
+      to_stdout = true;
+      return;
+    }
+    tmp = reserve_tmp(p, ".tmp");
+    f = std::fopen(tmp.c_str(), "wb");
+    if (!f) {
+      std::remove(tmp.c_str());
+      throw Error(ExitCode::kOutputUnwritable, "cannot write " + path + ": " + std::strerror(errno));
+    }
+  }
+  // One write (and flush) per frame: an interruption never splits a frame.
+  void write(const std::string& s) {
+    if (std::fwrite(s.data(), 1, s.size(), f) != s.size() || std::fflush(f) != 0)
+      throw Error(ExitCode::kOutputUnwritable, "cannot write " + path + ": " + std::strerror(errno));
+  }
+  void commit() {
+    if (to_stdout) {
+      std::fflush(f);
+      return;
+    }
+    const bool ok = std::fflush(f) == 0 && ::fsync(fileno(f)) == 0;
+    const bool closed = std::fclose(f) == 0;
+    f = nullptr;
+    if (!ok || !closed || std::rename(tmp.c_str(), path.c_str()) != 0) {
+      std::remove(tmp.c_str());
+      throw Error(ExitCode::kOutputUnwritable, "cannot write " + path + ": " + std::strerror(errno));
+    }
+  }
+  ~AtomicFile() {
+    if (f && !to_stdout) {
+      std::fclose(f);
+      std::remove(tmp.c_str());
+    }
+  }
+};
+
+// app/annotate.py AnnotatedVideoSink: codec by extension, writer opened on the first frame.
+struct AnnotatedVideo {
+  std::string path, tmp;
+  int fourcc = 0;
+  double fps = 30;
+  cv::VideoWriter writer;
+  cv::Size size;
+  int frames = 0;
+  AnnotatedVideo(const std::string& p, double fps_in) : path(p), fps(fps_in > 0 ? fps_in : 30.0) {
+    std::string ext = p.substr(std::min(p.size(), p.find_last_of('.') == std::string::npos
+                                                      ? p.size() : p.find_last_of('.')));
+    for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    if (ext == ".mp4" || ext == ".mov") fourcc = cv::VideoWriter::fourcc('m', 'p', '4', 'v');
+    else if (ext == ".avi" || ext == ".mkv") fourcc = cv::VideoWriter::fourcc('M', 'J', 'P', 'G');
+    else
+      throw Error(ExitCode::kOutputUnwritable,
+                  "annotated video must end in .mp4, .avi, .mov, .mkv: " + p);
+    tmp = reserve_tmp(p, ext);
+  }
+  void write(const cv::Mat& img) {
+    if (!writer.isOpened()) {
+      size = img.size();
+      if (!writer.open(tmp, fourcc, fps, size))
+        throw Error(ExitCode::kOutputUnwritable, "cannot write video " + path);
+    }
+    writer.write(img);
+    ++frames;
+  }
+  void commit() {
+    writer.release();
+    if (frames == 0) {
+      std::remove(tmp.c_str());
+      tmp.clear();
+      return;
+    }
+    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+      std::remove(tmp.c_str());
+      tmp.clear();
+      throw Error(ExitCode::kOutputUnwritable, "cannot write " + path + ": " + std::strerror(errno));
+    }
+    tmp.clear();
+  }
+  ~AnnotatedVideo() {
+    writer.release();
+    if (!tmp.empty()) std::remove(tmp.c_str());
+  }
+};
+
+std::atomic<int> g_signal{0};
+extern "C" void on_signal(int sig) { g_signal.store(sig); }
+
+cv::Point ipt(double x, double y) {
+  return {static_cast<int>(std::nearbyint(x)), static_cast<int>(std::nearbyint(y))};
+}
+
+// app/annotate.py draw: box, head axes (columns of Q, forward = -back) and a label.
+void draw(cv::Mat& img, const std::vector<asgpose::FacePose>& poses) {
+  const int h = img.rows;
+  const int thick = std::max(1, static_cast<int>(std::nearbyint(h / 360.0)));
+  const cv::Scalar colors[3] = {{0, 0, 255}, {0, 200, 0}, {255, 80, 0}};
+  for (const auto& p : poses) {
+    const double x0 = p.box[0], y0 = p.box[1], x1 = p.box[2], y1 = p.box[3];
+    cv::rectangle(img, ipt(x0, y0), ipt(x1, y1), cv::Scalar(0, 255, 255), thick, cv::LINE_AA);
+    const cv::Matx33d Q = asgpose::geometry::to_camera_orientation(p.R);
+    const double cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+    const double len = 0.6 * std::max(x1 - x0, y1 - y0);
+    for (int k = 0; k < 3; ++k) {
+      const double sgn = k == 2 ? -1.0 : 1.0;
+      cv::arrowedLine(img, ipt(cx, cy), ipt(cx + len * sgn * Q(0, k), cy + len * sgn * Q(1, k)),
+                      colors[k], thick + 1, cv::LINE_AA, 0, 0.15);
+    }
+    char label[96];
+    std::snprintf(label, sizeof(label), "#%d y%+.0f p%+.0f r%+.0f", p.face_id, p.yaw, p.pitch,
+                  p.roll);
+    const double scale = std::max(0.4, h / 900.0);
+    const cv::Point org(static_cast<int>(std::nearbyint(x0)),
+                        std::max(12, static_cast<int>(std::nearbyint(y0)) - 6));
+    cv::putText(img, label, org, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(0, 0, 0), thick + 2,
+                cv::LINE_AA);
+    cv::putText(img, label, org, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(255, 255, 255),
+                thick, cv::LINE_AA);
+  }
+}
+
+int run(const Args& a) {
+  // Validate everything that can fail before the first frame (like the Python CLI).
+  asgpose::PipelineOptions po;
+  po.detector_model = a.detector.empty()
+                          ? find_data("face_detection_yunet_2023mar.onnx", ASGPOSE_YUNET_BUILD,
+                                      ASGPOSE_YUNET_INSTALL)
+                          : a.detector;
+  if (po.detector_model.empty())
+    throw Error(ExitCode::kModelInvalid, "face detector model not found (use --detector PATH)");
+  if (!a.detector.empty() && !file_exists(a.detector))
+    throw Error(ExitCode::kModelInvalid, "face detector model not found: " + a.detector);
+  po.pose_model = a.model;
+  if (po.pose_model.empty()) {
+    po.pose_model = find_data("asgpose_default.onnx", "", "");
+    if (po.pose_model.empty())
+      throw Error(ExitCode::kNoModel, "no --model given and no default model is installed");
+  } else if (!file_exists(po.pose_model)) {
+    throw Error(ExitCode::kModelInvalid, "model not found: " + po.pose_model);
+  }
+  po.max_faces = a.max_faces;
+  po.smooth = a.smooth;
+  po.detector.det_size = a.det_size;
+  if (a.threads >= 0) cv::setNumThreads(a.threads);
+
+  Source src;
+  open_source(a.input, src);
+  po.fps = src.fps;
+  po.detect_every = a.every;
+  asgpose::Pipeline pipe(po);
+  AtomicFile csv(a.out);
+  std::unique_ptr<AnnotatedVideo> video;
+  if (!a.annotate.empty()) video = std::make_unique<AnnotatedVideo>(a.annotate, src.fps);
+  std::unique_ptr<AtomicFile> times;
+  if (!a.times.empty()) {
+    times = std::make_unique<AtomicFile>(a.times);
+    times->write("frame,decode_ms,detect_ms,track_ms,crop_ms,pose_ms,smooth_ms,write_ms,faces\n");
+  }
+  csv.write(std::string(kHeader) + "\n");
+
+  cv::Mat frame;
+  std::vector<asgpose::FacePose> poses;
+  poses.reserve(64);
+  std::string line, rows, tline;
+  line.reserve(512);
+  rows.reserve(4096);
+  const CsvFormat fmt;
+  int n = 0;
+  using Clock = std::chrono::steady_clock;
+  auto ms = [](Clock::time_point t0) {
+    return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  };
+  double total_ms = 0;
+  const auto start = Clock::now();
+  while (!g_signal.load()) {
+    auto t0 = Clock::now();
+    bool ok = false;
+    try {
+      ok = src.cap.read(frame);
+    } catch (const cv::Exception&) {
+      ok = false;
+    }
+    if (!ok || frame.empty()) break;
+    if (frame.channels() == 1) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
+    else if (frame.channels() == 4) cv::cvtColor(frame, frame, cv::COLOR_BGRA2BGR);
+    const double decode_ms = ms(t0);
+    const int index = n++;
+    const double t = src.live ? ms(start) / 1000.0 : index / src.fps;
+    pipe.process(frame, t, poses);
+    t0 = Clock::now();
+    rows.clear();
+    if (poses.empty()) {
+      append_row(line, index, t, nullptr, fmt);
+      rows += line;
+    }
+    for (const auto& p : poses) {
+      append_row(line, index, t, &p, fmt);
+      rows += line;
+    }
+    csv.write(rows);
+    if (video) {
+      draw(frame, poses);
+      video->write(frame);
+    }
+    const double write_ms = ms(t0);
+    if (times) {
+      const auto& st = pipe.last_times();
+      char buf[200];
+      std::snprintf(buf, sizeof(buf), "%d,%.3f,%.3f,%.3f,%.3f,%.3f,%.3f,%.3f,%zu\n", index,
+                    decode_ms, st.detect_ms, st.track_ms, st.crop_ms, st.pose_ms, st.smooth_ms,
+                    write_ms, poses.size());
+      times->write(buf);
+    }
+  }
+  total_ms = ms(start);
+  if (const int sig = g_signal.load()) {
+    // Like the Python CLI (keep_partial): the finished frames become the output.
+    csv.commit();
+    if (times) times->commit();
+    if (video) video->commit();
+    throw Error(sig == SIGTERM ? ExitCode::kTerminated : ExitCode::kInterrupted,
+                "interrupted by signal " + std::to_string(sig) + " after " + std::to_string(n) +
+                    " frames (partial output kept)");
+  }
+  if (!src.live) check_complete(src, n);
+  else if (n == 0) throw Error(ExitCode::kInputEmpty, "no frame from " + src.path);
+  csv.commit();
+  if (times) times->commit();
+  if (video) video->commit();
+  if (!a.quiet)
+    std::fprintf(stderr, "%d frames, %.1f FPS in %.1f s -> %s\n", n,
+                 total_ms > 0 ? 1000.0 * n / total_ms : 0.0, total_ms / 1000.0,
+                 a.out.empty() ? "stdout" : a.out.c_str());
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  ::setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
+  cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  try {
+    return run(parse(argc, argv));
+  } catch (const Error& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    if (e.code() == ExitCode::kUsage) std::cerr << kUsage;
+    return static_cast<int>(e.code());
+  } catch (const cv::Exception& e) {
+    std::cerr << "error: internal: " << e.err << "\n";
+    return static_cast<int>(ExitCode::kInternal);
+  } catch (const std::exception& e) {
+    std::cerr << "error: internal: " << e.what() << "\n";
+    return static_cast<int>(ExitCode::kInternal);
+  }
+}

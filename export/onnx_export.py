@@ -1,0 +1,229 @@
+"""Checkpoint -> ONNX per the contract of ``docs/ARCHITECTURE.md``.
+
+Input ``input`` ``(B, 3, S, S)``; outputs ``matrix`` ``(B, 3, 3)`` (columns: raw expected
+left / down / front vectors), ``asg`` ``(B, 3, 2)`` (lambda, eta per head; ASG models only),
+optionally ``probs`` ``(B, 3, M)``. Legacy TorchScript exporter (``dynamo=False``), opset 17,
+dynamic batch, preprocessing and provenance in ``metadata_props``.
+
+Debian's OpenCV 4.6 DNN (the C++ client) is the narrowest consumer. Measured here: after a
+ResNet backbone, ``Unsqueeze(axis=2) + Concat(axis=2)`` (what ``torch.stack(cols, dim=2)``
+exports to) returns wrong numbers at batch > 1, while Slice, Softmax, MatMul, and
+``Unsqueeze(1) + Concat(1)`` are exact. So for ASG-LDL models the exported graph is the
+model's own head recomputed by :class:`AsgExportHead`, which assembles ``matrix`` row by row
+(``stack(dim=1)`` of rows made of 2-D slices); it is checked equal to ``model.forward``
+before export. The exporter also shares equal constants through ``Identity`` nodes, which
+OpenCV 4.6 cannot parse; :func:`inline_identity_initializers` replaces them by copies.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+OPSET = 17
+OUTPUTS_DOC = {
+    "matrix": "(B,3,3) columns = raw expected left, down, front vectors; "
+              "R = nearest_rotation(matrix); confidence = mean column norm",
+    "asg": "(B,3,2) ASG (lambda, eta) per column head",
+    "probs": "(B,3,M) softmax over the Fibonacci lattice (asgpose.lattice, M points) per head",
+}
+
+
+class ExportError(ValueError):
+    """The model cannot be exported as asked (reported as one line by the CLI)."""
+
+
+class AsgExportHead(nn.Module):
+    """ASG-LDL forward with only ops Debian OpenCV 4.6 runs exactly at any batch size.
+
+    ``(B, 3, S, S)`` -> ``matrix`` ``(B, 3, 3)``, ``asg`` ``(B, 3, 2)`` [, ``probs`` ``(B, 3, M)``].
+    Same numbers as ``model.forward`` (checked in :func:`export_onnx`).
+    """
+
+    def __init__(self, model: nn.Module, with_probs: bool = False):
+        super().__init__()
+        self.model, self.with_probs = model, with_probs
+
+    def forward(self, x: torch.Tensor):
+        m = self.model
+        n = int(m.m)
+        out = m.head(m.backbone(x))
+        vecs, params, probs = [], [], []
+        for k in range(3):
+            s = k * (n + 2)
+            pk = F.softmax(out[:, s:s + n], dim=1)
+            probs.append(pk)
+            vecs.append(pk @ m.lattice)
+            params.append(m._params(out[:, s + n:s + n + 2]))
+        # Row i of the matrix is (v0[i], v1[i], v2[i]): built from 2-D slices, then stacked on
+        # axis 1 (stacking columns on axis 2 is what OpenCV 4.6 gets wrong).
+        rows = [torch.cat([v[:, i:i + 1] for v in vecs], dim=1) for i in range(3)]
+        res = [torch.stack(rows, dim=1), torch.stack(params, dim=1)]
+        if self.with_probs:
+            res.append(torch.stack(probs, dim=1))
+        return tuple(res)
+
+
+class PassThroughHead(nn.Module):
+    """Any :class:`asgpose.models.PoseModel`: its own ``matrix`` (and ``asg`` / ``probs``)."""
+
+    def __init__(self, model: nn.Module, names: tuple[str, ...]):
+        super().__init__()
+        self.model, self.names = model, names
+
+    def forward(self, x: torch.Tensor):
+        out = self.model(x)
+        return tuple(out[k] for k in self.names)
+
+
+def _is_asg(model: nn.Module) -> bool:
+    return all(hasattr(model, a) for a in ("backbone", "head", "lattice", "m", "_params"))
+
+
+def export_head(model: nn.Module, with_probs: bool = False) -> tuple[nn.Module, tuple[str, ...]]:
+    """The module to trace and its output names."""
+    if _is_asg(model):
+        names = ("matrix", "asg", "probs") if with_probs else ("matrix", "asg")
+        return AsgExportHead(model, with_probs), names
+    if with_probs:
+        raise ExportError("--probs needs an ASG model (this one has no lattice distribution)")
+    return PassThroughHead(model, ("matrix",)), ("matrix",)
+
+
+def inline_identity_initializers(proto) -> int:
+    """Replace ``Identity(initializer)`` nodes by a copy of the initializer. -> count removed."""
+    import onnx
+
+    g = proto.graph
+    inits = {t.name: t for t in g.initializer}
+    outputs = {o.name for o in g.output}
+    keep, removed = [], 0
+    for node in g.node:
+        if node.op_type == "Identity" and node.input[0] in inits and node.output[0] not in outputs:
+            t = onnx.TensorProto()
+            t.CopyFrom(inits[node.input[0]])
+            t.name = node.output[0]
+            g.initializer.append(t)
+            removed += 1
+        else:
+            keep.append(node)
+    del g.node[:]
+    g.node.extend(keep)
+    return removed
+
+
+def model_metadata(model: nn.Module, names: tuple[str, ...], data_license: str = "unknown",
+                   extra: dict[str, str] | None = None) -> dict[str, str]:
+    """``metadata_props`` of an exported model (all values strings)."""
+    import asgpose
+    from asgpose import preprocess
+
+    cfg = dict(model.config)
+    meta = preprocess.metadata(int(cfg["input_size"]))
+    name = str(cfg.get("name", "unknown"))
+    if cfg.get("backbone"):
+        name = f"{name}-{cfg['backbone']}"
+    meta.update({
+        "asgpose.lattice_size": str(int(cfg["lattice_size"])) if "lattice_size" in cfg else "0",
+        "asgpose.version": asgpose.__version__,
+        "asgpose.model_name": name,
+        "asgpose.data_license": str(data_license),
+        "asgpose.outputs": "; ".join(f"{k}: {OUTPUTS_DOC[k]}" for k in names),
+        "asgpose.model_config": json.dumps(cfg, sort_keys=True),
+    })
+    if extra:
+        meta.update({k: str(v) for k, v in extra.items()})
+    return meta
+
+
+def set_metadata(proto, meta: dict[str, str]) -> None:
+    existing = {p.key: p for p in proto.metadata_props}
+    for k, v in meta.items():
+        if k in existing:
+            existing[k].value = v
+        else:
+            p = proto.metadata_props.add()
+            p.key, p.value = k, v
+
+
+def save_model_atomic(proto, out_path: str | Path) -> Path:
+    import onnx
+
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    onnx.save(proto, str(tmp))
+    os.replace(tmp, out)
+    return out
+
+
+def _load_model(checkpoint_or_model: Any) -> nn.Module:
+    if isinstance(checkpoint_or_model, nn.Module):
+        return checkpoint_or_model
+    from asgpose.models import load_checkpoint
+
+    p = Path(checkpoint_or_model)
+    if not p.is_file():
+        raise ExportError(f"checkpoint not found: {p}")
+    try:
+        model, _ = load_checkpoint(p)
+    except Exception as e:  # noqa: BLE001 - corrupt / foreign files raise many types
+        raise ExportError(f"cannot load checkpoint {p}: {' '.join(str(e).split())[:300]}") from e
+    return model
+
+
+def export_onnx(checkpoint_or_model: Any, out_path: str | Path, opset: int = OPSET,
+                with_probs: bool = False, data_license: str = "unknown",
+                extra_metadata: dict[str, str] | None = None) -> Path:
+    """Export a checkpoint path or a ``PoseModel`` to ``out_path`` (written atomically).
+
+    The traced head is checked against ``model.forward`` (1e-5) before it is written.
+    """
+    import onnx
+
+    model = _load_model(checkpoint_or_model).float().eval()
+    model = model.to("cpu", memory_format=torch.contiguous_format)
+    head, names = export_head(model, with_probs)
+    size = int(model.config["input_size"])
+    x = torch.linspace(-2.0, 2.0, 2 * 3 * size * size).reshape(2, 3, size, size)
+    with torch.no_grad():
+        ref = model(x)
+        got = head(x)
+    for name, t in zip(names, got, strict=True):
+        d = float((t - ref[name]).abs().max())
+        if d > 1e-5:
+            raise ExportError(f"export head differs from the model on {name!r} by {d:.3g}; "
+                              "the model's forward changed: update asgexport.AsgExportHead")
+    out = Path(out_path)
+    tmp = out.with_name(f".{out.name}.raw{os.getpid()}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                head, (x,), str(tmp), input_names=["input"], output_names=list(names),
+                dynamic_axes={n: {0: "batch"} for n in ("input", *names)},
+                opset_version=int(opset), dynamo=False, do_constant_folding=True)
+        proto = onnx.load(str(tmp))
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    inline_identity_initializers(proto)
+    set_metadata(proto, model_metadata(model, names, data_license, extra_metadata))
+    onnx.checker.check_model(proto)
+    return save_model_atomic(proto, out)
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """``metadata_props`` of an ONNX file as a dict."""
+    import onnx
+
+    proto = onnx.load(str(path), load_external_data=False)
+    return {p.key: p.value for p in proto.metadata_props}

@@ -1,0 +1,276 @@
+"""asgapp end to end through the CLI: CSV schema and order, bad input, interruption, batch."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from asgapp.errors import ExitCode
+from asgapp.sinks import COLUMNS
+from tests.app_support import make_standin_model, run_cli, write_video
+from tests.conftest import shared_path
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> Path:
+    return make_standin_model(tmp_path_factory.mktemp("model") / "standin.onnx")
+
+
+@pytest.fixture(scope="module")
+def noise_video(tmp_path_factory) -> Path:
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(20)]
+    return write_video(tmp_path_factory.mktemp("vid") / "noise.avi", frames)
+
+
+def read(path: Path) -> tuple[list[str], list[list[str]]]:
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], rows[1:]
+
+
+def assert_one_line_error(p: subprocess.CompletedProcess, code: int) -> None:
+    assert p.returncode == code, (p.returncode, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith("asgapp: error: ")
+    assert "Traceback" not in p.stderr
+
+
+def check_schema(header: list[str], rows: list[list[str]]) -> None:
+    assert tuple(header) == COLUMNS
+    assert all(len(r) == len(COLUMNS) for r in rows)
+    keys = [(int(r[0]), int(r[2]) if r[2] else -1) for r in rows]
+    assert keys == sorted(keys), "rows must be ordered by frame, then face_id"
+    assert len(set(keys)) == len(keys)
+    for r in rows:
+        if r[2]:
+            R = np.array([float(v) for v in r[11:20]]).reshape(3, 3)
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-5)
+            assert float(r[20]) > 0 and 0.6 <= float(r[7]) <= 1.0
+        else:
+            assert all(v == "" for v in r[3:])
+
+
+def test_no_default_model_is_one_line(noise_video, tmp_path):
+    p = run_cli("video", str(noise_video), "--out", str(tmp_path / "p.csv"))
+    assert_one_line_error(p, ExitCode.NO_MODEL)
+    assert "no default model is shipped yet; pass --model PATH" in p.stderr
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_frames_without_faces_are_empty_rows(model, noise_video, tmp_path):
+    out = tmp_path / "p.csv"
+    p = run_cli("video", str(noise_video), "--out", str(out), "--model", str(model))
+    assert p.returncode == 0, p.stderr
+    header, rows = read(out)
+    check_schema(header, rows)
+    assert [int(r[0]) for r in rows] == list(range(20))
+    assert all(r[2] == "" for r in rows)
+    assert float(rows[5][1]) == pytest.approx(5 / 25)
+    assert "20 frames, 0 faces" in p.stderr
+    # Nothing but the output is left in the folder (the temporary file was renamed).
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["p.csv"]
+
+
+@pytest.mark.shared
+def test_no_face_video(model, tmp_path):
+    src = shared_path("data", "videos", "py-feat", "no_face.mp4")
+    out = tmp_path / "p.csv"
+    p = run_cli("video", str(src), "--out", str(out), "--model", str(model), "--det-size", "320")
+    assert p.returncode == 0, p.stderr
+    header, rows = read(out)
+    check_schema(header, rows)
+    # 95 frames decode (the header says 98): every one is a row, none has a face.
+    assert [int(r[0]) for r in rows] == list(range(95))
+    assert all(r[2] == "" for r in rows)
+
+
+@pytest.mark.shared
+@pytest.mark.slow
+def test_multi_face_ids_are_stable(model, tmp_path):
+    src = shared_path("data", "videos", "facenet-pytorch", "video.mp4")
+    cap = cv2.VideoCapture(str(src))
+    frames = [cap.read()[1] for _ in range(20)]
+    clip = write_video(tmp_path / "crowd.avi", frames, fps=25)
+    out = tmp_path / "p.csv"
+    annotated = tmp_path / "a.mp4"
+    p = run_cli("video", str(clip), "--out", str(out), "--model", str(model), "--annotate",
+                str(annotated))
+    assert p.returncode == 0, p.stderr
+    header, rows = read(out)
+    check_schema(header, rows)
+    by_frame: dict[int, dict[int, np.ndarray]] = {}
+    for r in rows:
+        assert r[2], "every frame of this clip has faces"
+        by_frame.setdefault(int(r[0]), {})[int(r[2])] = np.array([float(v) for v in r[3:7]])
+    assert sorted(by_frame) == list(range(20))
+    assert max(len(v) for v in by_frame.values()) >= 4
+    # An id seen in consecutive frames belongs to the same face: its box moves little.
+    jumps = []
+    for f in range(19):
+        for fid, b in by_frame[f].items():
+            if fid in by_frame[f + 1]:
+                b2 = by_frame[f + 1][fid]
+                jumps.append(np.abs(b2[:2] - b[:2]).max() / max(b[2], b[3]))
+    assert len(jumps) > 50 and max(jumps) < 0.5
+    # Most faces keep one id all along: few ids in total relative to faces per frame.
+    ids = {fid for v in by_frame.values() for fid in v}
+    assert len(ids) <= 2 * max(len(v) for v in by_frame.values())
+    cap = cv2.VideoCapture(str(annotated))
+    assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 20
+
+
+@pytest.mark.shared
+def test_image_command(model, tmp_path):
+    imgs = [shared_path("data", "faces", "scikit-image", "astronaut.png"),
+            shared_path("data", "faces", "matplotlib", "grace_hopper.jpg")]
+    out = tmp_path / "img.csv"
+    p = run_cli("image", *map(str, imgs), "--out", str(out), "--model", str(model))
+    assert p.returncode == 0, p.stderr
+    header, rows = read(out)
+    assert header[0] == "image"
+    check_schema(header[1:], [r[1:] for r in rows])
+    assert [Path(r[0]).name for r in rows] == ["astronaut.png", "grace_hopper.jpg"]
+
+
+def test_bad_inputs_have_distinct_codes(model, tmp_path):
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(60)]
+    full = write_video(tmp_path / "full.avi", frames)
+    data = full.read_bytes()
+    (tmp_path / "half.avi").write_bytes(data[: len(data) // 2])
+    zero = cv2.VideoWriter(str(tmp_path / "zero.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25,
+                           (160, 120))
+    zero.release()
+    (tmp_path / "text.mp4").write_text("not a video\n")
+    broken = tmp_path / "broken.onnx"
+    broken.write_bytes(b"\x08\x07garbage")
+    wrong = make_standin_model(tmp_path / "wrong.onnx", output_name="rotation")
+    out = str(tmp_path / "o.csv")
+    m = ("--model", str(model))
+    cases = [
+        (("video", str(tmp_path / "missing.mp4"), "--out", out, *m), ExitCode.INPUT_UNREADABLE),
+        (("video", str(tmp_path / "text.mp4"), "--out", out, *m), ExitCode.INPUT_UNREADABLE),
+        (("video", str(tmp_path / "half.avi"), "--out", out, *m), ExitCode.INPUT_CORRUPT),
+        (("video", str(tmp_path / "zero.avi"), "--out", out, *m), ExitCode.INPUT_EMPTY),
+        (("video", "ftp://example.com/a.mp4", "--out", out, *m), ExitCode.UNSUPPORTED_URL),
+        (("video", str(full), "--out", out, "--model", str(broken)), ExitCode.MODEL_INVALID),
+        (("video", str(full), "--out", out, "--model", str(wrong)), ExitCode.MODEL_INVALID),
+        (("video", str(full), "--out", out, "--model", str(tmp_path / "no.onnx")),
+         ExitCode.MODEL_INVALID),
+        (("video", str(full), "--out", str(tmp_path / "nodir" / "o.csv"), *m),
+         ExitCode.OUTPUT_UNWRITABLE),
+        (("video", str(full), "--out", str(tmp_path), *m), ExitCode.OUTPUT_UNWRITABLE),
+        (("image", str(tmp_path / "text.mp4"), "--out", out, *m), ExitCode.INPUT_UNREADABLE),
+        (("plot", str(tmp_path / "text.mp4"), "--out", str(tmp_path / "x.png")),
+         ExitCode.INPUT_UNREADABLE),
+    ]
+    for args, code in cases:
+        p = run_cli(*args)
+        assert_one_line_error(p, code)
+        # Failed runs leave no output and no temporary file behind.
+        assert not Path(out).exists(), args
+        assert not list(tmp_path.glob(".o.csv.*")), args
+    codes = {int(c) for _, c in cases}
+    assert len(codes) == 6
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores directory permissions")
+def test_read_only_output_folder(model, noise_video, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        p = run_cli("video", str(noise_video), "--out", str(ro / "p.csv"), "--model", str(model))
+        assert_one_line_error(p, ExitCode.OUTPUT_UNWRITABLE)
+    finally:
+        ro.chmod(0o700)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, ExitCode.INTERRUPTED),
+                                       (signal.SIGTERM, ExitCode.TERMINATED)])
+def test_interruption_keeps_whole_frames(model, tmp_path, sig, code):
+    rng = np.random.default_rng(1)
+    frames = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(16)]
+    # 16 distinct frames repeated: long enough to interrupt, cheap to write.
+    src = write_video(tmp_path / "long.avi", frames * 100)
+    out = tmp_path / "p.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "asgapp.cli", "video", str(src), "--out",
+                             str(out), "--model", str(model), "--threads", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        tmps = list(tmp_path.glob(".p.csv.*"))
+        if tmps and tmps[0].read_text().count("\n") > 5:
+            break
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    header, rows = read(out)
+    check_schema(header, rows)
+    n = len(rows)
+    assert 5 <= n < 1600
+    assert [int(r[0]) for r in rows] == list(range(n))
+    assert not list(tmp_path.glob(".p.csv.*"))
+
+
+def test_batch_resumes(model, tmp_path):
+    rng = np.random.default_rng(2)
+    vids = tmp_path / "in"
+    vids.mkdir()
+    for name in ("a", "b"):
+        write_video(vids / f"{name}.avi",
+                    [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(6)])
+    (vids / "c.avi").write_text("broken")
+    (vids / "notes.txt").write_text("ignored")
+    out = tmp_path / "out"
+    p = run_cli("batch", str(vids), "--out-dir", str(out), "--model", str(model))
+    assert p.returncode == ExitCode.BATCH_FAILURES, p.stderr
+    assert sorted(x.name for x in out.iterdir()) == ["a.csv", "b.csv"]
+    assert "2 done, 0 skipped" in p.stderr and "1 failed" in p.stderr
+    mtime = (out / "a.csv").stat().st_mtime_ns
+    (out / "b.csv").unlink()
+    (vids / "c.avi").unlink()
+    p = run_cli("batch", str(vids), "--out-dir", str(out), "--model", str(model), "--workers", "2")
+    assert p.returncode == 0, p.stderr
+    assert "1 done, 1 skipped" in p.stderr
+    assert (out / "a.csv").stat().st_mtime_ns == mtime
+    header, rows = read(out / "b.csv")
+    check_schema(header, rows)
+    assert len(rows) == 6
+
+
+def test_plot_writes_png(model, noise_video, tmp_path):
+    csv_path = tmp_path / "p.csv"
+    lines = [",".join(COLUMNS)]
+    for f in range(30):
+        for fid in (1, 2):
+            if fid == 2 and 10 <= f < 15:
+                continue
+            yaw, pitch, roll = 30 * np.sin(f / 5) * (1 if fid == 1 else -1), 5.0, -3.0
+            lines.append(f"{f},{f / 25:.4f},{fid},0,0,10,10,0.9,{yaw:.3f},{pitch},{roll},"
+                         + ",".join(["0"] * 9) + ",0.9")
+    lines.append(f"30,{30 / 25:.4f}" + "," * 19)
+    csv_path.write_text("\n".join(lines) + "\n")
+    png = tmp_path / "plot.png"
+    p = run_cli("plot", str(csv_path), "--out", str(png))
+    assert p.returncode == 0, p.stderr
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[0] > 500 and img.shape[1] > 800
+    # Both faces' colours are drawn.
+    from asgapp.plot import PALETTE
+
+    for color in PALETTE[:2]:
+        assert np.any(np.all(img == np.array(color, np.uint8), axis=-1))

@@ -1,0 +1,205 @@
+"""Training: configs as data, logs, checkpoints, and exact resume from a mid-epoch checkpoint."""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from _asgdata import tiny_config, write_csv_dataset
+
+from asgpose import train as tr
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("traindata")
+    write_csv_dataset(root / "train", n=12, seed=0)
+    write_csv_dataset(root / "val", n=8, seed=1)
+    return root
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+
+
+def test_two_epochs_write_log_and_checkpoints(data, tmp_path):
+    cfg = tiny_config(data / "train", data / "val")
+    state = tr.train(cfg, tmp_path / "run", progress=False)
+    assert (state["epoch"], state["global_step"]) == (2, 6)  # 12 images / batch 4 = 3 steps
+    lines = [json.loads(s) for s in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [1, 2]
+    assert lines[0]["lr"] == pytest.approx(1e-3) and lines[1]["lr"] == pytest.approx(0.95e-3)
+    for r in lines:
+        assert np.isfinite(r["loss"]) and {"loss_kl", "loss_mse"} <= set(r)
+        assert r["val"]["n"] == 8 and np.isfinite(r["val"]["mae"])
+    last = torch.load(tmp_path / "run" / "last.pt", map_location="cpu", weights_only=True)
+    assert last["epoch"] == 2 and last["step_in_epoch"] == 0
+    assert last["scheduler"]["last_epoch"] == 2
+    assert {"python", "numpy", "torch"} <= set(last["rng"])
+    # best.pt is the epoch with the lowest validation MAE, loadable by the models' loader.
+    from asgpose.models import load_checkpoint
+
+    best_epoch = 1 + int(np.argmin([r["val"]["mae"] for r in lines]))
+    model, best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["epoch"] == best_epoch and model.config["backbone"] == "tiny"
+    assert json.loads((tmp_path / "run" / "config.json").read_text()) == cfg
+
+
+def test_resume_mid_epoch_is_bit_identical(data, tmp_path):
+    """A run killed after step 3 (last checkpoint at step 2, mid-epoch 1) and resumed ends with
+    the same weights, optimizer state and log as a run that was never interrupted."""
+    cfg = tiny_config(data / "train", data / "val", checkpoint_every_steps=2)
+    tr.train(cfg, tmp_path / "full", progress=False)
+
+    tr.train(cfg, tmp_path / "cut", progress=False, stop_at_step=3)
+    mid = torch.load(tmp_path / "cut" / "last.pt", map_location="cpu", weights_only=True)
+    assert (mid["epoch"], mid["step_in_epoch"], mid["global_step"]) == (0, 2, 2)
+    # Whatever the process did to the global RNGs after the checkpoint is undone on resume.
+    random.random(), np.random.rand(), torch.rand(3)
+    tr.train({}, tmp_path / "cut", resume=True, progress=False)
+
+    a, b = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    oa = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["optimizer"]["state"]
+    ob = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["optimizer"]["state"]
+    for k in oa:
+        assert torch.equal(oa[k]["exp_avg_sq"], ob[k]["exp_avg_sq"])
+    assert (tmp_path / "full" / "metrics.jsonl").read_text() == \
+        (tmp_path / "cut" / "metrics.jsonl").read_text()
+    assert torch.equal(_weights(tmp_path / "full" / "best.pt")["head.weight"],
+                       _weights(tmp_path / "cut" / "best.pt")["head.weight"])
+
+
+def test_resume_at_epoch_boundary_with_augmentation_changes_nothing(data, tmp_path):
+    cfg = tiny_config(data / "train", None, epochs=2)
+    cfg["data"]["aug"] = {"shift": 0.2, "noise_p": 1.0}
+    tr.train(cfg, tmp_path / "full", progress=False)
+    cfg2 = json.loads(json.dumps(cfg))
+    cfg2["train"]["epochs"] = 1
+    tr.train(cfg2, tmp_path / "cut", progress=False)
+    # Extending a finished run: bump the stored epoch count, then resume.
+    ck = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
+    ck["train_config"]["train"]["epochs"] = 2
+    torch.save(ck, tmp_path / "cut" / "last.pt")
+    tr.train({}, tmp_path / "cut", resume=True, progress=False)
+    a, b = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not (tmp_path / "full" / "best.pt").exists()  # no validation set: no best.pt
+
+
+def test_different_seed_gives_different_weights(data, tmp_path):
+    cfg = tiny_config(data / "train", None, epochs=1)
+    tr.train(cfg, tmp_path / "a", progress=False)
+    cfg["seed"] = 4
+    tr.train(cfg, tmp_path / "b", progress=False)
+    a, b = _weights(tmp_path / "a" / "last.pt"), _weights(tmp_path / "b" / "last.pt")
+    assert not torch.equal(a["head.weight"], b["head.weight"])
+
+
+def test_epoch_seeded_items_depend_only_on_epoch_and_index():
+    class Draw(torch.utils.data.Dataset):
+        def __len__(self):
+            return 4
+
+        def __getitem__(self, i):
+            return (random.random(), float(np.random.rand()), float(torch.rand(())))
+
+    ds = tr.EpochSeeded(Draw(), seed=1)
+    before = (random.getstate(), np.random.get_state()[1].copy(), torch.get_rng_state())
+    first = [ds[i] for i in range(4)]
+    assert [ds[i] for i in reversed(range(4))] == first[::-1]
+    assert random.getstate() == before[0]
+    assert np.array_equal(np.random.get_state()[1], before[1])
+    assert torch.equal(torch.get_rng_state(), before[2])
+    ds.set_epoch(1)
+    assert ds[0] != first[0]
+
+
+def test_skip_sampler_resumes_the_order():
+    base = tr.DistributedSampler(range(10), num_replicas=1, rank=0, shuffle=True, seed=0)
+    base.set_epoch(3)
+    full = list(base)
+    assert list(tr.SkipSampler(base, 4)) == full[4:] and len(tr.SkipSampler(base, 4)) == 6
+
+
+def test_overrides_and_config_errors(tmp_path):
+    cfg = tr.load_config(REPO / "configs" / "resnet18_224.yaml")
+    assert cfg["train"]["epochs"] == 50 and cfg["train"]["lr"] == 1e-4
+    assert cfg["train"]["batch_size"] == 64 and cfg["train"]["lr_gamma"] == 0.95
+    assert cfg["model"]["input_size"] == 224 and cfg["model"]["backbone"] == "resnet18"
+    c = tr.apply_overrides(cfg, ["epochs=3", "model.backbone=tiny", "data.val=null"])
+    assert (c["train"]["epochs"], c["model"]["backbone"], c["data"]["val"]) == (3, "tiny", None)
+    assert cfg["train"]["epochs"] == 50  # the input is not modified
+    with pytest.raises(tr.ConfigError, match="no config key"):
+        tr.apply_overrides(cfg, ["nosuchkey=1"])
+    with pytest.raises(tr.ConfigError, match="KEY=VALUE"):
+        tr.apply_overrides(cfg, ["epochs"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("trian: {epochs: 2}\n")
+    with pytest.raises(tr.ConfigError, match="unknown section"):
+        tr.load_config(bad)
+    with pytest.raises(tr.ConfigError, match="not found"):
+        tr.load_config(tmp_path / "missing.yaml")
+    c = tr.apply_overrides(cfg, ["data.train=[{format: csv, root: /nonexistent/x}]"])
+    with pytest.raises(tr.ConfigError, match="data root not found"):
+        tr.validate_config(c)
+
+
+def test_refuses_to_overwrite_a_run_and_resume_needs_a_checkpoint(data, tmp_path):
+    cfg = tiny_config(data / "train", None, epochs=1)
+    with pytest.raises(tr.ConfigError, match="no checkpoint"):
+        tr.train(cfg, tmp_path / "r", resume=True, progress=False)
+    tr.train(cfg, tmp_path / "r", progress=False)
+    with pytest.raises(tr.ConfigError, match="already holds a run"):
+        tr.train(cfg, tmp_path / "r", progress=False)
+
+
+def _asgpose(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "asgpose.cli", *args], capture_output=True,
+                          text=True, cwd=kw.pop("cwd", REPO), **kw)
+
+
+def test_cli_train_runs_and_bad_input_is_one_line(data, tmp_path):
+    cfg = tiny_config(data / "train", data / "val", epochs=1)
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg))
+    r = _asgpose("train", "--config", str(tmp_path / "cfg.json"), "--out", str(tmp_path / "o"),
+                 "--set", "epochs=1", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "done: 1 epochs, 3 steps" in r.stdout and (tmp_path / "o" / "best.pt").is_file()
+    for args in (["--config", str(tmp_path / "nope.yaml")],
+                 ["--config", str(tmp_path / "cfg.json"), "--set", "bogus=1"],
+                 ["--out", str(tmp_path / "none"), "--resume"]):
+        r = _asgpose("train", *args, "--no-progress")
+        assert r.returncode != 0
+        assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("error: "), r.stderr
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_gloo(data, tmp_path):
+    """DDP through torchrun on CPU (gloo): both ranks step in lockstep, rank 0 writes."""
+    if shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None:
+        pytest.skip("torchrun not installed beside the interpreter")
+    cfg = tiny_config(data / "train", None, epochs=1, batch_size=2)
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg))
+    torchrun = str(Path(sys.executable).parent / "torchrun")
+    r = subprocess.run([torchrun, "--nproc_per_node=2", "--master_port=29533", "-m",
+                        "asgpose.cli", "train", "--config", str(tmp_path / "cfg.json"),
+                        "--out", str(tmp_path / "ddp"), "--no-progress"],
+                       capture_output=True, text=True, cwd=REPO,
+                       env={**__import__("os").environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    last = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
+    # 12 images over 2 ranks = 6 each, batch 2 -> 3 steps per epoch.
+    assert (last["epoch"], last["global_step"]) == (1, 3)
