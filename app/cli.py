@@ -222,8 +222,7 @@ def batch(
                                  "workers).")] = 0,
     progress: ProgressOpt = None,
 ) -> None:
-    """Every video of a folder to OUT_DIR/<name>.csv; resumable (finished outputs are
-    skipped)."""
+    """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""
     from . import batch as batch_mod
     from .runner import build_parts
     from .sources import _check_file

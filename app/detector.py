@@ -9,6 +9,7 @@ on the right and bottom to a multiple of 32. The C++ client runs the same decode
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -62,19 +63,24 @@ class Detections:
 def letterbox_size(w: int, h: int, det_size: int) -> tuple[float, int, int]:
     """Resize factor and padded network size ``(scale, W32, H32)`` for a ``w`` x ``h`` frame.
 
-    ``scale = min(1, det_size / max(w, h))``; resized size ``round(w * scale)``,
-    ``round(h * scale)`` (at least 1), padded up to multiples of 32.
+    ``scale = min(1, det_size / max(w, h))``; resized size ``floor(w * scale + 0.5)``,
+    ``floor(h * scale + 0.5)`` (at least 1), padded up to multiples of 32.
     """
     scale = min(1.0, det_size / float(max(w, h)))
-    rw, rh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+    rw, rh = resized_size(w, h, scale)
     return scale, (rw + 31) // 32 * 32, (rh + 31) // 32 * 32
+
+
+def resized_size(w: int, h: int, scale: float) -> tuple[int, int]:
+    # floor(x + 0.5), not Python's round-half-even: the C++ client must get the same size.
+    return max(1, math.floor(w * scale + 0.5)), max(1, math.floor(h * scale + 0.5))
 
 
 def to_blob(image_bgr: np.ndarray, det_size: int) -> tuple[np.ndarray, float]:
     """``(H, W, 3)`` uint8 BGR frame -> ``(1, 3, H32, W32)`` float32 blob and the resize factor."""
     h, w = image_bgr.shape[:2]
     scale, pw, ph = letterbox_size(w, h, det_size)
-    rw, rh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+    rw, rh = resized_size(w, h, scale)
     img = image_bgr if (rw, rh) == (w, h) else cv2.resize(image_bgr, (rw, rh),
                                                           interpolation=cv2.INTER_LINEAR)
     blob = np.zeros((1, 3, ph, pw), np.float32)

@@ -98,7 +98,8 @@ class PoseEstimator:
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
         self.color_order = meta.get("asgpose.color_order", preprocess.COLOR_ORDER).lower()
         if self.color_order not in ("rgb", "bgr"):
-            raise AppError(ExitCode.MODEL_INVALID, f"{path}: unknown color order {self.color_order}")
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{path}: unknown color order {self.color_order}")
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
         # A model exported with a fixed batch of 1 still works, one face per run.

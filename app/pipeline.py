@@ -6,8 +6,10 @@ The parts never import each other; this module passes plain arrays between them
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +55,7 @@ class Pipeline:
 
     def __init__(self, detector, estimator, tracker, smoother=None, sinks: Iterable = (),
                  max_faces: int = 0, detect_every: int = 1,
-                 keep_partial: bool = True) -> None:
+                 keep_partial: bool = True, detect_ahead: bool = False) -> None:
         self.detector = detector
         self.estimator = estimator
         self.tracker = tracker
@@ -62,14 +64,24 @@ class Pipeline:
         self.max_faces = int(max_faces)
         self.detect_every = max(1, int(detect_every))
         self.keep_partial = keep_partial
+        #: Run the detector one frame ahead in a thread (overlaps detection with pose).
+        #: Results are identical: detection depends on the frame only.
+        self.detect_ahead = detect_ahead
         self.keep_images = any(getattr(s, "needs_image", False) for s in self.sinks)
 
-    def process(self, frame, stats: Stats) -> FrameResult:
-        """One frame through detection, pose, tracking and smoothing."""
+    def _wants_detection(self, n: int) -> bool:
+        return n % self.detect_every == 0
+
+    def process(self, frame, stats: Stats, det=None) -> FrameResult:
+        """One frame through detection, pose, tracking and smoothing.
+
+        ``det``: the frame's detections when already computed (detect-ahead).
+        """
         t0 = time.perf_counter()
         img = frame.image
-        if stats.frames % self.detect_every == 0:
-            det = self.detector(img)
+        if self._wants_detection(stats.frames):
+            if det is None:
+                det = self.detector(img)
             boxes, scores = det.boxes, det.scores
             if self.max_faces > 0:
                 boxes, scores = boxes[: self.max_faces], scores[: self.max_faces]
@@ -105,15 +117,16 @@ class Pipeline:
         start = time.perf_counter()
         ok = False
         try:
-            it = iter(source)
+            it = self._detected(source, stats) if self.detect_ahead else \
+                ((f, None) for f in source)
             while True:
                 t0 = time.perf_counter()
                 try:
-                    frame = next(it)
+                    frame, det = next(it)
                 except StopIteration:
                     break
                 stats.stage_s["decode"] += time.perf_counter() - t0
-                res = self.process(frame, stats)
+                res = self.process(frame, stats, det)
                 t1 = time.perf_counter()
                 for s in self.sinks:
                     s.write(res)
@@ -137,6 +150,53 @@ class Pipeline:
         stats.wall_s = time.perf_counter() - start
         self._close(partial=False)
         return stats
+
+    def _detected(self, source: Iterable, stats: Stats) -> Iterator:
+        """``(frame, detections or None)`` with the detector running in a thread ahead.
+
+        The queue is bounded (2 frames): memory stays flat. ``decode`` then measures the
+        main thread's wait, ``detect`` the thread's own time.
+        """
+        q: queue.Queue = queue.Queue(maxsize=2)
+        stop = threading.Event()
+        end = object()
+
+        def put(item) -> bool:
+            while not stop.is_set():
+                try:
+                    q.put(item, timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        def work() -> None:
+            try:
+                for n, frame in enumerate(source):
+                    det = None
+                    if self._wants_detection(n):
+                        t0 = time.perf_counter()
+                        det = self.detector(frame.image)
+                        stats.stage_s["detect"] += time.perf_counter() - t0
+                    if not put((frame, det)):
+                        return
+                put(end)
+            except BaseException as e:  # handed to the main thread
+                put(e)
+
+        t = threading.Thread(target=work, daemon=True)
+        t.start()
+        try:
+            while True:
+                item = q.get()
+                if item is end:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            stop.set()
+            t.join(timeout=5.0)
 
     def _close(self, partial: bool) -> None:
         for s in self.sinks:

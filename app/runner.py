@@ -21,6 +21,8 @@ class Options:
     every: int = 1
     min_face: float = 16.0
     score_threshold: float = 0.6
+    #: Detector in its own thread, one frame ahead (same results, better use of 2+ cores).
+    detect_ahead: bool = True
 
 
 def resolve_model(model: str | Path | None) -> Path:
@@ -60,7 +62,7 @@ def make_pipeline(opts: Options, parts, sinks, fps: float, keep_partial: bool = 
     return Pipeline(detector, estimator, IoUTracker(),
                     TrackSmoother(fps=fps) if opts.smooth else None, sinks,
                     max_faces=opts.max_faces, detect_every=opts.every,
-                    keep_partial=keep_partial)
+                    keep_partial=keep_partial, detect_ahead=opts.detect_ahead)
 
 
 def run_video_to_csv(opts: Options, parts, src_path: Path, out_csv: Path,

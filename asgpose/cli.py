@@ -30,13 +30,14 @@ def _fail(message: str, code: int = EXIT_INPUT) -> None:
     raise typer.Exit(code)
 
 
+#: Exceptions that mean bad user input (matched by name: importing their modules loads torch).
+_USER_ERRORS = ("ConfigError", "EvalError", "ExportError")
+
+
 def _guard(fn: Callable[[], Any]) -> Any:
     """Run ``fn``; user errors -> one line and :data:`EXIT_INPUT`, others -> one line and 1."""
     if os.environ.get("ASGPOSE_DEBUG"):
         return fn()
-    from asgpose.evaluate import EvalError
-    from asgpose.train import ConfigError
-
     try:
         return fn()
     except typer.Exit:
@@ -44,13 +45,14 @@ def _guard(fn: Callable[[], Any]) -> Any:
     except KeyboardInterrupt:
         typer.echo("error: interrupted", err=True)
         raise typer.Exit(130) from None
-    except (ConfigError, EvalError, FileNotFoundError, NotADirectoryError, PermissionError) as e:
+    except (FileNotFoundError, NotADirectoryError, PermissionError) as e:
         _fail(str(e))
     except Exception as e:  # noqa: BLE001 - the contract is one line, never a traceback
-        name = type(e).__name__
-        if name in ("ExportError",):
+        if type(e).__name__ == "TrainingInterrupted":
+            _fail(str(e), 128 + int(getattr(e, "signum", 2)))
+        if type(e).__name__ in _USER_ERRORS:
             _fail(str(e))
-        _fail(f"{name}: {e}", EXIT_INTERNAL)
+        _fail(f"{type(e).__name__}: {e}", EXIT_INTERNAL)
 
 
 @app.command()

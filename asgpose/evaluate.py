@@ -1,8 +1,9 @@
 """Benchmark evaluation of a checkpoint or an exported ONNX model on a labelled dataset.
 
 The input path is the runtime's: image -> crop box (the protocol box of the record, or the
-YuNet detection framed by :func:`asgpose.crop.crop_box_from_detection`) -> :func:`asgpose.crop.crop`
--> :func:`asgpose.preprocess.to_input` -> model ``matrix`` -> :func:`asgpose.geometry.nearest_rotation`.
+YuNet detection framed by :func:`asgpose.crop.crop_box_from_detection`) ->
+:func:`asgpose.crop.crop` -> :func:`asgpose.preprocess.to_input` -> model ``matrix`` ->
+:func:`asgpose.geometry.nearest_rotation`.
 Checkpoint and ONNX share every step but the forward pass, so their figures agree to the
 export's numerical precision.
 
@@ -95,7 +96,9 @@ class OnnxPredictor:
 
 
 class TorchPredictor:
-    """A :class:`asgpose.models.PoseModel` in eval mode. ``predict`` ``(B,3,S,S)`` -> ``(B,3,3)``."""
+    """A :class:`asgpose.models.PoseModel`, run in eval mode.
+
+    ``predict`` ``(B,3,S,S)`` -> ``(B,3,3)``."""
 
     def __init__(self, model, device: Any = "cpu"):
         import torch
@@ -150,26 +153,34 @@ def load_predictor(path: str | Path | None, threads: int = 0) -> OnnxPredictor |
 
 
 class DetectorCropper:
-    """Crop boxes from the runtime's YuNet: the highest-scored face, framed like training."""
+    """Crop boxes from the runtime's YuNet, framed like training.
+
+    The face is the detection that overlaps the record's protocol box most (the labelled
+    face when an image has several), else the highest-scored one.
+    """
 
     def __init__(self):
         try:
-            from asgapp.detector import YuNet
+            from asgapp.detector import YuNet, iou_matrix
         except ImportError as e:
             raise EvalError("--crop detector needs the runtime's detector (asgapp.detector), "
                             "which is not available") from e
-        self.detector = YuNet()
+        self.detector, self.iou = YuNet(), iou_matrix
 
-    def __call__(self, image: np.ndarray) -> np.ndarray | None:
+    def __call__(self, image: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray | None:
         det = self.detector.detect(image)
         if len(det) == 0:
             return None
-        return crop_mod.crop_box_from_detection(det.boxes[0])
+        k = 0
+        if hint is not None and len(det) > 1:
+            iou = self.iou(det.boxes, np.asarray(hint, np.float64))[:, 0]
+            k = int(np.argmax(iou)) if iou.max() > 0 else 0
+        return crop_mod.crop_box_from_detection(det.boxes[k])
 
 
 def _box_for(record, image: np.ndarray, cropper: DetectorCropper | None) -> np.ndarray | None:
     if cropper is not None:
-        return cropper(image)
+        return cropper(image, record.box)
     if record.box is not None:
         return np.asarray(record.box, np.float64)
     h, w = image.shape[:2]
@@ -310,6 +321,9 @@ def evaluate_with_rows(predictor, records: Sequence, size: int | None = None,
     size = int(size or predictor.input_size or 0)
     if size <= 0:
         raise EvalError("the model does not say its input size; pass --size")
+    if isinstance(predictor, OnnxPredictor) and predictor.input_size not in (None, size):
+        raise EvalError(f"--size {size}: this ONNX model was exported for "
+                        f"{predictor.input_size} px")
     M, found = predict_records(predictor, records, size, crop, batch_size, progress)
     result, rows = summarize(records, M, found, crop)
     result["input_size"] = size

@@ -22,6 +22,8 @@ import json
 import math
 import os
 import random
+import signal
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -70,6 +72,15 @@ CHECKPOINT_VERSION = 1
 
 class ConfigError(ValueError):
     """A configuration the user wrote is invalid (reported as one line by the CLI)."""
+
+
+class TrainingInterrupted(Exception):
+    """SIGTERM / SIGINT arrived: the step in flight was finished and ``last.pt`` written."""
+
+    def __init__(self, signum: int, state: dict[str, Any], path: Path):
+        super().__init__(f"interrupted by signal {signum} at epoch {state['epoch'] + 1} step "
+                         f"{state['step_in_epoch']}; {path} saved: continue with --resume")
+        self.signum = signum
 
 
 # ----------------------------------------------------------------------------- configuration
@@ -295,7 +306,7 @@ def _resolve_bool(value: Any, on_cuda: bool) -> bool:
 
 
 def read_source(src: dict[str, Any]) -> list:
-    """``{format, root[, options]}`` -> list of ``PoseRecord`` (:func:`asgpose.datasets.read_dataset`).
+    """``{format, root[, options]}`` -> ``PoseRecord`` list (``asgpose.datasets.read_dataset``).
 
     Extra keys of the source (``max_abs_deg``, ``margin``...) go to the reader.
     """
@@ -495,90 +506,106 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
         if _is_main():
             save_atomic(_checkpoint(model, optimizer, scheduler, cfg, state), last_path)
 
-    while state["epoch"] < int(t["epochs"]):
-        epoch = state["epoch"]
-        train_ds.set_epoch(epoch)
-        base_sampler.set_epoch(epoch)
-        sampler = SkipSampler(base_sampler, state["step_in_epoch"] * batch)
-        loader_gen = torch.Generator().manual_seed(sample_seed(seed, epoch, 2**31 - 1))
-        loader = DataLoader(train_ds, batch_size=batch, sampler=sampler, drop_last=True,
-                            num_workers=workers, pin_memory=on_cuda, generator=loader_gen,
-                            persistent_workers=False)
-        net.train()
-        bar = None
-        if progress and _is_main():
-            from tqdm import tqdm
+    # A session kill (SIGTERM) or Ctrl-C finishes the step in flight and checkpoints it.
+    caught: list[int] = []
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            handlers[sig] = signal.signal(sig, lambda signum, _frame: caught.append(signum))
+    try:
+        while state["epoch"] < int(t["epochs"]):
+            epoch = state["epoch"]
+            train_ds.set_epoch(epoch)
+            base_sampler.set_epoch(epoch)
+            sampler = SkipSampler(base_sampler, state["step_in_epoch"] * batch)
+            loader_gen = torch.Generator().manual_seed(sample_seed(seed, epoch, 2**31 - 1))
+            loader = DataLoader(train_ds, batch_size=batch, sampler=sampler, drop_last=True,
+                                num_workers=workers, pin_memory=on_cuda, generator=loader_gen,
+                                persistent_workers=False)
+            net.train()
+            bar = None
+            if progress and _is_main():
+                from tqdm import tqdm
 
-            bar = tqdm(total=steps_per_epoch, initial=state["step_in_epoch"],
-                       desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
-        for b in loader:
-            x, R = _split_batch(b)
-            x = x.to(device, non_blocking=True)
-            if channels_last:
-                x = x.contiguous(memory_format=torch.channels_last)
-            R = R.to(device, non_blocking=True).float()
-            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
-                outputs = net(x)
-            # The loss (softmax, KL, normalisations) runs in float32.
-            outputs = {k: v.float() for k, v in outputs.items()}
-            losses = model.loss(outputs, R)
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            optimizer.step()
-            # Summed on the device: no host sync per step.
-            for k, v in losses.items():
-                run_sum[k] = run_sum[k] + v.detach() if k in run_sum else v.detach().clone()
-            state["step_in_epoch"] += 1
-            state["global_step"] += 1
-            if bar is not None:
-                bar.update(1)
-                if state["step_in_epoch"] % 10 == 1:
-                    bar.set_postfix(loss=f"{float(losses['total'].detach()):.4f}")
-            if every and state["global_step"] % every == 0:
-                fold_sums()
-                save_last()
-            if stop_at_step is not None and state["global_step"] >= stop_at_step:
+                bar = tqdm(total=steps_per_epoch, initial=state["step_in_epoch"],
+                           desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
+            for b in loader:
+                x, R = _split_batch(b)
+                x = x.to(device, non_blocking=True)
+                if channels_last:
+                    x = x.contiguous(memory_format=torch.channels_last)
+                R = R.to(device, non_blocking=True).float()
+                with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+                    outputs = net(x)
+                # The loss (softmax, KL, normalisations) runs in float32.
+                outputs = {k: v.float() for k, v in outputs.items()}
+                losses = model.loss(outputs, R)
+                optimizer.zero_grad(set_to_none=True)
+                losses["total"].backward()
+                optimizer.step()
+                # Summed on the device: no host sync per step.
+                for k, v in losses.items():
+                    run_sum[k] = run_sum[k] + v.detach() if k in run_sum else v.detach().clone()
+                state["step_in_epoch"] += 1
+                state["global_step"] += 1
                 if bar is not None:
-                    bar.close()
-                return state
-        if bar is not None:
-            bar.close()
+                    bar.update(1)
+                    if state["step_in_epoch"] % 10 == 1:
+                        bar.set_postfix(loss=f"{float(losses['total'].detach()):.4f}")
+                if every and state["global_step"] % every == 0:
+                    fold_sums()
+                    save_last()
+                if caught:
+                    if bar is not None:
+                        bar.close()
+                    fold_sums()
+                    save_last()
+                    raise TrainingInterrupted(caught[0], state, last_path)
+                if stop_at_step is not None and state["global_step"] >= stop_at_step:
+                    if bar is not None:
+                        bar.close()
+                    return state
+            if bar is not None:
+                bar.close()
 
-        fold_sums()
-        n = max(state["step_in_epoch"], 1)
-        record: dict[str, Any] = {"epoch": epoch + 1, "global_step": state["global_step"],
-                                  "lr": optimizer.param_groups[0]["lr"]}
-        record.update({f"loss_{k}" if k != "total" else "loss": v / n
-                       for k, v in state["loss_sum"].items()})
-        scheduler.step()
-        improved = False
-        if val_records is not None and _is_main():
-            from asgpose.evaluate import TorchPredictor, evaluate_records
+            fold_sums()
+            n = max(state["step_in_epoch"], 1)
+            record: dict[str, Any] = {"epoch": epoch + 1, "global_step": state["global_step"],
+                                      "lr": optimizer.param_groups[0]["lr"]}
+            record.update({f"loss_{k}" if k != "total" else "loss": v / n
+                           for k, v in state["loss_sum"].items()})
+            scheduler.step()
+            improved = False
+            if val_records is not None and _is_main():
+                from asgpose.evaluate import TorchPredictor, evaluate_records
 
-            metrics = evaluate_records(TorchPredictor(model, device=device), val_records,
-                                       batch_size=int(t["val_batch_size"]), progress=False)
-            name = select_metric(cfg, metrics)
-            record["val"] = {k: v for k, v in metrics.items() if k != "crop"}
-            value = metrics.get(name)
-            if value is not None and math.isfinite(value):
-                best = state["best"]
-                improved = best is None or value < best["value"]
+                metrics = evaluate_records(TorchPredictor(model, device=device), val_records,
+                                           batch_size=int(t["val_batch_size"]), progress=False)
+                name = select_metric(cfg, metrics)
+                record["val"] = {k: v for k, v in metrics.items() if k != "crop"}
+                value = metrics.get(name)
+                if value is not None and math.isfinite(value):
+                    best = state["best"]
+                    improved = best is None or value < best["value"]
+                    if improved:
+                        state["best"] = {"metric": name, "value": float(value), "epoch": epoch + 1}
+            state["history"].append(record)
+            state["epoch"] = epoch + 1
+            state["step_in_epoch"] = 0
+            state["loss_sum"] = {}
+            if _is_main():
                 if improved:
-                    state["best"] = {"metric": name, "value": float(value), "epoch": epoch + 1}
-        state["history"].append(record)
-        state["epoch"] = epoch + 1
-        state["step_in_epoch"] = 0
-        state["loss_sum"] = {}
-        if _is_main():
-            if improved:
-                save_atomic({"version": CHECKPOINT_VERSION, "model_config": dict(model.config),
-                             "state_dict": model.state_dict(), "epoch": epoch + 1,
-                             "val": record.get("val"), "best": state["best"]}, best_path)
-            save_last()
-            with open(log_path, "a") as f:
-                f.write(json.dumps(record) + "\n")
-        if dist.is_initialized():
-            dist.barrier()
+                    save_atomic({"version": CHECKPOINT_VERSION, "model_config": dict(model.config),
+                                 "state_dict": model.state_dict(), "epoch": epoch + 1,
+                                 "val": record.get("val"), "best": state["best"]}, best_path)
+                save_last()
+                with open(log_path, "a") as f:
+                    f.write(json.dumps(record) + "\n")
+            if dist.is_initialized():
+                dist.barrier()
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
     if dist.is_initialized():
         dist.destroy_process_group()
     return state

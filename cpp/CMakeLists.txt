@@ -23,7 +23,35 @@ endif()
 
 # The YuNet detector ships with the Python runtime (app/models); the C++ install carries a copy.
 set(ASGPOSE_YUNET_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/face_detection_yunet_2023mar.onnx")
+# The default pose model, once shipped (app/models/asgpose_default.onnx), is installed too.
+set(ASGPOSE_MODEL_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/asgpose_default.onnx")
 set(ASGPOSE_DATADIR "${CMAKE_INSTALL_DATADIR}/asgpose")
+
+# The crop framing constants live in asgpose/crop.py (calibrated there); read them so the two
+# clients cannot drift apart. tests/test_cpp_parity.py checks the compiled values as well.
+set(ASGPOSE_DETECTION_SCALE 1.6)
+set(ASGPOSE_DETECTION_SHIFT_X 0.0)
+set(ASGPOSE_DETECTION_SHIFT_Y 0.0)
+set(_crop_py "${CMAKE_CURRENT_SOURCE_DIR}/../asgpose/crop.py")
+if(EXISTS "${_crop_py}")
+  file(STRINGS "${_crop_py}" _scale REGEX "^DETECTION_SCALE *=")
+  file(STRINGS "${_crop_py}" _shift REGEX "^DETECTION_SHIFT *=")
+  set(_num "[-+]?[0-9]*\\.?[0-9]+([eE][-+]?[0-9]+)?")
+  if(_scale MATCHES "= *(${_num}) *(#.*)?$")
+    set(ASGPOSE_DETECTION_SCALE ${CMAKE_MATCH_1})
+  else()
+    message(FATAL_ERROR "cannot read DETECTION_SCALE from ${_crop_py}: '${_scale}'")
+  endif()
+  if(_shift MATCHES "= *\\( *(${_num}) *, *(${_num}) *\\)")
+    set(ASGPOSE_DETECTION_SHIFT_X ${CMAKE_MATCH_1})
+    set(ASGPOSE_DETECTION_SHIFT_Y ${CMAKE_MATCH_3})
+  else()
+    message(FATAL_ERROR "cannot read DETECTION_SHIFT from ${_crop_py}: '${_shift}'")
+  endif()
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${_crop_py}")
+endif()
+message(STATUS "asgpose: crop scale ${ASGPOSE_DETECTION_SCALE}, shift (${ASGPOSE_DETECTION_SHIFT_X}, ${ASGPOSE_DETECTION_SHIFT_Y})")
+configure_file(cmake/crop_constants.hpp.in "${CMAKE_CURRENT_BINARY_DIR}/include/asgpose/crop_constants.hpp" @ONLY)
 
 add_library(asgpose
   src/geometry.cpp src/crop.cpp src/onnx_metadata.cpp src/detector.cpp src/estimator.cpp
@@ -31,6 +59,7 @@ add_library(asgpose
 add_library(asgpose::asgpose ALIAS asgpose)
 target_include_directories(asgpose PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(asgpose PUBLIC opencv_core PRIVATE opencv_imgproc opencv_dnn Eigen3::Eigen)
 target_compile_definitions(asgpose PRIVATE ASGPOSE_VERSION="${PROJECT_VERSION}")
@@ -42,7 +71,9 @@ target_link_libraries(asgpose-cli PRIVATE asgpose opencv_videoio opencv_imgproc 
 target_compile_options(asgpose-cli PRIVATE -Wall -Wextra)
 target_compile_definitions(asgpose-cli PRIVATE
   ASGPOSE_YUNET_BUILD="${ASGPOSE_YUNET_SOURCE}"
-  ASGPOSE_YUNET_INSTALL="${CMAKE_INSTALL_PREFIX}/${ASGPOSE_DATADIR}/face_detection_yunet_2023mar.onnx")
+  ASGPOSE_YUNET_INSTALL="${CMAKE_INSTALL_PREFIX}/${ASGPOSE_DATADIR}/face_detection_yunet_2023mar.onnx"
+  ASGPOSE_MODEL_BUILD="${ASGPOSE_MODEL_SOURCE}"
+  ASGPOSE_MODEL_INSTALL="${CMAKE_INSTALL_PREFIX}/${ASGPOSE_DATADIR}/asgpose_default.onnx")
 
 if(ASGPOSE_BUILD_EXAMPLES)
   add_executable(capture_loop examples/capture_loop.cpp)
@@ -57,10 +88,15 @@ install(TARGETS asgpose EXPORT asgposeTargets
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(TARGETS asgpose-cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(DIRECTORY include/asgpose DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(FILES "${CMAKE_CURRENT_BINARY_DIR}/include/asgpose/crop_constants.hpp"
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/asgpose)
 if(EXISTS "${ASGPOSE_YUNET_SOURCE}")
   install(FILES "${ASGPOSE_YUNET_SOURCE}" DESTINATION ${ASGPOSE_DATADIR})
   install(FILES "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/LICENSE"
           DESTINATION ${ASGPOSE_DATADIR} RENAME LICENSE.yunet)
+endif()
+if(EXISTS "${ASGPOSE_MODEL_SOURCE}")
+  install(FILES "${ASGPOSE_MODEL_SOURCE}" DESTINATION ${ASGPOSE_DATADIR})
 endif()
 install(EXPORT asgposeTargets NAMESPACE asgpose:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/asgpose)
 configure_package_config_file(cmake/asgposeConfig.cmake.in

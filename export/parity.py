@@ -115,7 +115,8 @@ def opencv_outputs(onnx_path: str | Path, inputs: list[np.ndarray], names: tuple
                            capture_output=True, text=True, timeout=600)
         if r.returncode != 0:
             lines = [ln.strip() for ln in (r.stderr or r.stdout).splitlines() if ln.strip()]
-            raise RuntimeError("OpenCV DNN failed: " + (lines[-1] if lines else f"rc {r.returncode}"))
+            last = lines[-1] if lines else f"rc {r.returncode}"
+            raise RuntimeError(f"OpenCV DNN failed: {last}")
         info = json.loads(r.stdout.strip().splitlines()[-1])
         outs = [{n: np.load(f"{d}/cv{k}_{n}.npy") for n in names} for k in range(len(inputs))]
     return outs, info["cv2"]

@@ -21,11 +21,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import scipy.io
-
 from asgapp.detector import YuNet, iou_matrix
+
 from asgpose import crop
 
-DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "pose-fixtures" / "aflw2000-16"
+DEFAULT = Path(__file__).resolve().parents[2] / "shared/data/pose-fixtures/aflw2000-16"
 
 
 def main() -> None:

@@ -17,7 +17,9 @@ ANGLES = np.array([
 
 def write_csv_dataset(root: Path, n: int = 8, size: int = 40, seed: int = 0,
                       with_box: bool = False) -> np.ndarray:
-    """``root/labels.csv`` + ``n`` noise images whose colour drifts with yaw. -> ``(n, 3)`` angles."""
+    """``root/labels.csv`` + ``n`` noise images (red channel drifts with yaw).
+
+    -> ``(n, 3)`` the (pitch, yaw, roll) labels written."""
     root.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     angles = np.resize(ANGLES, (n, 3)) + rng.uniform(-1, 1, size=(n, 3))

@@ -13,9 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from asgapp.errors import ExitCode
 from asgapp.sinks import COLUMNS
+
 from tests.app_support import make_standin_model, run_cli, write_video
 from tests.conftest import shared_path
 
@@ -143,46 +143,65 @@ def test_image_command(model, tmp_path):
     assert [Path(r[0]).name for r in rows] == ["astronaut.png", "grace_hopper.jpg"]
 
 
-def test_bad_inputs_have_distinct_codes(model, tmp_path):
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory, model) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("bad")
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(60)]
-    full = write_video(tmp_path / "full.avi", frames)
+    full = write_video(d / "full.avi", frames)
     data = full.read_bytes()
-    (tmp_path / "half.avi").write_bytes(data[: len(data) // 2])
-    zero = cv2.VideoWriter(str(tmp_path / "zero.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25,
-                           (160, 120))
+    (d / "half.avi").write_bytes(data[: len(data) // 2])
+    zero = cv2.VideoWriter(str(d / "zero.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25, (160, 120))
     zero.release()
-    (tmp_path / "text.mp4").write_text("not a video\n")
-    broken = tmp_path / "broken.onnx"
-    broken.write_bytes(b"\x08\x07garbage")
-    wrong = make_standin_model(tmp_path / "wrong.onnx", output_name="rotation")
-    out = str(tmp_path / "o.csv")
-    m = ("--model", str(model))
-    cases = [
-        (("video", str(tmp_path / "missing.mp4"), "--out", out, *m), ExitCode.INPUT_UNREADABLE),
-        (("video", str(tmp_path / "text.mp4"), "--out", out, *m), ExitCode.INPUT_UNREADABLE),
-        (("video", str(tmp_path / "half.avi"), "--out", out, *m), ExitCode.INPUT_CORRUPT),
-        (("video", str(tmp_path / "zero.avi"), "--out", out, *m), ExitCode.INPUT_EMPTY),
-        (("video", "ftp://example.com/a.mp4", "--out", out, *m), ExitCode.UNSUPPORTED_URL),
-        (("video", str(full), "--out", out, "--model", str(broken)), ExitCode.MODEL_INVALID),
-        (("video", str(full), "--out", out, "--model", str(wrong)), ExitCode.MODEL_INVALID),
-        (("video", str(full), "--out", out, "--model", str(tmp_path / "no.onnx")),
-         ExitCode.MODEL_INVALID),
-        (("video", str(full), "--out", str(tmp_path / "nodir" / "o.csv"), *m),
-         ExitCode.OUTPUT_UNWRITABLE),
-        (("video", str(full), "--out", str(tmp_path), *m), ExitCode.OUTPUT_UNWRITABLE),
-        (("image", str(tmp_path / "text.mp4"), "--out", out, *m), ExitCode.INPUT_UNREADABLE),
-        (("plot", str(tmp_path / "text.mp4"), "--out", str(tmp_path / "x.png")),
-         ExitCode.INPUT_UNREADABLE),
-    ]
-    for args, code in cases:
-        p = run_cli(*args)
-        assert_one_line_error(p, code)
-        # Failed runs leave no output and no temporary file behind.
-        assert not Path(out).exists(), args
-        assert not list(tmp_path.glob(".o.csv.*")), args
-    codes = {int(c) for _, c in cases}
-    assert len(codes) == 6
+    (d / "text.mp4").write_text("not a video\n")
+    (d / "broken.onnx").write_bytes(b"\x08\x07garbage")
+    make_standin_model(d / "wrong.onnx", output_name="rotation")
+    return {"dir": str(d), "model": str(model)}
+
+
+BAD_CASES = {
+    "missing file": (["video", "{dir}/missing.mp4"], ExitCode.INPUT_UNREADABLE),
+    "not a video": (["video", "{dir}/text.mp4"], ExitCode.INPUT_UNREADABLE),
+    "truncated": (["video", "{dir}/half.avi"], ExitCode.INPUT_CORRUPT),
+    "zero frames": (["video", "{dir}/zero.avi"], ExitCode.INPUT_EMPTY),
+    "unsupported url": (["video", "ftp://example.com/a.mp4"], ExitCode.UNSUPPORTED_URL),
+    "stream down": (["video", "rtsp://127.0.0.1:1/none"], ExitCode.INPUT_UNREADABLE),
+    "no camera": (["webcam", "--device", "99"], ExitCode.INPUT_UNREADABLE),
+    "broken model": (["video", "{dir}/full.avi", "--model", "{dir}/broken.onnx"],
+                     ExitCode.MODEL_INVALID),
+    "wrong model": (["video", "{dir}/full.avi", "--model", "{dir}/wrong.onnx"],
+                    ExitCode.MODEL_INVALID),
+    "missing model": (["video", "{dir}/full.avi", "--model", "{dir}/none.onnx"],
+                      ExitCode.MODEL_INVALID),
+    "no output folder": (["video", "{dir}/full.avi", "--out", "{dir}/nodir/o.csv"],
+                         ExitCode.OUTPUT_UNWRITABLE),
+    "output is a folder": (["video", "{dir}/full.avi", "--out", "{dir}"],
+                           ExitCode.OUTPUT_UNWRITABLE),
+    "bad image": (["image", "{dir}/text.mp4"], ExitCode.INPUT_UNREADABLE),
+    "bad plot input": (["plot", "{dir}/text.mp4", "--out", "{dir}/x.png"],
+                       ExitCode.INPUT_UNREADABLE),
+}
+
+
+def test_bad_input_codes_are_distinct():
+    codes = {int(c) for _, c in BAD_CASES.values()}
+    assert codes == {3, 4, 5, 6, 7, 9}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_input_is_one_line_with_its_code(bad, case):
+    args, code = BAD_CASES[case]
+    args = [a.format(**bad) for a in args]
+    if "--out" not in args and args[0] != "plot":
+        args += ["--out", f"{bad['dir']}/o.csv"]
+    if "--model" not in args and args[0] != "plot":
+        args += ["--model", bad["model"]]
+    p = run_cli(*args)
+    assert_one_line_error(p, code)
+    # Failed runs leave no output and no temporary file behind.
+    d = Path(bad["dir"])
+    assert not (d / "o.csv").exists()
+    assert not [x for x in d.iterdir() if x.name.startswith(".")]
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root ignores directory permissions")
@@ -200,10 +219,9 @@ def test_read_only_output_folder(model, noise_video, tmp_path):
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, ExitCode.INTERRUPTED),
                                        (signal.SIGTERM, ExitCode.TERMINATED)])
 def test_interruption_keeps_whole_frames(model, tmp_path, sig, code):
-    rng = np.random.default_rng(1)
-    frames = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(16)]
-    # 16 distinct frames repeated: long enough to interrupt, cheap to write.
-    src = write_video(tmp_path / "long.avi", frames * 100)
+    # Flat grey frames: cheap to write and decode, long enough to interrupt.
+    frames = [np.full((240, 320, 3), 40 + k, np.uint8) for k in range(8)]
+    src = write_video(tmp_path / "long.avi", frames * 150)
     out = tmp_path / "p.csv"
     proc = subprocess.Popen([sys.executable, "-m", "asgapp.cli", "video", str(src), "--out",
                              str(out), "--model", str(model), "--threads", "1"],
@@ -221,7 +239,7 @@ def test_interruption_keeps_whole_frames(model, tmp_path, sig, code):
     header, rows = read(out)
     check_schema(header, rows)
     n = len(rows)
-    assert 5 <= n < 1600
+    assert 5 <= n < 1200
     assert [int(r[0]) for r in rows] == list(range(n))
     assert not list(tmp_path.glob(".p.csv.*"))
 

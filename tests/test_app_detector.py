@@ -7,8 +7,8 @@ import hashlib
 import cv2
 import numpy as np
 import pytest
-
 from asgapp import detector as D
+
 from tests.conftest import shared_path
 
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
 from asgapp.smoothing import RotationOneEuro, TrackSmoother, so3_exp, so3_log
+
 from asgpose import geometry as g
 
 

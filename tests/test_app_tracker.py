@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from asgapp.tracker import MAX_MISSES, IoUTracker, greedy_match
 
 
@@ -54,7 +53,7 @@ def test_occlusion_gap_keeps_the_id_up_to_max_misses():
         assert tr.removed == []
     assert t.update(box(102, 100)[None], [0.9]).ids.tolist() == [1]
     # One gap longer than MAX_MISSES: the track is gone, a new id starts.
-    for k in range(MAX_MISSES + 1):
+    for _ in range(MAX_MISSES + 1):
         tr = t.update(np.zeros((0, 4)), [])
     assert tr.removed == [1]
     assert t.update(box(102, 100)[None], [0.9]).ids.tolist() == [2]

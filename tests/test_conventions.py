@@ -16,6 +16,7 @@ import scipy.io as sio
 from asgpose import geometry as g
 from asgpose.datasets import read_dataset
 from asgpose.datasets.augment import flip_pose
+from asgpose.datasets.w300lp import read_mat_label
 from tests.conftest import shared_path
 
 # 68-point (iBUG) indices, 0-based.
@@ -226,6 +227,11 @@ def test_300wlp_sample_parses():
     np.testing.assert_allclose(recs[0].euler_deg, [-7.6, -44.0, 3.2], atol=0.05)
     x0, y0, x1, y1 = recs[0].box
     assert 0 <= x0 < x1 <= 450 and 0 <= y0 < y1 <= 450
+    # Yaw -44: the nose tip is right of the outer-eye-corner midpoint in its 68 pt2d points.
+    pt2d = read_mat_label(recs[0].image.with_suffix(".mat")).pt2d
+    assert pt2d.shape == (68, 2)
+    eyes_x = 0.5 * (pt2d[EYE_OUTER_IMG_LEFT, 0] + pt2d[EYE_OUTER_IMG_RIGHT, 0])
+    assert pt2d[NOSE_TIP, 0] - eyes_x > 10
 
 
 def test_biwi_frame_euler_and_box():

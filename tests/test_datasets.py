@@ -8,7 +8,7 @@ import pytest
 import scipy.io as sio
 
 from asgpose import crop, geometry, preprocess
-from asgpose.datasets import FORMATS, PoseRecord, load_image, read_dataset
+from asgpose.datasets import FORMATS, PoseRecord, canonical_format, load_image, read_dataset
 from asgpose.datasets.augment import (
     AugmentConfig,
     augment_sample,
@@ -339,3 +339,36 @@ def test_fixture_aflw_yaw_val():
     y = np.array([r.yaw_deg for r in recs])
     assert -99 <= y.min() < -98 and 98 < y.max() <= 99
     assert recs[0].image.exists() and load_image(recs[0]).shape == (120, 120, 3)
+
+
+def test_readers_do_not_import_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, asgpose.datasets, asgpose.datasets.augment; "
+            "[asgpose.datasets.canonical_format(f) for f in asgpose.datasets.FORMATS]; "
+            "import asgpose.datasets.w300lp, asgpose.datasets.biwi, asgpose.datasets.csvfolder, "
+            "asgpose.datasets.aflw_yaw, asgpose.datasets.opal23; "
+            "sys.exit('torch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_format_aliases():
+    assert canonical_format("300W-LP") == "300wlp"
+    assert canonical_format("aflw-yaw-val") == "aflw-yaw"
+    assert canonical_format(" BIWI ") == "biwi" and canonical_format("panoptic") == "opal23"
+
+
+def test_image_size_falls_back_to_decoding_and_reports_missing(tmp_path):
+    img = np.zeros((7, 9, 3), np.uint8)
+    assert cv2.imwrite(str(tmp_path / "a.bmp"), img)
+    assert image_size(tmp_path / "a.bmp") == (9, 7)
+    (tmp_path / "bad.jpg").write_bytes(b"\xff\xd8\xff\xe0\x00")  # truncated header
+    with pytest.raises(FileNotFoundError, match="cannot read image"):
+        image_size(tmp_path / "bad.jpg")
+
+
+def test_csv_short_row_is_a_clear_error(tmp_path):
+    (tmp_path / "labels.csv").write_text("pitch,yaw,roll,image\n1,2,3\n")
+    with pytest.raises(ValueError, match=r"labels.csv:2: empty 'image'"):
+        read_dataset(tmp_path, "csv")

@@ -55,10 +55,13 @@ def test_two_epochs_write_log_and_checkpoints(data, tmp_path):
     assert json.loads((tmp_path / "run" / "config.json").read_text()) == cfg
 
 
-def test_resume_mid_epoch_is_bit_identical(data, tmp_path):
+@pytest.mark.parametrize("workers", [0, pytest.param(2, marks=pytest.mark.slow)])
+def test_resume_mid_epoch_is_bit_identical(data, tmp_path, workers):
     """A run killed after step 3 (last checkpoint at step 2, mid-epoch 1) and resumed ends with
     the same weights, optimizer state and log as a run that was never interrupted."""
     cfg = tiny_config(data / "train", data / "val", checkpoint_every_steps=2)
+    cfg["data"]["num_workers"] = workers
+    cfg["data"]["aug"] = {"noise_p": 1.0, "shift": 0.2}
     tr.train(cfg, tmp_path / "full", progress=False)
 
     tr.train(cfg, tmp_path / "cut", progress=False, stop_at_step=3)
@@ -166,23 +169,24 @@ def test_refuses_to_overwrite_a_run_and_resume_needs_a_checkpoint(data, tmp_path
         tr.train(cfg, tmp_path / "r", progress=False)
 
 
-def _asgpose(*args: str, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "asgpose.cli", *args], capture_output=True,
-                          text=True, cwd=kw.pop("cwd", REPO), **kw)
-
-
 def test_cli_train_runs_and_bad_input_is_one_line(data, tmp_path):
-    cfg = tiny_config(data / "train", data / "val", epochs=1)
+    from typer.testing import CliRunner
+
+    from asgpose.cli import app
+
+    cfg = tiny_config(data / "train", data / "val", epochs=2)
     (tmp_path / "cfg.json").write_text(json.dumps(cfg))
-    r = _asgpose("train", "--config", str(tmp_path / "cfg.json"), "--out", str(tmp_path / "o"),
-                 "--set", "epochs=1", "--no-progress")
-    assert r.returncode == 0, r.stderr
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "--config", str(tmp_path / "cfg.json"), "--out",
+                            str(tmp_path / "o"), "--set", "epochs=1", "--no-progress"])
+    assert r.exit_code == 0, r.output
     assert "done: 1 epochs, 3 steps" in r.stdout and (tmp_path / "o" / "best.pt").is_file()
     for args in (["--config", str(tmp_path / "nope.yaml")],
                  ["--config", str(tmp_path / "cfg.json"), "--set", "bogus=1"],
+                 ["--config", str(tmp_path / "cfg.json"), "--out", str(tmp_path / "o")],
                  ["--out", str(tmp_path / "none"), "--resume"]):
-        r = _asgpose("train", *args, "--no-progress")
-        assert r.returncode != 0
+        r = runner.invoke(app, ["train", *args, "--no-progress"])
+        assert r.exit_code == 2 and isinstance(r.exception, SystemExit), (args, r.output)
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("error: "), r.stderr
 
 
@@ -203,3 +207,54 @@ def test_torchrun_two_processes_gloo(data, tmp_path):
     last = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
     # 12 images over 2 ranks = 6 each, batch 2 -> 3 steps per epoch.
     assert (last["epoch"], last["global_step"]) == (1, 3)
+
+
+def test_sigterm_checkpoints_the_step_in_flight_and_resume_is_exact(data, tmp_path,
+                                                                     monkeypatch):
+    import os
+    import signal
+
+    cfg = tiny_config(data / "train", None, epochs=2)
+    tr.train(cfg, tmp_path / "full", progress=False)
+
+    build = tr.build_train_dataset
+
+    class KillAt(torch.utils.data.Dataset):
+        """Sends SIGTERM to this process while loading the 5th sample of epoch 2."""
+
+        def __init__(self, ds):
+            self.ds, self.seen = ds, 0
+
+        def set_epoch(self, e):
+            self.epoch = e
+            self.ds.set_epoch(e)
+
+        def __len__(self):
+            return len(self.ds)
+
+        def __getitem__(self, i):
+            if self.epoch == 1:
+                self.seen += 1
+                if self.seen == 5:
+                    os.kill(os.getpid(), signal.SIGTERM)
+            return self.ds[i]
+
+    monkeypatch.setattr(tr, "build_train_dataset", lambda c: KillAt(build(c)))
+    with pytest.raises(tr.TrainingInterrupted, match="signal 15 at epoch 2 step 2"):
+        tr.train(cfg, tmp_path / "cut", progress=False)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
+    monkeypatch.setattr(tr, "build_train_dataset", build)
+    mid = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
+    assert (mid["epoch"], mid["step_in_epoch"], mid["global_step"]) == (1, 2, 5)
+    tr.train({}, tmp_path / "cut", resume=True, progress=False)
+    a, b = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_bf16_autocast_and_channels_last_on_cpu(data, tmp_path):
+    cfg = tiny_config(data / "train", data / "val", epochs=1, amp=True, channels_last=True)
+    state = tr.train(cfg, tmp_path / "amp", progress=False)
+    rec = state["history"][0]
+    assert np.isfinite(rec["loss"]) and np.isfinite(rec["val"]["mae"])
+    w = _weights(tmp_path / "amp" / "last.pt")
+    assert all(v.dtype != torch.bfloat16 for v in w.values())  # weights stay float32

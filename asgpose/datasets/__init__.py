@@ -15,6 +15,7 @@ from pathlib import Path
 from asgpose.datasets.records import PROTOCOL_MAX_ABS_DEG, PoseRecord, keep_within, load_image
 
 __all__ = [
+    "canonical_format",
     "FORMATS",
     "PROTOCOL_MAX_ABS_DEG",
     "PoseRecord",

@@ -73,7 +73,9 @@ def read_csv_file(
             box = None
             if has_box and all((row[c] or "").strip() for c in BOX_COLUMNS):
                 box = _floats(row, BOX_COLUMNS, where)
-            rel = row["image"]
+            rel = (row["image"] or "").strip()
+            if not rel:
+                raise ValueError(f"{where}: empty 'image' cell")
             recs.append(
                 PoseRecord(path.parent / rel, R, yaw, box, name_prefix + Path(rel).as_posix())
             )

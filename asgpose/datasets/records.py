@@ -67,6 +67,18 @@ def keep_within(
 
 def image_size(path: Path) -> tuple[int, int]:
     """``(W, H)`` of a JPEG or PNG read from its header (fast for 100k files), else decoded."""
+    try:
+        return _header_size(path)
+    except (struct.error, ValueError):  # truncated or odd header: decode instead
+        pass
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FileNotFoundError(f"cannot read image: {path}")
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def _header_size(path: Path) -> tuple[int, int]:
+    """JPEG / PNG header -> ``(W, H)``; ValueError when it is neither."""
     with open(path, "rb") as f:
         head = f.read(26)
         if head[:8] == b"\x89PNG\r\n\x1a\n":
@@ -87,10 +99,7 @@ def image_size(path: Path) -> tuple[int, int]:
                     h, w = struct.unpack(">xHH", f.read(5))
                     return int(w), int(h)
                 f.seek(length - 2, 1)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FileNotFoundError(f"cannot read image: {path}")
-    return int(img.shape[1]), int(img.shape[0])
+    raise ValueError(f"no JPEG/PNG size in the header of {path}")
 
 
 @lru_cache(maxsize=4)

@@ -9,6 +9,7 @@ Flatten (and HardSigmoid / HardSwish / Resize / Mul for MobileNetV3).
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import torch
@@ -55,8 +56,11 @@ class _ExportableSqueezeExcitation(SqueezeExcitation):
     def forward(self, input: torch.Tensor) -> torch.Tensor:  # noqa: A002 (torchvision's name)
         scale = self._scale(input)
         if torch.onnx.is_in_onnx_export():
-            scale = F.interpolate(scale, size=(int(input.shape[2]), int(input.shape[3])),
-                                  mode="nearest")
+            with warnings.catch_warnings():
+                # The map size is a constant of the exported graph (fixed input size).
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                size = (int(input.shape[2]), int(input.shape[3]))
+            scale = F.interpolate(scale, size=size, mode="nearest")
         return scale * input
 
 
@@ -100,10 +104,15 @@ def _load_user_weights(net: nn.Module, path: str | Path) -> None:
     if not isinstance(state, dict):
         raise ValueError(f"{p} does not hold a state dict")
     try:
-        net.load_state_dict(state, strict=True)
-    except RuntimeError as e:
-        first = str(e).strip().splitlines()[0]
-        raise ValueError(f"{p} is not a state dict for this torchvision model: {first}") from e
+        res = net.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # shape mismatches
+        raise ValueError(f"{p} is not a state dict for this torchvision model: "
+                         f"{' '.join(str(e).split())[:300]}") from e
+    if res.missing_keys or res.unexpected_keys:
+        raise ValueError(
+            f"{p} is not a state dict for this torchvision model: {len(res.missing_keys)} "
+            f"missing keys (e.g. {res.missing_keys[:2]}), {len(res.unexpected_keys)} "
+            f"unexpected (e.g. {res.unexpected_keys[:2]})")
 
 
 def build_backbone(name: str = "resnet18", pretrained: str | Path | None = None) -> nn.Module:

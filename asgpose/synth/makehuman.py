@@ -18,13 +18,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from asgpose.synth.mesh import AFLW21_NAMES, LANDMARK_NAMES, HeadInstance, Material, vertex_normals
+from asgpose.synth.mesh import (
+    AFLW21_NAMES,
+    LANDMARK_NAMES,
+    HeadInstance,
+    Material,
+    smooth_vertex_field,
+    vertex_normals,
+)
 
-#: Base-mesh height (MakeHuman y, dm) above which body faces are kept: the neck above the
-#: shoulders. Chin is at y ~ 6.2, head top at 8.5.
-NECK_CUT_Y = 5.55
-#: The neck fades (alpha / collar colour) over this height (dm) above the cut.
-NECK_FADE_DM = 0.35
+#: Body vertices kept: above NECK_TOP_Y (dm; chin ~ 6.2, head top 8.5), or down to
+#: NECK_CUT_Y inside the neck column (radius NECK_RADIUS about x = 0, z = NECK_Z): the neck
+#: without the shoulders.
+NECK_CUT_Y, NECK_TOP_Y, NECK_RADIUS, NECK_Z = 5.4, 6.0, 0.56, 0.22
+#: The neck fades (alpha / collar colour) over this distance (dm, along the surface) from the cut.
+NECK_FADE_DM = 0.4
+#: Skin faces below this height (dm) are drawn two-sided (the inside seen through the neck).
+LOW_SKIN_Y = 6.4
 TARGET_SCALE = 1e-3  # int16 target offsets -> decimetres
 DM = 0.1  # decimetres -> metres
 #: Shape-target groups sampled for identity (small random weights).
@@ -151,9 +161,36 @@ def _to_head_frame(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return ((p - centre) * np.array([DM, -DM, -DM])).astype(np.float32)
 
 
+def pad_islands(img: np.ndarray, iterations: int = 12) -> np.ndarray:
+    """Grow the painted UV islands of a BGRA texture over its black background.
+
+    Bilinear lookups and downscaling near an island border would otherwise mix in the
+    background: dark seams along the UV cuts (the face midline, the neck).
+    """
+    out = img.copy()
+    mask = (img[..., :3].astype(np.int32).sum(axis=2) > 6).astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(iterations):
+        grown = cv2.dilate(mask, kernel)
+        ring = (grown > 0) & (mask == 0)
+        if not ring.any():
+            break
+        # Mean of the painted neighbours: a box filter of colour*mask over a box filter of mask.
+        m = mask.astype(np.float32)
+        num = cv2.blur(out[..., :3].astype(np.float32) * m[..., None], (3, 3))
+        den = cv2.blur(m, (3, 3))[..., None]
+        fill = (num / np.maximum(den, 1e-6) + 0.5).astype(np.uint8)
+        out[..., :3][ring] = fill[ring]
+        mask = grown
+    return out
+
+
 @functools.lru_cache(maxsize=64)
-def load_texture(path: str, size: int) -> np.ndarray:
-    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255."""
+def load_texture(path: str, size: int, pad: bool = False) -> np.ndarray:
+    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255.
+
+    ``pad``: bleed opaque islands into the black background first (skin maps).
+    """
     img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise FileNotFoundError(f"cannot read texture {path}")
@@ -163,6 +200,8 @@ def load_texture(path: str, size: int) -> np.ndarray:
         img = (img / 257).astype(np.uint8)
     if img.shape[2] == 3:
         img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    if pad:
+        img = pad_islands(img)
     if img.shape[:2] != (size, size):
         interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
         img = cv2.resize(img, (size, size), interpolation=interp)
@@ -227,7 +266,7 @@ class MakeHumanAssets:
 
         # Head and neck of the body, plus teeth and tongue (seen when the mouth opens).
         body = group == gid["body"]
-        keep = body & (coord[fvert][:, :, 1].min(axis=1) > NECK_CUT_Y)
+        keep = body & _neck_keep(coord)[fvert].all(axis=1)
         extra = np.isin(group, [gid[g] for g in ("helper-upper-teeth", "helper-lower-teeth",
                                                  "helper-tongue") if g in gid])
         quads = np.concatenate([fvert[keep], fvert[extra]])
@@ -235,8 +274,7 @@ class MakeHumanAssets:
         self._n_body_quads = int(keep.sum())
         tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
         tuv = np.concatenate([quv[:, [0, 1, 2]], quv[:, [0, 2, 3]]])
-        kind = np.concatenate([np.zeros(int(keep.sum)) if False else
-                               np.zeros(int(keep.sum()), np.int64),
+        kind = np.concatenate([np.zeros(int(keep.sum()), np.int64),
                                np.ones(int(extra.sum()), np.int64)])
         kind = np.concatenate([kind, kind])
         ok = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
@@ -281,12 +319,18 @@ class MakeHumanAssets:
         uv[..., 1] = 1.0 - uv[..., 1]
         self.uvs = uv.astype(np.float32)
         self.face_kind = kind  # 0 skin, 1 mouth interior (teeth, tongue)
+        self.face_low = (kind == 0) & (self.coord[self.faces][:, :, 1].mean(axis=1) < LOW_SKIN_Y)
         self.face_group = extra_groups
         self.gid = gid
-        self.n_render_verts = int(self.faces.max()) + 1 if len(self.faces) else 0
+        # Every used vertex travels with the instance (a few thousand, cheap); faces use a part.
+        self.n_render_verts = len(self.used)
+        # Teeth and tongue have their own boundaries: measure on the skin only.
+        self.neck_dist = _distance_to_boundary(self.coord, self.faces[kind == 0],
+                                               self.n_render_verts)
         # Visibility normals from the whole base mesh, smoothed (morphs barely change them).
-        nb = vertex_normals(coord, np.concatenate([fvert[body][:, [0, 1, 2]],
-                                                   fvert[body][:, [0, 2, 3]]]))
+        body_tri = np.concatenate([fvert[body][:, [0, 1, 2]], fvert[body][:, [0, 2, 3]]])
+        nb = smooth_vertex_field(vertex_normals(coord, body_tri), body_tri, 4)
+        nb /= np.maximum(np.linalg.norm(nb, axis=1, keepdims=True), 1e-12)
         self.base_normals = nb[self.used]
 
         # Target tables restricted to the vertices in use.
@@ -407,13 +451,17 @@ class MakeHumanAssets:
         parts_v = [c_used[: self.n_render_verts]]
         parts_f = [self.faces]
         parts_uv = [self.uvs]
-        mat_ids = [np.where(self.face_kind == 0, 0, 1)]
-        skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S)
+        # Skin: culled, except the neck and under the jaw, whose inside shows through the
+        # neck opening (drawn dark: culling would show the background there).
+        mat_ids = [np.where(self.face_kind == 1, 1, np.where(self.face_low, 2, 0))]
+        skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S,
+                                pad=True)
+        spec, shine = meta.get("skin_specular", 0.15), meta.get("skin_shininess", 20.0)
         materials = [
-            Material(skin_tex, specular=meta.get("skin_specular", 0.15),
-                     shininess=meta.get("skin_shininess", 20.0), cull=False,
-                     back_color=(0.08, 0.08, 0.22), kind="skin"),
+            Material(skin_tex, specular=spec, shininess=shine, kind="skin"),
             Material(_mouth_texture(S), specular=0.3, shininess=30.0, cull=True, kind="other"),
+            Material(skin_tex, specular=spec, shininess=shine, cull=False,
+                     back_color=(0.06, 0.06, 0.16), kind="skin"),
         ]
         # Teeth and tongue: pick texels of the flat-colour texture.
         teeth = np.isin(self.face_group, [self.gid.get("helper-upper-teeth", -1),
@@ -437,11 +485,10 @@ class MakeHumanAssets:
             offset += len(p)
             return p
 
-        eye_v = None
         if self.eye_proxy is not None and meta.get("eye_color"):
             tex = load_texture(str(self.root / "eyes" / "materials" / f"{meta['eye_color']}.png"),
                                S)
-            eye_v = add_proxy(self.eye_proxy, tex, Material(tex, specular=0.6, shininess=60.0,
+            add_proxy(self.eye_proxy, tex, Material(tex, specular=0.6, shininess=60.0,
                                                             kind="eye"))
         if meta.get("eyebrows"):
             px = self._proxy("eyebrows", meta["eyebrows"])
@@ -475,24 +522,21 @@ class MakeHumanAssets:
         for k, name in enumerate(extra_names):
             ids[name] = first_extra + k
         vis_n = normals.copy()
-        vis_n[: self.n_render_verts] = _to_head_frame(self.base_normals[: self.n_render_verts]
-                                                      + 0.0, np.zeros(3)) / DM
+        vis_n[: self.n_render_verts] = self.base_normals * np.array([1.0, -1.0, -1.0])
         vis_n[first_extra + 1:] = np.array([0.0, 0.0, -1.0], np.float32)  # eye centres face front
-        if eye_v is not None:
-            pass
 
         # Neck fade / collar (base-mesh heights, so morphs do not move the band).
         alpha = np.ones(V, np.float32)
         vcol = np.zeros((V, 4), np.float32)
-        y0 = self.coord[: self.n_render_verts, 1]
-        ramp = np.clip((y0 - NECK_CUT_Y) / NECK_FADE_DM, 0.0, 1.0)
+        nr = self.n_render_verts
+        ramp = np.clip(self.neck_dist[:nr] / NECK_FADE_DM, 0.0, 1.0)
         if meta.get("neck") == "collar" and collar_color is not None:
-            band = np.clip((y0 - NECK_CUT_Y) / (2.0 * NECK_FADE_DM), 0.0, 1.0)
-            vcol[: self.n_render_verts, :3] = collar_color
-            vcol[: self.n_render_verts, 3] = np.clip((1.0 - band) * 3.0, 0.0, 1.0)
-            alpha[: self.n_render_verts] = np.clip(ramp * 3.0, 0.0, 1.0)
+            band = np.clip(self.neck_dist[:nr] / (2.0 * NECK_FADE_DM), 0.0, 1.0)
+            vcol[:nr, :3] = collar_color
+            vcol[:nr, 3] = np.clip((1.0 - band) * 3.0, 0.0, 1.0)
+            alpha[:nr] = np.clip(ramp * 4.0, 0.0, 1.0)
         else:
-            alpha[: self.n_render_verts] = ramp * ramp * (3 - 2 * ramp)
+            alpha[:nr] = ramp * ramp * (3 - 2 * ramp)
         alpha[: self.n_render_verts][self.face_kind_vertex_mask()] = 1.0
 
         missing = [k for k in LANDMARK_NAMES if k not in ids]
@@ -524,6 +568,30 @@ def load_assets(assets_dir: str | Path, texture_size: int = 512) -> MakeHumanAss
 
 # ---------------------------------------------------------------------------------------------
 # Helpers
+
+
+def _neck_keep(coord: np.ndarray) -> np.ndarray:
+    """Vertices of the head and neck column. ``(V, 3)`` MakeHuman coords -> ``(V,)`` bool."""
+    x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
+    column = x**2 + (z - NECK_Z) ** 2 < NECK_RADIUS**2
+    return (y > NECK_TOP_Y) | ((y > NECK_CUT_Y) & column)
+
+
+def _distance_to_boundary(coord: np.ndarray, faces: np.ndarray, n: int) -> np.ndarray:
+    """Surface distance (along edges) from each vertex to the mesh boundary. -> ``(n,)``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.sort(e, axis=1)
+    uniq, count = np.unique(key, axis=0, return_counts=True)
+    boundary = np.unique(uniq[count == 1])
+    if len(boundary) == 0:
+        return np.full(n, np.inf)
+    w = np.linalg.norm(coord[uniq[:, 0]] - coord[uniq[:, 1]], axis=1)
+    g = coo_matrix((w, (uniq[:, 0], uniq[:, 1])), shape=(n, n)).tocsr()
+    d = dijkstra(g, directed=False, indices=boundary, min_only=True)
+    return np.asarray(d)
 
 
 def _add(w: dict[str, float], key: str, value: float) -> None:

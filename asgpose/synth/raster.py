@@ -23,9 +23,12 @@ P_SPEC, P_SHINE, P_ATEST, P_BLEND, P_CULL, P_BACK_B, P_BACK_G, P_BACK_R = range(
 #: Fractional alpha below which a blended fragment is ignored.
 BLEND_MIN = 0.04
 _NEAR = 1e-3
+#: Barycentric tolerance: pixel centres exactly on a shared edge (a symmetric face centred
+#: in the crop puts its midline there) must not fall through both triangles.
+_EPS = 1e-9
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, inline="always")
 def _sample(tex, m, u, v, out):
     """Bilinear BGRA lookup of texture ``m`` at normalised (u right, v down); clamps at edges."""
     S = tex.shape[1]
@@ -51,7 +54,7 @@ def _sample(tex, m, u, v, out):
         out[c] = (a * (1.0 - fy) + b * fy) * (1.0 / 255.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _alpha_at(tex, m, u, v):
     """Nearest-texel alpha, cheap enough for the visibility pass."""
     S = tex.shape[1]
@@ -62,7 +65,7 @@ def _alpha_at(tex, m, u, v):
     return tex[m, y, x, 3] * (1.0 / 255.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol, amb, mix,
            rgba):
     """Shaded BGR (in rgba[:3]) and texture alpha (rgba[3]) of one fragment.
@@ -111,7 +114,7 @@ def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol
             hl = np.sqrt(hx * hx + hy * hy + hz * hz)
             if hl > 0.0:
                 nh = (nx * hx + ny * hy + nz * hz) / hl
-                if nh > 0.0:
+                if nh > 0.5:  # below, nh**shine is negligible for any shininess used
                     s = spec * nh**shine
                     sr += s * lcol[k, 0]
                     sg += s * lcol[k, 1]
@@ -139,28 +142,54 @@ def _project(verts, fx, fy, cx, cy, ortho):
             scr[i, 0] = fx * X / zz + cx
             scr[i, 1] = fy * Y / zz + cy
             scr[i, 2] = 1.0 / zz
-            scr[i, 3] = 1.0 / zz
+            scr[i, 3] = 1.0 / zz if Z > _NEAR else -1.0
     return scr
 
 
-@njit(cache=True)
-def _setup(scr, verts, faces, f, W, H, ortho):
-    """Screen-space setup of face f: returns (ok, area, xmin, xmax, ymin, ymax)."""
+@njit(cache=True, inline="always")
+def _setup(scr, faces, f, W, H):
+    """Screen setup of face f -> (ok, area, xmin, xmax, ymin, ymax).
+
+    Branchy min/max on purpose: numba's builtin ``min`` of floats was 5x slower here.
+    """
     i0 = faces[f, 0]
     i1 = faces[f, 1]
     i2 = faces[f, 2]
-    if not ortho and (verts[i0, 2] <= _NEAR or verts[i1, 2] <= _NEAR or verts[i2, 2] <= _NEAR):
+    if scr[i0, 3] < 0.0 or scr[i1, 3] < 0.0 or scr[i2, 3] < 0.0:  # behind the near plane
         return False, 0.0, 0, 0, 0, 0
-    x0, y0 = scr[i0, 0], scr[i0, 1]
-    x1, y1 = scr[i1, 0], scr[i1, 1]
-    x2, y2 = scr[i2, 0], scr[i2, 1]
+    x0 = scr[i0, 0]
+    y0 = scr[i0, 1]
+    x1 = scr[i1, 0]
+    y1 = scr[i1, 1]
+    x2 = scr[i2, 0]
+    y2 = scr[i2, 1]
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-    if area == 0.0:
+    lo = x0
+    if x1 < lo:
+        lo = x1
+    if x2 < lo:
+        lo = x2
+    hi = x0
+    if x1 > hi:
+        hi = x1
+    if x2 > hi:
+        hi = x2
+    ylo = y0
+    if y1 < ylo:
+        ylo = y1
+    if y2 < ylo:
+        ylo = y2
+    yhi = y0
+    if y1 > yhi:
+        yhi = y1
+    if y2 > yhi:
+        yhi = y2
+    if hi < 0.0 or yhi < 0.0 or lo > W - 1.0 or ylo > H - 1.0:
         return False, 0.0, 0, 0, 0, 0
-    xmin = int(np.ceil(min(x0, min(x1, x2))))
-    xmax = int(np.floor(max(x0, max(x1, x2))))
-    ymin = int(np.ceil(min(y0, min(y1, y2))))
-    ymax = int(np.floor(max(y0, max(y1, y2))))
+    xmin = int(np.ceil(lo))
+    xmax = int(np.floor(hi))
+    ymin = int(np.ceil(ylo))
+    ymax = int(np.floor(yhi))
     if xmin < 0:
         xmin = 0
     if ymin < 0:
@@ -169,9 +198,25 @@ def _setup(scr, verts, faces, f, W, H, ortho):
         xmax = W - 1
     if ymax > H - 1:
         ymax = H - 1
-    if xmin > xmax or ymin > ymax:
-        return False, 0.0, 0, 0, 0, 0
-    return True, area, xmin, xmax, ymin, ymax
+    ok = area != 0.0 and xmin <= xmax and ymin <= ymax
+    return ok, area, xmin, xmax, ymin, ymax
+
+
+@njit(cache=True, inline="always")
+def _edges(scr, faces, f, area):
+    """Barycentric planes: b_k(px, py) = A_k px + B_k py + C_k for k = 0, 1."""
+    i0 = faces[f, 0]
+    i1 = faces[f, 1]
+    i2 = faces[f, 2]
+    x0 = scr[i0, 0]
+    y0 = scr[i0, 1]
+    x1 = scr[i1, 0]
+    y1 = scr[i1, 1]
+    x2 = scr[i2, 0]
+    y2 = scr[i2, 1]
+    inv = 1.0 / area
+    return ((y1 - y2) * inv, (x2 - x1) * inv, (x1 * y2 - x2 * y1) * inv,
+            (y2 - y0) * inv, (x0 - x2) * inv, (x2 * y0 - x0 * y2) * inv)
 
 
 @njit(cache=True)
@@ -189,7 +234,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         m = fmat[f]
         if params[m, P_ATEST] <= 0.0 and params[m, P_BLEND] > 0.5:
             continue
-        ok, area, xmin, xmax, ymin, ymax = _setup(scr, verts, faces, f, W, H, ortho)
+        ok, area, xmin, xmax, ymin, ymax = _setup(scr, faces, f, W, H)
         if not ok:
             continue
         back = area > 0.0
@@ -198,21 +243,24 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         i0 = faces[f, 0]
         i1 = faces[f, 1]
         i2 = faces[f, 2]
-        x0, y0 = scr[i0, 0], scr[i0, 1]
-        x1, y1 = scr[i1, 0], scr[i1, 1]
-        x2, y2 = scr[i2, 0], scr[i2, 1]
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        inv = 1.0 / area
+        A0, B0, C0, A1, B1, C1 = _edges(scr, faces, f, area)
         atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
+            b0 = A0 * xmin + B0 * py + C0
+            b1 = A1 * xmin + B1 * py + C1
+            inside = False
             for px in range(xmin, xmax + 1):
-                # Edge functions at the pixel centre, normalised to barycentrics.
-                b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
-                b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                if px > xmin:
+                    b0 += A0
+                    b1 += A1
                 b2 = 1.0 - b0 - b1
-                if b0 < 0.0 or b1 < 0.0 or b2 < 0.0:
+                if b0 < -_EPS or b1 < -_EPS or b2 < -_EPS:
+                    if inside:
+                        break  # convex: the span is over
                     continue
+                inside = True
                 dk = b0 * d0 + b1 * d1 + b2 * d2
                 if dk <= depth[py, px]:
                     continue
@@ -275,7 +323,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         m = fmat[f]
         if params[m, P_BLEND] <= 0.5:
             continue
-        ok, area, xmin, xmax, ymin, ymax = _setup(scr, verts, faces, f, W, H, ortho)
+        ok, area, xmin, xmax, ymin, ymax = _setup(scr, faces, f, W, H)
         if not ok:
             continue
         back = area > 0.0
@@ -284,20 +332,24 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         i0 = faces[f, 0]
         i1 = faces[f, 1]
         i2 = faces[f, 2]
-        x0, y0 = scr[i0, 0], scr[i0, 1]
-        x1, y1 = scr[i1, 0], scr[i1, 1]
-        x2, y2 = scr[i2, 0], scr[i2, 1]
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        inv = 1.0 / area
+        A0, B0, C0, A1, B1, C1 = _edges(scr, faces, f, area)
         atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
+            b0 = A0 * xmin + B0 * py + C0
+            b1 = A1 * xmin + B1 * py + C1
+            inside = False
             for px in range(xmin, xmax + 1):
-                b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
-                b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                if px > xmin:
+                    b0 += A0
+                    b1 += A1
                 b2 = 1.0 - b0 - b1
-                if b0 < 0.0 or b1 < 0.0 or b2 < 0.0:
+                if b0 < -_EPS or b1 < -_EPS or b2 < -_EPS:
+                    if inside:
+                        break  # convex: the span is over
                     continue
+                inside = True
                 dk = b0 * d0 + b1 * d1 + b2 * d2
                 if dk <= depth[py, px]:
                     continue
@@ -332,8 +384,9 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
 
 
 def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.ndarray,
-              vertex_color: np.ndarray, faces: np.ndarray, uvs: np.ndarray, face_mat: np.ndarray, textures: np.ndarray,
-              mat_params: np.ndarray, K: np.ndarray, ortho: bool, width: int, height: int,
+              vertex_color: np.ndarray, faces: np.ndarray, uvs: np.ndarray,
+              face_mat: np.ndarray, textures: np.ndarray, mat_params: np.ndarray,
+              K: np.ndarray, ortho: bool, width: int, height: int,
               light_dirs: np.ndarray, light_cols: np.ndarray, ambient: np.ndarray,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Render one packed mesh in camera coordinates.
@@ -342,7 +395,8 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
     ``vertex_color`` ``(V, 4)`` (BGR + weight mixed into the albedo); ``faces``
     ``(F, 3)``; ``uvs`` ``(F, 3, 2)``; ``face_mat`` ``(F,)``; ``textures`` ``(T, S, S, 4)`` uint8
     BGRA; ``mat_params`` ``(T, 8)`` (columns ``P_*``); ``K`` = ``(fx, fy, cx, cy)``;
-    ``light_dirs`` (toward the light, camera frame), ``light_cols`` ``(L, 3)``; ``ambient`` ``(3,)``.
+    ``light_dirs`` (toward the light, camera frame), ``light_cols`` ``(L, 3)``;
+    ``ambient`` ``(3,)``.
 
     Returns premultiplied BGR colour ``(H, W, 3)`` float32 (linear, may exceed 1), coverage
     ``(H, W)`` float32, the depth key ``(H, W)`` float64 (-inf = empty) and the face-id buffer

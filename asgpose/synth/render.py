@@ -61,7 +61,7 @@ class RenderResult:
 
 
 def default_translation(instance: HeadInstance, camera: Camera, fill: float = 0.35) -> np.ndarray:
-    """Head centre on the optical axis at the distance where the face box is ``fill`` of the width."""
+    """Head centre on the optical axis, far enough for the face to span ``fill`` of the width."""
     pts = instance.vertices[instance.face_points].astype(np.float64)
     width = float(np.ptp(pts[:, 0]))
     if camera.ortho:

@@ -2,6 +2,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include <algorithm>
+#include <cmath>
 
 #include "asgpose/asgpose.hpp"
 
@@ -26,10 +27,62 @@ cv::Matx23d crop_affine(const cv::Vec4d& b, int size) {
   return {sx, 0.0, -b[0] * sx, 0.0, sy, -b[1] * sy};
 }
 
-void crop(const cv::Mat& image, const cv::Vec4d& box, int size, cv::Mat& out) {
+namespace {
+// OpenCV's invertAffineTransform, in the same double arithmetic.
+cv::Matx23d invert_affine(const cv::Matx23d& M) {
+  double D = M(0, 0) * M(1, 1) - M(0, 1) * M(1, 0);
+  D = D != 0 ? 1.0 / D : 0.0;
+  const double a11 = M(1, 1) * D, a22 = M(0, 0) * D, a12 = -M(0, 1) * D, a21 = -M(1, 0) * D;
+  return {a11, a12, -a11 * M(0, 2) - a12 * M(1, 2), a21, a22, -a21 * M(0, 2) - a22 * M(1, 2)};
+}
+
+inline float px(const cv::Mat& img, int x, int y, int c) {
+  if (x < 0 || y < 0 || x >= img.cols || y >= img.rows) return 0.f;  // BORDER_CONSTANT 0
+  return static_cast<float>(img.ptr<uchar>(y)[3 * x + c]);
+}
+
+// Bilinear warp with float32 coordinates and weights: the algorithm of OpenCV >= 4.11's
+// warpAffine (pip opencv-python 4.11+/5.x, what asgpose.crop.crop runs), which replaced the
+// 5-bit fixed-point tables of 4.6 (Debian) that differ by up to 2 levels on ~3% of pixels.
+void warp_float(const cv::Mat& src, const cv::Matx23d& A, int size, cv::Mat& dst) {
+  const cv::Matx23d Mi = invert_affine(A);
+  float m[6];
+  for (int i = 0; i < 6; ++i) m[i] = static_cast<float>(Mi.val[i]);
+  for (int y = 0; y < size; ++y) {
+    const float fy_row = static_cast<float>(y);
+    const float rx = std::fma(m[1], fy_row, m[2]), ry = std::fma(m[4], fy_row, m[5]);
+    uchar* out = dst.ptr<uchar>(y);
+    for (int x = 0; x < size; ++x) {
+      const float sx = std::fma(m[0], static_cast<float>(x), rx);
+      const float sy = std::fma(m[3], static_cast<float>(x), ry);
+      if (!(std::fabs(sx) < 1e8f && std::fabs(sy) < 1e8f)) {
+        out[3 * x] = out[3 * x + 1] = out[3 * x + 2] = 0;
+        continue;
+      }
+      const float x0f = std::floor(sx), y0f = std::floor(sy);
+      const float ax = sx - x0f, ay = sy - y0f;
+      const int x0 = static_cast<int>(x0f), y0 = static_cast<int>(y0f);
+      for (int c = 0; c < 3; ++c) {
+        const float p00 = px(src, x0, y0, c), p01 = px(src, x0 + 1, y0, c);
+        const float p10 = px(src, x0, y0 + 1, c), p11 = px(src, x0 + 1, y0 + 1, c);
+        const float top = p00 + ax * (p01 - p00), bot = p10 + ax * (p11 - p10);
+        const float v = top + ay * (bot - top);
+        out[3 * x + c] = cv::saturate_cast<uchar>(std::nearbyint(v));
+      }
+    }
+  }
+}
+}  // namespace
+
+void crop(const cv::Mat& image, const cv::Vec4d& box, int size, cv::Mat& out, CropMethod method) {
   out.create(size, size, image.type());  // no-op when already allocated with this shape
-  cv::warpAffine(image, out, cv::Mat(crop_affine(box, size)), cv::Size(size, size),
-                 cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar::all(0));
+  const cv::Matx23d A = crop_affine(box, size);
+  if (method == CropMethod::kFloat && image.type() == CV_8UC3) {
+    warp_float(image, A, size, out);
+    return;
+  }
+  cv::warpAffine(image, out, cv::Mat(A), cv::Size(size, size), cv::INTER_LINEAR,
+                 cv::BORDER_CONSTANT, cv::Scalar::all(0));
 }
 
 }  // namespace crop

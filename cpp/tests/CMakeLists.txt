@@ -23,3 +23,6 @@ endif()
 
 add_executable(asgpose_probe probe.cpp)
 target_link_libraries(asgpose_probe PRIVATE asgpose opencv_videoio)
+
+add_executable(asgpose_bench_model bench_model.cpp)
+target_link_libraries(asgpose_bench_model PRIVATE asgpose opencv_dnn)

@@ -45,11 +45,13 @@ static void test_geometry() {
 }
 
 static void test_crop() {
-  const cv::Vec4d c = asgpose::crop::crop_box_from_detection({10, 20, 30, 60});
+  const cv::Vec4d c = asgpose::crop::crop_box_from_detection({10, 20, 30, 60}, 1.6, 0.0, 0.0);
   // side 1.6 * 40 = 64 around the centre (20, 40).
   CHECK(near(c[0], -12) && near(c[1], 8) && near(c[2], 52) && near(c[3], 72));
   const cv::Matx23d A = asgpose::crop::crop_affine(c, 32);
   CHECK(near(A(0, 0), 0.5) && near(A(0, 2), 6) && near(A(1, 2), -4));
+  const cv::Vec4d s = asgpose::crop::square_box({10, 20, 30, 60}, 1.0, 0.0, 0.5);  // shift x side
+  CHECK(near(s[0], 0) && near(s[1], 40) && near(s[2], 40) && near(s[3], 80));
   cv::Mat img(100, 100, CV_8UC3, cv::Scalar(10, 20, 30)), out;
   asgpose::crop::crop(img, c, 32, out);
   CHECK(out.rows == 32 && out.cols == 32);

@@ -131,7 +131,12 @@ Args parse(int argc, char** argv) {
     } else if (s.size() > 1 && s[0] == '-') usage_error("no such option: " + s);
     else pos.push_back(s);
   }
-  if (pos.empty() || pos[0] != "video") usage_error("expected the command 'video'");
+  if (pos.size() == 1 && pos[0] == "config") {
+    a.input.clear();
+    a.out = "config";
+    return a;
+  }
+  if (pos.empty() || pos[0] != "video") usage_error("expected the command 'video' (or 'config')");
   if (pos.size() != 2) usage_error("'video' takes exactly one input (got " +
                                    std::to_string(pos.size() - 1) + ")");
   a.input = pos[1];
@@ -409,9 +414,44 @@ void draw(cv::Mat& img, const std::vector<asgpose::FacePose>& poses) {
   }
 }
 
+// `asgpose-cli config`: the compiled-in constants, key=value, for the parity test.
+int print_config() {
+  const asgpose::DetectorOptions det;
+  const asgpose::TrackerOptions tr;
+  const asgpose::SmootherOptions sm;
+  std::printf("version=%s\n", asgpose::version());
+  std::printf("crop.DETECTION_SCALE=%.17g\ncrop.DETECTION_SHIFT_X=%.17g\ncrop.DETECTION_SHIFT_Y=%.17g\n",
+              asgpose::crop::kDetectionScale, asgpose::crop::kDetectionShiftX,
+              asgpose::crop::kDetectionShiftY);
+  std::printf("detector.SCORE_THRESHOLD=%.9g\ndetector.NMS_IOU=%.17g\ndetector.MIN_FACE=%.17g\n"
+              "detector.DET_SIZE=%d\n",
+              det.score_threshold, det.nms_iou, det.min_face, det.det_size);
+  std::printf("tracker.IOU_MIN=%.17g\ntracker.MAX_MISSES=%d\ntracker.MIN_HITS=%d\n", tr.iou_min,
+              tr.max_misses, tr.min_hits);
+  std::printf("smoothing.MIN_CUTOFF=%.17g\nsmoothing.BETA=%.17g\nsmoothing.D_CUTOFF=%.17g\n",
+              sm.min_cutoff, sm.beta, sm.d_cutoff);
+  std::printf("sources.FALLBACK_FPS=30\n");
+  return 0;
+}
+
 int run(const Args& a) {
-  // Validate everything that can fail before the first frame (like the Python CLI).
+  if (a.input.empty() && a.out == "config") return print_config();
+  // Checks in the Python CLI's order: source, model, detector, then the outputs.
+  Source src;
+  open_source(a.input, src);
   asgpose::PipelineOptions po;
+  po.pose_model = a.model;
+  if (po.pose_model.empty()) {
+    po.pose_model = find_data("asgpose_default.onnx", ASGPOSE_MODEL_BUILD, ASGPOSE_MODEL_INSTALL);
+    if (po.pose_model.empty())
+      throw Error(ExitCode::kNoModel, "no default model is shipped yet; pass --model PATH");
+  } else {
+    struct stat st{};
+    if (::stat(po.pose_model.c_str(), &st) != 0)
+      throw Error(ExitCode::kModelInvalid, "model not found: " + po.pose_model);
+    if (!S_ISREG(st.st_mode) || ::access(po.pose_model.c_str(), R_OK) != 0)
+      throw Error(ExitCode::kModelInvalid, "model not readable: " + po.pose_model);
+  }
   po.detector_model = a.detector.empty()
                           ? find_data("face_detection_yunet_2023mar.onnx", ASGPOSE_YUNET_BUILD,
                                       ASGPOSE_YUNET_INSTALL)
@@ -420,21 +460,10 @@ int run(const Args& a) {
     throw Error(ExitCode::kModelInvalid, "face detector model not found (use --detector PATH)");
   if (!a.detector.empty() && !file_exists(a.detector))
     throw Error(ExitCode::kModelInvalid, "face detector model not found: " + a.detector);
-  po.pose_model = a.model;
-  if (po.pose_model.empty()) {
-    po.pose_model = find_data("asgpose_default.onnx", "", "");
-    if (po.pose_model.empty())
-      throw Error(ExitCode::kNoModel, "no --model given and no default model is installed");
-  } else if (!file_exists(po.pose_model)) {
-    throw Error(ExitCode::kModelInvalid, "model not found: " + po.pose_model);
-  }
   po.max_faces = a.max_faces;
   po.smooth = a.smooth;
   po.detector.det_size = a.det_size;
   if (a.threads >= 0) cv::setNumThreads(a.threads);
-
-  Source src;
-  open_source(a.input, src);
   po.fps = src.fps;
   po.detect_every = a.every;
   asgpose::Pipeline pipe(po);
@@ -534,14 +563,14 @@ int main(int argc, char** argv) {
   try {
     return run(parse(argc, argv));
   } catch (const Error& e) {
-    std::cerr << "error: " << e.what() << "\n";
+    std::cerr << "asgpose-cli: error: " << e.what() << "\n";
     if (e.code() == ExitCode::kUsage) std::cerr << kUsage;
     return static_cast<int>(e.code());
   } catch (const cv::Exception& e) {
-    std::cerr << "error: internal: " << e.err << "\n";
+    std::cerr << "asgpose-cli: internal error: " << e.err << "\n";
     return static_cast<int>(ExitCode::kInternal);
   } catch (const std::exception& e) {
-    std::cerr << "error: internal: " << e.what() << "\n";
+    std::cerr << "asgpose-cli: internal error: " << e.what() << "\n";
     return static_cast<int>(ExitCode::kInternal);
   }
 }

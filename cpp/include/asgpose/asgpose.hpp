@@ -8,6 +8,8 @@
 
 #include <opencv2/core.hpp>
 
+#include "asgpose/crop_constants.hpp"
+
 #include <array>
 #include <cstdint>
 #include <map>
@@ -64,10 +66,8 @@ double confidence(const cv::Matx33d& M);
 
 // ---------------------------------------------------------------- crop / preprocessing
 namespace crop {
-// Same constants as asgpose/crop.py (DETECTION_SCALE, DETECTION_SHIFT).
-constexpr double kDetectionScale = 1.6;
-constexpr double kDetectionShiftX = 0.0;
-constexpr double kDetectionShiftY = 0.0;
+// kDetectionScale, kDetectionShiftX/Y: asgpose/crop.py's DETECTION_SCALE, DETECTION_SHIFT
+// (generated at configure time, see crop_constants.hpp).
 // Boxes are (x0, y0, x1, y1) in full-image pixels.
 cv::Vec4d square_box(const cv::Vec4d& box, double scale, double shift_x, double shift_y);
 cv::Vec4d crop_box_from_detection(const cv::Vec4d& box, double scale = kDetectionScale,
@@ -75,8 +75,14 @@ cv::Vec4d crop_box_from_detection(const cv::Vec4d& box, double scale = kDetectio
                                   double shift_y = kDetectionShiftY);
 // (2, 3) affine mapping the box onto a size x size image (aspect not kept).
 cv::Matx23d crop_affine(const cv::Vec4d& box, int size);
-// warpAffine, bilinear, black border; writes into `out` (reused when already size x size).
-void crop(const cv::Mat& image, const cv::Vec4d& box, int size, cv::Mat& out);
+// How the crop is resampled. kFloat (default): bilinear with float32 coordinates and weights,
+// the algorithm of OpenCV >= 4.11's warpAffine that the Python runtime (pip OpenCV) runs;
+// kWarpAffine: the linked OpenCV's own warpAffine (4.6 on Debian: 5-bit fixed point, which
+// differs by up to 2 grey levels on ~3% of pixels).
+enum class CropMethod { kFloat, kWarpAffine };
+// Bilinear, black border; writes into `out` (reused when already size x size).
+void crop(const cv::Mat& image, const cv::Vec4d& box, int size, cv::Mat& out,
+          CropMethod method = CropMethod::kFloat);
 }  // namespace crop
 
 // What the pose network expects; read from the ONNX metadata_props (asgpose.* keys).

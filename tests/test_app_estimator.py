@@ -1,0 +1,65 @@
+"""Pose model wrapper: metadata, batching, post-processing, wrong models."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from asgapp.errors import AppError, ExitCode
+from asgapp.estimator import PoseEstimator, postprocess
+
+from asgpose import crop, geometry
+from tests.app_support import make_standin_model
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return make_standin_model(tmp_path_factory.mktemp("m") / "standin.onnx", input_size=48)
+
+
+def test_postprocess_confidence_is_mean_column_norm():
+    R = geometry.euler_deg_to_matrix([10.0, 20.0, -5.0])
+    M = R * np.array([0.9, 0.6, 0.3])  # columns shrunk: mean resultant lengths
+    p = postprocess(M[None])
+    assert np.allclose(p.R[0], R, atol=1e-9)
+    assert p.confidence[0] == pytest.approx(0.6)
+    assert np.allclose(p.euler_deg[0], [10.0, 20.0, -5.0])
+
+
+def test_reads_metadata_and_batches(model):
+    est = PoseEstimator(model, threads=1)
+    assert est.input_size == 48 and est.color_order == "rgb"
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (200, 300, 3), dtype=np.uint8)
+    boxes = np.array([[10, 10, 60, 70], [150, 40, 220, 120], [250, 150, 320, 230]], float)
+    batched = est.estimate(img, boxes)
+    for k, b in enumerate(boxes):
+        one = est.estimate(img, b[None])
+        assert np.allclose(one.R[0], batched.R[k], atol=1e-5)
+    assert not np.allclose(batched.R[0], batched.R[1])
+    # The crop is the calibrated framing of the detection box.
+    c = est.crops(img, boxes[:1])[0]
+    assert np.array_equal(c, crop.crop(img, crop.crop_box_from_detection(boxes[0]), 48))
+    assert est.estimate(img, np.zeros((0, 4))).R.shape == (0, 3, 3)
+
+
+def test_fixed_batch_model_runs_face_by_face(tmp_path):
+    est = PoseEstimator(make_standin_model(tmp_path / "b1.onnx", fixed_batch=True), threads=1)
+    img = np.full((100, 100, 3), 128, np.uint8)
+    assert est.estimate(img, np.array([[0, 0, 50, 50], [40, 40, 90, 90]], float)).R.shape == \
+        (2, 3, 3)
+
+
+def test_wrong_models_are_rejected(tmp_path):
+    with pytest.raises(AppError) as e:
+        PoseEstimator(make_standin_model(tmp_path / "w.onnx", output_name="pose"))
+    assert e.value.code == ExitCode.MODEL_INVALID and "'matrix'" in e.value.message
+    (tmp_path / "x.onnx").write_bytes(b"junk")
+    with pytest.raises(AppError) as e:
+        PoseEstimator(tmp_path / "x.onnx")
+    assert e.value.code == ExitCode.MODEL_INVALID
+    # The YuNet detector is ONNX but not a pose model.
+    from asgapp.detector import default_yunet_path
+
+    with pytest.raises(AppError) as e:
+        PoseEstimator(default_yunet_path())
+    assert e.value.code == ExitCode.MODEL_INVALID

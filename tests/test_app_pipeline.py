@@ -1,0 +1,121 @@
+"""Pipeline composition with fake parts: detection every N, detect-ahead, sink policy."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from asgapp.errors import AppError, ExitCode, Interrupted
+from asgapp.pipeline import Pipeline
+from asgapp.sinks import CsvSink, read_csv
+from asgapp.sources import Frame
+from asgapp.tracker import IoUTracker
+
+from asgpose import geometry
+
+
+class FakeDetector:
+    """One face at x = 10 + frame number, plus a second face from frame 3 on."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, img):
+        k = int(img[0, 0, 0])
+        self.calls.append(k)
+        boxes = [[10 + k, 10, 50 + k, 50]]
+        if k >= 3:
+            boxes.append([100, 10, 140, 50])
+        return SimpleNamespace(boxes=np.array(boxes, float), scores=np.linspace(0.9, 0.8,
+                                                                                  len(boxes)))
+
+
+def fake_estimator(img, boxes):
+    yaw = np.asarray(boxes)[:, 0]  # the pose "is" the box x: checks box/pose pairing
+    R = geometry.euler_deg_to_matrix(np.stack([np.zeros_like(yaw), yaw, np.zeros_like(yaw)], 1))
+    return SimpleNamespace(R=R, euler_deg=geometry.matrix_to_euler_deg(R),
+                           confidence=np.ones(len(boxes)))
+
+
+def frames(n: int, fail_at: int | None = None):
+    for k in range(n):
+        if k == fail_at:
+            raise AppError(ExitCode.INPUT_CORRUPT, "boom")
+        yield Frame(k, k / 10, np.full((60, 160, 3), k, np.uint8))
+
+
+class ListSink:
+    needs_image = False
+
+    def __init__(self):
+        self.results, self.closed, self.aborted = [], None, False
+
+    def write(self, res):
+        self.results.append(res)
+
+    def close(self, partial=False):
+        self.closed = partial
+
+    def abort(self):
+        self.aborted = True
+
+
+def run(every=1, ahead=False, n=8):
+    det, sink = FakeDetector(), ListSink()
+    pipe = Pipeline(det, fake_estimator, IoUTracker(), None, [sink], detect_every=every,
+                    detect_ahead=ahead)
+    stats = pipe.run(frames(n))
+    return det, sink, stats
+
+
+def test_detection_every_n_holds_boxes_and_poses_every_frame():
+    det, sink, stats = run(every=3)
+    assert det.calls == [0, 3, 6]
+    assert [r.index for r in sink.results] == list(range(8))
+    assert stats.frames == 8 and stats.detected_frames == 3
+    # Frames 1, 2 reuse frame 0's box; pose still computed from that box.
+    assert sink.results[2].boxes[0, 0] == 10
+    assert sink.results[2].euler_deg[0, 1] == pytest.approx(10)
+    assert sink.results[4].face_ids.tolist() == [1, 2]
+    assert sink.closed is False
+
+
+def test_detect_ahead_gives_identical_results():
+    _, a, _ = run(ahead=False)
+    _, b, _ = run(ahead=True)
+    for x, y in zip(a.results, b.results, strict=True):
+        assert x.face_ids.tolist() == y.face_ids.tolist()
+        assert np.array_equal(x.boxes, y.boxes) and np.array_equal(x.R, y.R)
+
+
+def test_max_faces_keeps_the_best():
+    sink = ListSink()
+    Pipeline(FakeDetector(), fake_estimator, IoUTracker(), None, [sink], max_faces=1).run(
+        frames(6))
+    assert all(len(r) == 1 for r in sink.results)
+
+
+@pytest.mark.parametrize("ahead", [False, True])
+def test_errors_abort_sinks_and_interrupts_keep_them(tmp_path, ahead):
+    sink = ListSink()
+    pipe = Pipeline(FakeDetector(), fake_estimator, IoUTracker(), None, [sink],
+                    detect_ahead=ahead)
+    with pytest.raises(AppError):
+        pipe.run(frames(8, fail_at=4))
+    assert sink.aborted and sink.closed is None
+
+    out = tmp_path / "p.csv"
+    csv_sink = CsvSink(out)
+
+    def interrupted():
+        yield from frames(3)
+        raise Interrupted(2)
+
+    pipe = Pipeline(FakeDetector(), fake_estimator, IoUTracker(), None, [csv_sink],
+                    detect_ahead=ahead)
+    with pytest.raises(Interrupted):
+        pipe.run(interrupted())
+    header, rows = read_csv(out)
+    assert [r["frame"] for r in rows] == ["0", "1", "2"]
+    assert float(rows[1]["yaw"]) == pytest.approx(11.0, abs=1e-3)

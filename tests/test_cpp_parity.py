@@ -1,0 +1,352 @@
+"""The C++ client (cpp/) against the Python runtime: same geometry, same CSV, same exit codes.
+
+Uses the build in ``$ASGPOSE_CPP_BUILD`` (CTest sets it) or ``cpp/build``; builds it with
+``scripts/build_cpp.sh --no-test`` when absent. Skips when cmake or the Debian OpenCV / Eigen
+headers are missing. Pose models: a stand-in ONNX with the export contract
+(``cpp/tests/make_standin_model.py``) and, for the slow tests, a randomly initialised
+ResNet-18 ASG model exported by ``asgexport``.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from asgpose import geometry
+from tests.conftest import REPO, shared_path
+
+CPP = REPO / "cpp"
+HEADERS = (Path("/usr/include/opencv4/opencv2/dnn.hpp"), Path("/usr/include/eigen3/Eigen/Dense"))
+ANGLE_TOL = 0.1  # degrees: the issue's parity bound
+PY_CLI = ("import sys; sys.argv[0] = 'asgapp'; from asgapp.cli import app; app()",)
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+@pytest.fixture(scope="session")
+def cpp_build() -> Path:
+    missing = [str(h) for h in HEADERS if not h.exists()]
+    if shutil.which("cmake") is None or shutil.which("c++") is None or missing:
+        pytest.skip(f"C++ toolchain absent (cmake, c++, {', '.join(missing) or 'headers ok'})")
+    build = Path(os.environ.get("ASGPOSE_CPP_BUILD", CPP / "build"))
+    need = [build / "asgpose-cli", build / "tests" / "asgpose_geometry_io"]
+    if not all(p.exists() for p in need):
+        if "ASGPOSE_CPP_BUILD" in os.environ:
+            pytest.fail(f"ASGPOSE_CPP_BUILD={build} lacks {need}")
+        r = subprocess.run(["bash", str(REPO / "scripts" / "build_cpp.sh"), "--no-test"],
+                           capture_output=True, text=True, timeout=1800)
+        if r.returncode != 0:
+            pytest.fail(f"C++ build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+    return build
+
+
+def _load_standin():
+    spec = importlib.util.spec_from_file_location(
+        "make_standin_model", CPP / "tests" / "make_standin_model.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def standin_model(tmp_path_factory) -> Path:
+    pytest.importorskip("onnx")
+    out = tmp_path_factory.mktemp("models") / "standin.onnx"
+    import onnx
+
+    onnx.save(_load_standin().build(224), str(out))
+    return out
+
+
+@pytest.fixture(scope="session")
+def resnet_model(tmp_path_factory) -> Path:
+    """The real architecture, randomly initialised, through the project's exporter."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("asgexport.onnx_export")
+    from asgexport.onnx_export import export_onnx
+
+    from asgpose.models import create_model
+
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    model = create_model("asg", backbone="resnet18", input_size=224, pretrained=None)
+    return export_onnx(model, tmp_path_factory.mktemp("models") / "asg_random.onnx")
+
+
+def run_cpp(build: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(build / "asgpose-cli"), *args, "--threads", "1"],
+                          capture_output=True, text=True, timeout=600, env=_env())
+
+
+def run_py(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", *PY_CLI, *args, "--threads", "1",
+                           "--no-progress"],
+                          capture_output=True, text=True, timeout=600, env=_env(), cwd=REPO)
+
+
+def read_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with open(path, newline="") as fh:
+        r = csv.DictReader(fh)
+        return list(r.fieldnames or []), list(r)
+
+
+def compare_csv(py_csv: Path, cpp_csv: Path) -> dict[str, float]:
+    """Assert the same rows (frame, face_id, time) and boxes; return the max differences."""
+    hp, rp = read_rows(py_csv)
+    hc, rc = read_rows(cpp_csv)
+    assert hp == hc
+    assert [(r["frame"], r["time_s"], r["face_id"]) for r in rp] == \
+           [(r["frame"], r["time_s"], r["face_id"]) for r in rc]
+    out: dict[str, float] = {}
+    for col in hp[3:]:
+        vals = [(a[col], b[col]) for a, b in zip(rp, rc, strict=True)]
+        assert all((a == "") == (b == "") for a, b in vals), col
+        d = [abs(float(a) - float(b)) for a, b in vals if a != ""]
+        out[col] = max(d) if d else 0.0
+    for col in ("x", "y", "w", "h"):
+        assert out[col] <= 0.011, (col, out[col])  # last digit of %.2f
+    assert out["det_score"] <= 2e-4
+    for col in ("yaw", "pitch", "roll"):
+        assert out[col] < ANGLE_TOL, (col, out[col])
+    for k in range(9):
+        assert out[f"r{k // 3}{k % 3}"] < 2e-3
+    assert out["confidence"] <= 2e-3
+    return out
+
+
+def both(build: Path, tmp_path: Path, video: Path, model: Path, *opts: str) -> dict[str, float]:
+    py_csv, cpp_csv = tmp_path / "py.csv", tmp_path / "cpp.csv"
+    rp = run_py("video", str(video), "--out", str(py_csv), "--model", str(model), *opts)
+    assert rp.returncode == 0, rp.stderr
+    rc = run_cpp(build, "video", str(video), "--out", str(cpp_csv), "--model", str(model), *opts)
+    assert rc.returncode == 0, rc.stderr
+    return compare_csv(py_csv, cpp_csv)
+
+
+# ------------------------------------------------------------------ geometry
+
+
+def test_geometry_matches_python(cpp_build: Path, tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    R = geometry.random_rotations(60, rng)
+    mats = np.concatenate([
+        R,                                                  # exact rotations
+        R[:20] * rng.uniform(0.05, 1.0, (20, 1, 1)),        # raw expected vectors: shorter
+        R[20:40] + rng.normal(scale=0.3, size=(20, 3, 3)),  # noisy
+        R[40:50] @ np.diag([1.0, 1.0, -0.3]),               # det < 0: needs the correction
+        geometry.euler_deg_to_matrix(np.array([[20, 90, 15], [-30, -90, 40], [0, 90, 0]])),
+    ])
+    eul = np.concatenate([rng.uniform(-np.pi, np.pi, (30, 3)),
+                          np.deg2rad([[10, 90, 20], [0, -90, 0], [179.9, 0, -179.9]])])
+    f = tmp_path / "geom.txt"
+    lines = ["M " + " ".join(repr(float(v)) for v in m.reshape(9)) for m in mats]
+    lines += ["E " + " ".join(repr(float(v)) for v in e) for e in eul]
+    f.write_text("\n".join(lines) + "\n")
+    r = subprocess.run([str(cpp_build / "tests" / "asgpose_geometry_io"), str(f)],
+                       capture_output=True, text=True, check=True)
+    out = r.stdout.strip().splitlines()
+    assert len(out) == len(mats) + len(eul)
+    for m, line in zip(mats, out[: len(mats)], strict=True):
+        t = line.split()
+        got_R = np.array(t[1:10], float).reshape(3, 3)
+        got_E = np.array(t[11:14], float)
+        got_Q = np.array(t[15:24], float).reshape(3, 3)
+        got_C = float(t[25])
+        np.testing.assert_allclose(got_R, geometry.nearest_rotation(m), atol=1e-6)
+        assert abs(np.linalg.det(got_R) - 1.0) < 1e-9
+        np.testing.assert_allclose(got_E, geometry.matrix_to_euler(m), atol=1e-6)
+        np.testing.assert_allclose(got_Q, geometry.to_camera_orientation(m), atol=1e-12)
+        assert got_C == pytest.approx(np.linalg.norm(m, axis=0).mean(), abs=1e-12)
+    for e, line in zip(eul, out[len(mats):], strict=True):
+        got = np.array(line.split()[1:10], float).reshape(3, 3)
+        np.testing.assert_allclose(got, geometry.euler_to_matrix(e), atol=1e-12)
+
+
+def test_constants_match_python(cpp_build: Path) -> None:
+    from asgapp import detector, smoothing, tracker
+    from asgpose import crop
+
+    r = subprocess.run([str(cpp_build / "asgpose-cli"), "config"], capture_output=True,
+                       text=True, check=True)
+    cfg = dict(line.split("=", 1) for line in r.stdout.split())
+    assert float(cfg["crop.DETECTION_SCALE"]) == crop.DETECTION_SCALE
+    assert (float(cfg["crop.DETECTION_SHIFT_X"]),
+            float(cfg["crop.DETECTION_SHIFT_Y"])) == tuple(crop.DETECTION_SHIFT)
+    assert float(cfg["detector.SCORE_THRESHOLD"]) == np.float32(detector.SCORE_THRESHOLD)
+    assert float(cfg["detector.NMS_IOU"]) == detector.NMS_IOU
+    assert float(cfg["detector.MIN_FACE"]) == detector.MIN_FACE
+    assert int(cfg["detector.DET_SIZE"]) == detector.DET_SIZE
+    assert float(cfg["tracker.IOU_MIN"]) == tracker.IOU_MIN
+    assert int(cfg["tracker.MAX_MISSES"]) == tracker.MAX_MISSES
+    assert int(cfg["tracker.MIN_HITS"]) == tracker.MIN_HITS
+    assert float(cfg["smoothing.MIN_CUTOFF"]) == smoothing.MIN_CUTOFF
+    assert float(cfg["smoothing.BETA"]) == smoothing.BETA
+    assert float(cfg["smoothing.D_CUTOFF"]) == smoothing.D_CUTOFF
+
+
+def test_crop_matches_python(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
+    """The C++ crop resamples like asgpose.crop.crop (pip OpenCV) to within 1 grey level."""
+    import cv2
+
+    from asgpose import crop
+
+    video = shared_path("data", "videos", "py-feat", "single_face.mp4")
+    ok, img = cv2.VideoCapture(str(video)).read()
+    assert ok
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        x0, y0, side = rng.uniform(-100, 500), rng.uniform(-100, 300), rng.uniform(30, 500)
+        box = np.array([x0, y0, x0 + side, y0 + side * rng.uniform(0.8, 1.2)])
+        prefix = tmp_path / "probe"
+        subprocess.run([str(cpp_build / "tests" / "asgpose_probe"), str(video), str(standin_model),
+                        *(repr(float(v)) for v in box), str(prefix)], check=True,
+                       capture_output=True)
+        got = np.fromfile(f"{prefix}.crop.raw", np.uint8).reshape(224, 224, 3).astype(int)
+        d = np.abs(got - crop.crop(img, box, 224))
+        assert d.max() <= 1 and (d > 0).mean() < 1e-3
+
+
+# ------------------------------------------------------------------ whole videos
+
+
+def test_video_parity_single_face(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
+    video = shared_path("data", "videos", "py-feat", "single_face.mp4")
+    d = both(cpp_build, tmp_path, video, standin_model)
+    assert max(d["yaw"], d["pitch"], d["roll"]) < 0.02
+
+
+def test_video_parity_synth_clip(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
+    video = REPO / "samples" / "synth_clip.mp4"
+    if not video.exists():
+        pytest.skip(f"{video} not rendered yet")
+    both(cpp_build, tmp_path, video, standin_model)
+
+
+def test_video_parity_options(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
+    """--every (held boxes), --max-faces and the One-Euro smoother, mirrored."""
+    video = shared_path("data", "videos", "py-feat", "single_face.mp4")
+    both(cpp_build, tmp_path, video, standin_model, "--every", "3", "--max-faces", "1",
+         "--smooth")
+
+
+@pytest.mark.slow
+def test_video_parity_faces_appear_and_vanish(cpp_build: Path, standin_model: Path,
+                                              tmp_path: Path) -> None:
+    """A face, then a cut to a cartoon (HEVC): rows with empty pose fields, ids identical."""
+    video = shared_path("data", "videos", "py-feat", "face_noface.mov")
+    both(cpp_build, tmp_path, video, standin_model, "--smooth")
+    _, rows = read_rows(tmp_path / "cpp.csv")
+    assert any(r["face_id"] == "" for r in rows) and any(r["face_id"] != "" for r in rows)
+
+
+@pytest.mark.slow
+def test_video_parity_many_faces(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
+    """A 1080p crowd: several tracks, the same ids in both clients."""
+    video = shared_path("data", "videos", "facenet-pytorch", "video.mp4")
+    both(cpp_build, tmp_path, video, standin_model, "--every", "2")
+    _, rows = read_rows(tmp_path / "cpp.csv")
+    assert len({r["face_id"] for r in rows if r["face_id"]}) >= 4
+
+
+@pytest.mark.slow
+def test_video_parity_resnet18(cpp_build: Path, resnet_model: Path, tmp_path: Path) -> None:
+    """The real architecture (random weights: near-uniform outputs, the worst case)."""
+    video = shared_path("data", "videos", "py-feat", "single_face.mp4")
+    both(cpp_build, tmp_path, video, resnet_model)
+
+
+def test_model_without_metadata(cpp_build: Path, tmp_path: Path) -> None:
+    """No asgpose.* metadata: both clients take S from the input shape (here 160)."""
+    import onnx
+
+    model = tmp_path / "nometa.onnx"
+    onnx.save(_load_standin().build(160, metadata=False, seed=1), str(model))
+    video = shared_path("data", "videos", "py-feat", "single_face.mp4")
+    both(cpp_build, tmp_path, video, model, "--every", "4")
+
+
+# ------------------------------------------------------------------ bad input
+
+
+def _truncated(tmp: Path) -> Path:
+    src = shared_path("data", "videos", "py-feat", "single_face.mp4").read_bytes()
+    p = tmp / "truncated.mp4"
+    p.write_bytes(src[: len(src) // 3])
+    return p
+
+
+def _zero_frames(tmp: Path) -> Path:
+    import cv2
+
+    p = tmp / "zero.avi"
+    w = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 48))
+    w.release()
+    return p
+
+
+BAD = {
+    # name: (make input, extra options, expected code or None for "whatever Python says")
+    "missing": (lambda t: t / "nope.mp4", (), 3),
+    "directory": (lambda t: t, (), 3),
+    "not_video": (lambda t: (t / "x.mp4").write_text("hello\n" * 100) and t / "x.mp4", (), 3),
+    "empty_file": (lambda t: (t / "e.mp4").write_bytes(b"") or t / "e.mp4", (), 3),
+    "truncated": (_truncated, (), None),
+    "zero_frames": (_zero_frames, (), None),
+    "ftp_url": (lambda t: "ftp://example.com/a.mp4", (), 6),
+    "usage_every0": (lambda t: "x.mp4", ("--every", "0"), 2),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_same_exit_code(cpp_build: Path, standin_model: Path, tmp_path: Path,
+                                  case: str) -> None:
+    make, extra, expected = BAD[case]
+    src = str(make(tmp_path))
+    outs = {}
+    for who, run in (("py", lambda *a: run_py(*a)), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
+        out = tmp_path / f"{who}.csv"
+        r = run("video", src, "--out", str(out), "--model", str(standin_model), *extra)
+        outs[who] = r.returncode
+        assert r.returncode != 0, (who, r.stderr)
+        assert "Traceback" not in r.stderr and r.stderr.strip(), (who, r.stderr)
+        assert not out.exists(), who
+        assert not list(tmp_path.glob(f".{who}.csv.*")), who  # no temporary left behind
+    assert outs["cpp"] == outs["py"], outs
+    if expected is not None:
+        assert outs["cpp"] == expected
+
+
+def _broken_model(t: Path) -> Path:
+    p = t / "broken.onnx"
+    p.write_bytes(b"\x08\x07garbage" * 50)
+    return p
+
+
+@pytest.mark.parametrize("case", ["missing_model", "broken_model", "missing_out_dir",
+                                  "out_is_dir"])
+def test_bad_model_or_output_same_exit_code(cpp_build: Path, standin_model: Path,
+                                            tmp_path: Path, case: str) -> None:
+    video = str(shared_path("data", "videos", "py-feat", "single_face.mp4"))
+    model = {"missing_model": tmp_path / "none.onnx",
+             "broken_model": _broken_model(tmp_path)}.get(case, standin_model)
+    out = {"missing_out_dir": tmp_path / "no" / "such" / "dir" / "p.csv",
+           "out_is_dir": tmp_path}.get(case, tmp_path / "p.csv")
+    expected = 9 if case.endswith(("dir", "out_dir")) and "model" not in case else 7
+    codes = {}
+    for who, run in (("py", run_py), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
+        r = run("video", video, "--out", str(out), "--model", str(model))
+        codes[who] = r.returncode
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) >= 1
+    assert codes == {"py": expected, "cpp": expected}

@@ -1,0 +1,154 @@
+"""ONNX export: contract (names, shapes, metadata), parity with torch in onnxruntime and in
+Debian's OpenCV 4.6 DNN (skipped when ``/usr/bin/python3`` has no cv2), int8, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+from _asgdata import write_csv_dataset
+from asgexport import parity
+from asgexport.onnx_export import (
+    AsgExportHead,
+    export_onnx,
+    inline_identity_initializers,
+    read_metadata,
+)
+from typer.testing import CliRunner
+
+from asgpose import preprocess
+from asgpose.cli import app
+from asgpose.models import create_model, save_checkpoint
+
+torch.set_num_threads(1)
+
+
+def _model(backbone: str = "tiny", size: int = 32, m: int = 60, seed: int = 0):
+    torch.manual_seed(seed)
+    model = create_model("asg", backbone=backbone, input_size=size, lattice_size=m).eval()
+    with torch.no_grad():
+        model.head.weight.mul_(20.0)  # peaked distributions: differences show up
+    return model
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    model = _model()
+    path = export_onnx(model, tmp_path_factory.mktemp("exp") / "tiny.onnx", with_probs=True,
+                       data_license="CC0-1.0 (synthetic)")
+    return model, path
+
+
+def test_contract_names_shapes_and_metadata(tiny):
+    model, path = tiny
+    proto = onnx.load(str(path))
+    assert proto.opset_import[0].version == 17
+    assert [i.name for i in proto.graph.input] == ["input"]
+    assert [o.name for o in proto.graph.output] == ["matrix", "asg", "probs"]
+    for v in (*proto.graph.input, *proto.graph.output):
+        assert v.type.tensor_type.shape.dim[0].dim_param  # dynamic batch
+    meta = read_metadata(path)
+    for k, v in preprocess.metadata(32).items():
+        assert meta[k] == v
+    assert meta["asgpose.lattice_size"] == "60"
+    assert meta["asgpose.model_name"] == "asg-tiny"
+    assert meta["asgpose.data_license"] == "CC0-1.0 (synthetic)"
+    assert meta["asgpose.version"] and "matrix" in meta["asgpose.outputs"]
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    shapes = [o.shape for o in sess.run(None, {"input": np.zeros((3, 3, 32, 32), np.float32)})]
+    assert shapes == [(3, 3, 3), (3, 3, 2), (3, 3, 60)]
+
+
+def test_onnxruntime_matches_torch_within_1e_4(tiny):
+    model, path = tiny
+    res = parity.check_onnxruntime(model, path, batches=(1, 2, 5))
+    assert res["ok"] and set(res["max_abs"]) == {"matrix", "asg", "probs"}
+    assert max(res["max_abs"].values()) <= 1e-4
+
+
+def test_export_head_equals_model_forward():
+    model = _model()
+    x = torch.randn(3, 3, 32, 32)
+    with torch.no_grad():
+        ref, got = model(x), AsgExportHead(model, with_probs=True)(x)
+    for name, t in zip(("matrix", "asg", "probs"), got, strict=True):
+        assert torch.allclose(t, ref[name], atol=1e-6), name
+
+
+def test_identity_initializers_are_inlined():
+    # Zero-initialised biases are equal constants: the exporter shares them through Identity.
+    x = torch.randn(1, 4)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.Linear(4, 4))
+    for lin in net:
+        torch.nn.init.zeros_(lin.bias)
+    import io
+    import warnings
+
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(net, (x,), buf, dynamo=False, opset_version=17)
+    proto = onnx.load_from_string(buf.getvalue())
+    n_identity = sum(n.op_type == "Identity" for n in proto.graph.node)
+    removed = inline_identity_initializers(proto)
+    assert removed == n_identity >= 1
+    assert not any(n.op_type == "Identity" for n in proto.graph.node)
+    onnx.checker.check_model(proto)
+    sess = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        assert np.allclose(sess.run(None, {sess.get_inputs()[0].name: x.numpy()})[0],
+                           net(x).numpy(), atol=1e-6)
+
+
+def _need_system_cv2() -> str:
+    v = parity.system_cv2_version()
+    if v is None:
+        pytest.skip(f"{parity.SYSTEM_PYTHON} has no cv2 (Debian python3-opencv)")
+    return v
+
+
+@pytest.mark.parametrize("backbone,size", [("tiny", 32), ("resnet18", 64)])
+def test_debian_opencv_dnn_loads_and_matches_at_batch_1_and_2(backbone, size, tmp_path):
+    version = _need_system_cv2()
+    model = _model(backbone, size, m=600)
+    path = export_onnx(model, tmp_path / "m.onnx", with_probs=True)
+    res = parity.check_opencv(model, path, batches=(1, 2))
+    assert "error" not in res, res
+    assert res["cv2"] == version and res["ok"], res
+    assert max(res["max_abs"].values()) <= 1e-4
+
+
+def test_cli_export_check_int8_and_bad_input(tmp_path):
+    model = _model()
+    ckpt = save_checkpoint(tmp_path / "m.pt", model)
+    write_csv_dataset(tmp_path / "calib", n=8, size=32)
+    runner = CliRunner()
+    r = runner.invoke(app, ["export", str(ckpt), "--out", str(tmp_path / "m.onnx"), "--check",
+                            "--int8", "--calib", str(tmp_path / "calib")])
+    assert r.exit_code == 0, r.output
+    assert "onnxruntime vs torch" in r.stdout and " ok" in r.stdout
+    q = tmp_path / "m.int8.onnx"
+    qp = onnx.load(str(q))
+    assert any(n.op_type == "QuantizeLinear" for n in qp.graph.node)
+    meta = read_metadata(q)
+    assert meta["asgpose.input_size"] == "32" and "int8" in meta["asgpose.quantization"]
+    x = parity.sample_inputs(32, (2,))[0]
+    assert np.isfinite(parity.ort_outputs(q, x)["matrix"]).all()
+
+    (tmp_path / "bad.pt").write_bytes(b"junk")
+    for args in ([str(tmp_path / "absent.pt")], [str(tmp_path / "bad.pt")],
+                 [str(ckpt), "--int8"], [str(ckpt), "--int8", "--calib", str(tmp_path / "no")]):
+        r = runner.invoke(app, ["export", *args, "--out", str(tmp_path / "x.onnx")])
+        assert r.exit_code == 2, (args, r.output)
+        assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("error: ")
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def test_regression_model_exports_matrix_only(tmp_path):
+    torch.manual_seed(0)
+    model = create_model("quaternion", backbone="tiny", input_size=32).eval()
+    path = export_onnx(model, tmp_path / "q.onnx")
+    assert [o.name for o in onnx.load(str(path)).graph.output] == ["matrix"]
+    assert parity.check_onnxruntime(model, path)["ok"]

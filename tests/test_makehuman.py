@@ -1,0 +1,160 @@
+"""MakeHuman head instances: crop, proxy fitting, textures, landmarks (skip without assets)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from asgpose.synth.makehuman import Mhclo, fit_proxy, load_assets, read_mhclo, read_obj
+from asgpose.synth.mesh import AFLW21_NAMES, LANDMARK_NAMES
+from tests.conftest import shared_path
+
+
+@pytest.fixture(scope="module")
+def assets():
+    return load_assets(str(shared_path("assets", "makehuman")))
+
+
+@pytest.fixture(scope="module")
+def neutral(assets):
+    """The base mesh with no morph, no expression."""
+    meta = {"skin": assets.skins[0], "hair": "short02", "eyebrows": assets.eyebrows[0],
+            "eye_color": "brown_eye", "neck": "fade"}
+    return assets.build({}, meta)
+
+
+def test_fit_proxy_scales_offsets_with_the_mesh():
+    coords = np.array([[0.0, 0, 0], [2.0, 0, 0], [0, 3.0, 0], [0, 0, 4.0]])
+    clo = Mhclo("t", "t.obj", refs=np.array([[0, 1, 2]]), weights=np.array([[0.5, 0.25, 0.25]]),
+                offsets=np.array([[0.1, 0.2, 0.3]]),
+                scales={0: (0, 1, 1.0), 1: (0, 2, 1.5), 2: (0, 3, 8.0)})
+    p = fit_proxy(clo, coords)
+    # weighted sum (0.5, 0.75, 0) + offsets * (2/1, 3/1.5, 4/8)
+    assert p[0] == pytest.approx([0.5 + 0.2, 0.75 + 0.4, 0.15])
+    # Stretching the mesh in x doubles the x scale only.
+    c2 = coords * [2.0, 1.0, 1.0]
+    assert fit_proxy(clo, c2)[0] == pytest.approx([1.0 + 0.4, 0.75 + 0.4, 0.15])
+
+
+def test_read_mhclo_header_and_verts():
+    d = shared_path("assets", "makehuman", "eyebrows", "eyebrow010")
+    clo = read_mhclo(d / "eyebrow010.mhclo")  # its 'tag' line sits after 'verts 0'
+    obj = read_obj(d / clo.obj_file)
+    assert len(clo.refs) == len(obj.vertices) > 0
+    assert clo.scales[0] == (5399, 11998, pytest.approx(1.4160))
+    assert set(clo.scales) == {0, 1, 2}
+    assert np.allclose(clo.weights.sum(axis=1), 1.0, atol=0.05)
+
+
+def test_mesh_is_cropped_to_head_and_neck(assets, neutral):
+    skin = neutral.faces[np.isin(neutral.face_material, [0, 2])]
+    v = neutral.vertices[np.unique(skin)]
+    ext = v.max(axis=0) - v.min(axis=0)
+    assert 0.14 < ext[0] < 0.22  # ear to ear, no shoulders (those are ~0.37 m)
+    assert 0.25 < ext[1] < 0.34  # head top to the neck cut, no chest
+    assert 8000 < len(skin) < 12000
+    # The cut fades out: vertices on the cut are transparent, the face is opaque.
+    assert neutral.vertex_alpha[np.unique(skin)].min() == 0.0
+    assert neutral.vertex_alpha[neutral.landmarks["chin"]] == 1.0
+
+
+def test_eyes_sit_in_the_eye_sockets(assets, neutral):
+    """Fitted eyeballs fill the base mesh's eye helpers (x, y extent and the cornea, 1 mm).
+
+    The low-poly eye is only the front of the ball, so compare extents, not centroids.
+    """
+    eye_f = neutral.faces[neutral.face_material == [m.kind for m in neutral.materials].index("eye")]
+    ev = neutral.vertices[np.unique(eye_f)].astype(np.float64)
+    z = np.load(Path(assets.root) / "3dobjs" / "base.npz")
+    coord, fvert, group = z["coord"].astype(np.float64), z["fvert"], z["group"]
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        hv = np.unique(fvert[group == assets.gid[f"helper-{side}-eye"]])
+        centre_mh = 0.5 * (coord[assets.base_landmarks["ear_l"]].mean(0)
+                           + coord[assets.base_landmarks["ear_r"]].mean(0))
+        helper = (coord[hv] - centre_mh) * [0.1, -0.1, -0.1]
+        mine = ev[np.sign(ev[:, 0]) == sign]
+        assert mine[:, :2].min(0) == pytest.approx(helper[:, :2].min(0), abs=1e-3), side
+        assert mine[:, :2].max(0) == pytest.approx(helper[:, :2].max(0), abs=1e-3), side
+        assert mine[:, 2].min() == pytest.approx(helper[:, 2].min(), abs=1e-3), side
+
+
+def test_brows_and_hair_are_fitted_where_they_belong(neutral):
+    kinds = [m.kind for m in neutral.materials]
+    lm = neutral.landmarks_head()
+    brow = neutral.vertices[np.unique(neutral.faces[neutral.face_material == kinds.index("brow")])]
+    hair = neutral.vertices[np.unique(neutral.faces[neutral.face_material == kinds.index("hair")])]
+    eye_y = lm["left_eye_outer"][1]
+    assert brow[:, 1].mean() < eye_y - 0.005  # above the eyes (y down)
+    assert brow[:, 2].min() < lm["left_eye_outer"][2]  # on the front of the face
+    assert hair[:, 1].min() < neutral.vertices[:, 1].min() + 0.02  # covers the top of the head
+
+
+def test_textures_loaded(neutral):
+    kinds = {m.kind: m for m in neutral.materials}
+    for k in ("skin", "eye", "brow", "hair"):
+        t = kinds[k].texture
+        assert t.dtype == np.uint8 and t.shape == (512, 512, 4)
+        assert t[..., :3].std() > 5  # an image, not a flat fill
+    assert (kinds["hair"].texture[..., 3] < 128).mean() > 0.05  # hair cards need the alpha test
+    assert (kinds["hair"].texture[..., 3] > 128).mean() > 0.05
+    assert kinds["hair"].alpha_test > 0 and kinds["brow"].alpha_test > 0
+
+
+def test_landmarks_by_geometry(neutral):
+    lm = neutral.landmarks_head()
+    skin = np.unique(neutral.faces[neutral.face_material == 0])
+    v = neutral.vertices[skin]
+    # Head frame: the nose tip is the most forward (-z) point of the face, at the midline.
+    assert lm["nose_tip"][2] == pytest.approx(v[:, 2].min())
+    assert abs(lm["nose_tip"][0]) < 1e-4 and abs(lm["chin"][0]) < 1e-4
+    # Subject's left is +x; outer corners further out than inner; eyes level (symmetric base).
+    assert lm["left_eye_outer"][0] > lm["left_eye_inner"][0] > 0 > lm["right_eye_inner"][0]
+    assert lm["left_eye_outer"] == pytest.approx(lm["right_eye_outer"] * [-1, 1, 1], abs=1e-4)
+    assert lm["mouth_left"] == pytest.approx(lm["mouth_right"] * [-1, 1, 1], abs=1e-4)
+    # Vertical order (y down): eyes < nose tip < mouth < chin.
+    assert lm["left_eye_outer"][1] < lm["nose_tip"][1] < lm["mouth_left"][1] < lm["chin"][1]
+    # Sizes of an adult face.
+    assert 0.08 < lm["left_eye_outer"][0] - lm["right_eye_outer"][0] < 0.11
+    assert 0.04 < lm["mouth_left"][0] - lm["mouth_right"][0] < 0.065
+    # The head centre is the origin, midway between the ears, behind the face.
+    assert np.allclose(lm["head_center"], 0.0, atol=1e-6)
+    pts = neutral.vertices[neutral.face_points]
+    ears = pts[[AFLW21_NAMES.index("left_ear"), AFLW21_NAMES.index("right_ear")]]
+    assert ears[:, 0] == pytest.approx([0.07, -0.07], abs=0.015)
+    assert lm["nose_tip"][2] < -0.08  # ~ 10 cm in front of the ear axis
+
+
+def test_same_seed_same_instance_and_image(assets):
+    from asgpose import geometry
+    from asgpose.synth.camera import perspective_camera
+    from asgpose.synth.render import render_head
+
+    a = assets.sample(np.random.default_rng(11))
+    b = assets.sample(np.random.default_rng(11))
+    c = assets.sample(np.random.default_rng(12))
+    assert np.array_equal(a.vertices, b.vertices) and a.meta["skin"] == b.meta["skin"]
+    assert not np.array_equal(a.vertices, c.vertices)
+    cam = perspective_camera(320, 240)
+    R = geometry.euler_deg_to_matrix([5.0, 30.0, 0.0])
+    ra, rb = render_head(a, R, cam, size=96), render_head(b, R, cam, size=96)
+    assert np.array_equal(ra.image, rb.image)
+    assert set(a.landmarks) == set(LANDMARK_NAMES)
+
+
+def test_random_identities_stay_plausible(assets):
+    for seed in range(4):
+        inst = assets.sample(np.random.default_rng(seed))
+        lm = inst.landmarks_head()
+        width = lm["left_eye_outer"][0] - lm["right_eye_outer"][0]
+        assert 0.07 < width < 0.12, seed
+        assert lm["nose_tip"][2] < lm["left_eye_inner"][2] < 0, seed
+        assert np.isfinite(inst.vertices).all()
+
+
+def test_bad_folder_is_a_clear_error(tmp_path):
+    from asgpose.synth.makehuman import MakeHumanAssets
+
+    with pytest.raises(FileNotFoundError, match="not a MakeHuman asset folder"):
+        MakeHumanAssets(tmp_path)
