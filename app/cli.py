@@ -50,7 +50,7 @@ def handled(fn):
             raise typer.Exit(int(e.code)) from None
         except (Interrupted, KeyboardInterrupt) as e:
             signum = getattr(e, "signum", signal.SIGINT)
-            _say(f"asgapp: interrupted (signal {signum}); finished frames were kept")
+            _say(f"asgapp: interrupted (signal {signum}); finished output was kept")
             code = ExitCode.TERMINATED if signum == signal.SIGTERM else ExitCode.INTERRUPTED
             raise typer.Exit(int(code)) from None
         except (typer.Exit, typer.Abort):
@@ -113,8 +113,8 @@ def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max
     from .sinks import CsvSink, StdoutSink
     from .sources import open_source
 
-    source = open_source(source_spec)
     opts = _options(model, det_size, threads, max_faces, smooth, every)
+    source = open_source(source_spec)
     parts = build_parts(opts)
     fps = getattr(source, "fps", 30.0)
     sinks = []
@@ -196,8 +196,8 @@ def image(
     from .sinks import CsvSink, StdoutSink
     from .sources import ImageFiles
 
-    source = ImageFiles(list(images))
     opts = _options(model, det_size, threads, max_faces)
+    source = ImageFiles(list(images))
     parts = build_parts(opts)
     sink = CsvSink(out, prefix_column="image") if out is not None else StdoutSink("image")
     stats = make_pipeline(opts, parts, [sink], 1.0).run(source)

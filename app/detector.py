@@ -19,6 +19,7 @@ import numpy as np
 
 from .errors import AppError, ExitCode
 from .onnxproto import free_io_shapes
+from .ortsession import session_options
 
 YUNET_FILE = "face_detection_yunet_2023mar.onnx"
 YUNET_SHA256 = "8f2383e4dd3cfbb4553ea8718107fc0423210dc964f9f4280604804ed2552fa4"
@@ -157,16 +158,14 @@ class YuNet:
 
     def __init__(self, model_path: str | Path | None = None, det_size: int = DET_SIZE,
                  score_threshold: float = SCORE_THRESHOLD, iou_threshold: float = NMS_IOU,
-                 min_face: float = MIN_FACE, threads: int = 0) -> None:
+                 min_face: float = MIN_FACE, threads: int = 0,
+                 spinning: bool | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path) if model_path else default_yunet_path()
         try:
             data = path.read_bytes()
-            opts = ort.SessionOptions()
-            opts.log_severity_level = 3
-            opts.intra_op_num_threads = int(threads)
-            opts.inter_op_num_threads = 1
+            opts = session_options(threads, spinning)
             self.session = ort.InferenceSession(
                 free_io_shapes(data), opts,
                 providers=["CPUExecutionProvider"])

@@ -18,6 +18,7 @@ from asgpose import crop as crop_mod
 from asgpose import geometry, preprocess
 
 from .errors import AppError, ExitCode
+from .ortsession import session_options
 
 DEFAULT_MODEL_FILE = "asgpose_default.onnx"
 
@@ -61,16 +62,14 @@ def _floats(text: str | None, default: tuple[float, float, float]) -> tuple[floa
 class PoseEstimator:
     """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame."""
 
-    def __init__(self, model_path: str | Path, threads: int = 0) -> None:
+    def __init__(self, model_path: str | Path, threads: int = 0,
+                 spinning: bool | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
         if not path.is_file():
             raise AppError(ExitCode.MODEL_INVALID, f"model not found: {path}")
-        opts = ort.SessionOptions()
-        opts.log_severity_level = 3
-        opts.intra_op_num_threads = int(threads)
-        opts.inter_op_num_threads = 1
+        opts = session_options(threads, spinning)
         try:
             self.session = ort.InferenceSession(str(path), opts,
                                                 providers=["CPUExecutionProvider"])

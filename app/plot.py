@@ -118,13 +118,13 @@ def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
             if p == 0:
                 cv2.putText(img, f"face {fid}", (left + pw - 90 * (k % 8 + 1), y0 - 8), font,
                             0.45, color, 1, cv2.LINE_AA)
-    ybase = top + 3 * panel_h + 2 * gap
+    ybase = top + 3 * panel_h + 2 * gap  # bottom of the last panel
     step = _nice_step(x_hi - x_lo, 10)
     v = math.ceil(x_lo / step) * step
     while v <= x_hi + 1e-9:
         xx = int(round(float(px(np.array(v)))))
-        cv2.line(img, (xx, ybase - gap), (xx, ybase - gap + 5), (0, 0, 0), 1)
-        cv2.putText(img, f"{v:g}", (xx - 10, ybase - gap + 20), font, 0.4, (0, 0, 0), 1,
+        cv2.line(img, (xx, ybase), (xx, ybase + 5), (0, 0, 0), 1)
+        cv2.putText(img, f"{v:g}", (xx - 10, ybase + 20), font, 0.4, (0, 0, 0), 1,
                     cv2.LINE_AA)
         v += step
     cv2.putText(img, "time (s)" if use_t else "frame", (left + pw // 2 - 30, H - 8), font, 0.5,

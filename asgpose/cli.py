@@ -72,9 +72,11 @@ def train(
         from asgpose import train as tr
 
         if resume:
-            if config is not None or set_:
-                _fail("--resume continues the run's own config.json; drop --config/--set")
-            state = tr.train({}, out, resume=True, progress=progress)
+            if config is not None:
+                _fail("--resume continues the run's own config; drop --config (--set epochs=N "
+                      "may extend it)")
+            state = tr.train({}, out, resume=True, progress=progress,
+                             resume_overrides=set_ or [])
         else:
             cfg = tr.apply_overrides(tr.load_config(config), set_ or [])
             state = tr.train(cfg, out, progress=progress)
@@ -187,6 +189,15 @@ def export(
 
     _guard(run)
 
+
+def _add_synth_commands() -> None:
+    """``synth`` and ``synth-video`` live in ``asgpose/synth/cli.py`` (cheap to import)."""
+    from asgpose.synth.cli import register
+
+    register(app)
+
+
+_add_synth_commands()
 
 def main() -> None:  # pragma: no cover - console entry
     app()

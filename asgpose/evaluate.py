@@ -146,7 +146,10 @@ def load_predictor(path: str | Path | None, threads: int = 0) -> OnnxPredictor |
         model, _ = load_checkpoint(p)
     except Exception as e:  # noqa: BLE001 - pickle / zip / key errors all mean a bad file
         raise EvalError(f"cannot load checkpoint {p}: {' '.join(str(e).split())[:300]}") from e
-    return TorchPredictor(model)
+    import torch
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    return TorchPredictor(model.to(device), device=device)
 
 
 # ----------------------------------------------------------------------------- crops

@@ -64,6 +64,8 @@ DEFAULTS: dict[str, Any] = {
         # Metric that picks best.pt ("auto": mae for full-pose validation, yaw for yaw-only).
         "select_metric": "auto",
         "threads": None,
+        # True: deterministic kernels (bit-exact resume on GPU too, slower); False: cuDNN autotune.
+        "deterministic": False,
     },
 }
 
@@ -350,6 +352,14 @@ def build_train_dataset(cfg: dict[str, Any]) -> Dataset:
                        augment=augment_config(cfg["data"]["aug"]), seed=int(cfg["seed"]))
 
 
+def _worker_init(_worker_id: int) -> None:
+    """One thread per loader worker: N workers x M OpenCV/torch threads oversubscribe the CPU."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+
+
 def _split_batch(batch: Any) -> tuple[torch.Tensor, torch.Tensor]:
     """A batch of the torch dataset -> ``(x (B,3,S,S), R (B,3,3))``."""
     if isinstance(batch, dict):
@@ -401,11 +411,14 @@ def _checkpoint(model: nn.Module, optimizer, scheduler, cfg, state: dict[str, An
 
 
 def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
-          progress: bool = True, stop_at_step: int | None = None) -> dict[str, Any]:
+          progress: bool = True, stop_at_step: int | None = None,
+          resume_overrides: Sequence[str] = ()) -> dict[str, Any]:
     """Train per ``cfg`` into ``out_dir`` (``last.pt``, ``best.pt``, ``metrics.jsonl``,
     ``config.json``). Returns the final training state (epoch, global_step, history, best).
 
-    ``resume``: continue from ``out_dir/last.pt`` exactly where it stopped.
+    ``resume``: continue from ``out_dir/last.pt`` exactly where it stopped, with the run's own
+    config (``cfg`` is ignored) plus ``resume_overrides`` (e.g. ``["epochs=60"]`` to extend a
+    finished run; changing anything else makes the result differ from an uninterrupted run).
     ``stop_at_step``: stop after that many optimizer steps overall (simulates a kill; tests).
     """
     from asgpose.models import create_model
@@ -423,7 +436,7 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
         if not isinstance(ckpt, dict) or "train_config" not in ckpt:
             raise ConfigError(f"--resume: {last_path} is not a training checkpoint")
         # The run goes on with the configuration it started with.
-        cfg = ckpt["train_config"]
+        cfg = apply_overrides(ckpt["train_config"], resume_overrides)
     elif last_path.exists():
         raise ConfigError(f"{out} already holds a run (last.pt); pass --resume or another --out")
     validate_config(cfg)
@@ -432,6 +445,11 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
         torch.set_num_threads(int(t["threads"]))
     rank, world, device = _setup_distributed()
     on_cuda = device.type == "cuda"
+    if t.get("deterministic"):
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.backends.cudnn.benchmark = False
+    elif on_cuda:
+        torch.backends.cudnn.benchmark = True
     amp = _resolve_bool(t["amp"], on_cuda)
     channels_last = _resolve_bool(t["channels_last"], on_cuda)
 
@@ -488,8 +506,8 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
         val_records = read_source(cfg["data"]["val"])
         if cfg["data"].get("val_limit"):
             val_records = val_records[: int(cfg["data"]["val_limit"])]
-    elif _is_main():
-        print("note: no data.val: best.pt is not written (last.pt only)")
+    elif _is_main() and progress:
+        print("note: no data.val: best.pt is not written (last.pt only)", flush=True)
 
     every = int(t["checkpoint_every_steps"] or 0)
     workers = int(cfg["data"]["num_workers"])
@@ -521,7 +539,8 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
             loader_gen = torch.Generator().manual_seed(sample_seed(seed, epoch, 2**31 - 1))
             loader = DataLoader(train_ds, batch_size=batch, sampler=sampler, drop_last=True,
                                 num_workers=workers, pin_memory=on_cuda, generator=loader_gen,
-                                persistent_workers=False)
+                                persistent_workers=False,
+                                worker_init_fn=_worker_init if workers else None)
             net.train()
             bar = None
             if progress and _is_main():
@@ -601,6 +620,12 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                 save_last()
                 with open(log_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
+                if progress:
+                    v = record.get("val", {})
+                    shown = {k: round(v[k], 3) for k in ("mae", "yaw", "maev")
+                             if isinstance(v.get(k), float)}
+                    print(f"epoch {epoch + 1}: loss {record['loss']:.4f}"
+                          + (f" val {shown}" if shown else ""), flush=True)
             if dist.is_initialized():
                 dist.barrier()
     finally:

@@ -5,14 +5,16 @@ left / down / front vectors), ``asg`` ``(B, 3, 2)`` (lambda, eta per head; ASG m
 optionally ``probs`` ``(B, 3, M)``. Legacy TorchScript exporter (``dynamo=False``), opset 17,
 dynamic batch, preprocessing and provenance in ``metadata_props``.
 
-Debian's OpenCV 4.6 DNN (the C++ client) is the narrowest consumer. Measured here: after a
-ResNet backbone, ``Unsqueeze(axis=2) + Concat(axis=2)`` (what ``torch.stack(cols, dim=2)``
-exports to) returns wrong numbers at batch > 1, while Slice, Softmax, MatMul, and
-``Unsqueeze(1) + Concat(1)`` are exact. So for ASG-LDL models the exported graph is the
-model's own head recomputed by :class:`AsgExportHead`, which assembles ``matrix`` row by row
-(``stack(dim=1)`` of rows made of 2-D slices); it is checked equal to ``model.forward``
-before export. The exporter also shares equal constants through ``Identity`` nodes, which
+Debian's OpenCV 4.6 DNN (the C++ client) is the narrowest consumer. Seen here: in a probe
+graph (ResNet-18, a 20-point head), ``Unsqueeze(axis=2) + Concat(axis=2)`` (what
+``torch.stack(cols, dim=2)`` exports to) returned wrong numbers at batch 2, while Slice,
+Softmax, MatMul and ``Unsqueeze(1) + Concat(1)`` were always exact. So for ASG-LDL models the
+traced graph is :class:`AsgExportHead`, which assembles ``matrix`` row by row (``stack(dim=1)``
+of rows made of 2-D slices) and is checked equal to ``model.forward`` before export. The
+exporter also shares equal constants (e.g. zero biases) through ``Identity`` nodes, which
 OpenCV 4.6 cannot parse; :func:`inline_identity_initializers` replaces them by copies.
+MobileNetV3 backbones run in OpenCV 4.6 at batch 1 only: its squeeze-excitation ``Mul``
+(``(B,C,1,1) * (B,C,H,W)``) fails at batch > 1 with a dynamic batch.
 """
 
 from __future__ import annotations
@@ -88,13 +90,24 @@ def _is_asg(model: nn.Module) -> bool:
 
 
 def export_head(model: nn.Module, with_probs: bool = False) -> tuple[nn.Module, tuple[str, ...]]:
-    """The module to trace and its output names."""
+    """The module to trace and its output names.
+
+    ASG-LDL models get :class:`AsgExportHead`; any other model exports its own forward with
+    the contract's outputs it has (``matrix``, then ``asg`` and ``probs`` when present).
+    """
+    size = int(model.config["input_size"])
+    with torch.no_grad():
+        keys = set(model(torch.zeros(1, 3, size, size)))
+    if with_probs and "probs" not in keys:
+        raise ExportError("--probs needs an ASG model (this one has no lattice distribution)")
+    if "matrix" not in keys:
+        raise ExportError(f"the model has no 'matrix' output (outputs: {sorted(keys)})")
     if _is_asg(model):
         names = ("matrix", "asg", "probs") if with_probs else ("matrix", "asg")
         return AsgExportHead(model, with_probs), names
-    if with_probs:
-        raise ExportError("--probs needs an ASG model (this one has no lattice distribution)")
-    return PassThroughHead(model, ("matrix",)), ("matrix",)
+    names = tuple(k for k in ("matrix", "asg", "probs")
+                  if k in keys and (k != "probs" or with_probs))
+    return PassThroughHead(model, names), names
 
 
 def inline_identity_initializers(proto) -> int:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import cv2
@@ -60,7 +61,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--configs", default="640x1,320x1,320x3")
     ap.add_argument("--repeat", type=int, default=1, help="Runs per config; the best is shown.")
+    ap.add_argument("--spinning", action="store_true",
+                    help="Let onnxruntime threads busy-wait (its own default).")
     args = ap.parse_args()
+
+    import asgapp.ortsession
+
+    asgapp.ortsession.ALLOW_SPINNING = args.spinning
 
     from asgapp.runner import Options, build_parts, make_pipeline
     from asgapp.sinks import CsvSink
@@ -70,9 +77,10 @@ def main() -> None:
         tmp = Path(tmp)
         clip = make_clip(tmp / "clip.mp4", args.frames)
         model = args.model or make_model(tmp / "model.onnx", args.input_size)
-        print(f"clip 640x480, {args.frames} frames; model {model.name if args.model else ''}"
-              f"{'' if args.model else f'random ResNet-18 ASG-LDL at {args.input_size} px'}; "
-              f"threads {args.threads}; cores {os.cpu_count()}")
+        what = model.name if args.model else f"random ResNet-18 ASG-LDL at {args.input_size} px"
+        print(f"load average {os.getloadavg()[0]:.2f}; clip 640x480, {args.frames} frames; "
+              f"model {what}; threads {args.threads}; spinning {args.spinning}; "
+              f"cores {os.cpu_count()}")
         for cfg in args.configs.split(","):
             seq = cfg.endswith("s")
             det_size, every = (int(v) for v in cfg.rstrip("s").split("x"))
@@ -83,13 +91,15 @@ def main() -> None:
             for _ in range(args.repeat):
                 sink = CsvSink(tmp / "poses.csv")
                 source = open_source(str(clip))
+                c0 = time.process_time()
                 stats = make_pipeline(opts, parts, [sink], source.fps).run(source)
+                stats.cpu_ms = 1000 * (time.process_time() - c0) / max(stats.frames, 1)
                 if best is None or stats.fps > best.fps:
                     best = stats
             ms = best.stage_ms()
             mode = "sequential" if seq else "detect-ahead"
             print(f"det {det_size:4d} every {every} {mode:12s}: {best.fps:6.1f} FPS end to end; "
-                  f"faces {best.faces}/{best.frames}; ms/frame "
+                  f"CPU {best.cpu_ms:.1f} ms/frame; faces {best.faces}/{best.frames}; ms/frame "
                   + " ".join(f"{k} {v:.2f}" for k, v in ms.items()))
 
 

@@ -105,8 +105,8 @@ def cv_model_ms(model: Path, threads: int, backend: int = -1, target: int = -1,
 
 def export_random(size: int, out: Path) -> Path:
     import torch
-
     from asgexport.onnx_export import export_onnx
+
     from asgpose.models import create_model
 
     torch.manual_seed(0)

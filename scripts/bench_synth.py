@@ -4,13 +4,17 @@
         --assets ../shared/assets/makehuman
 
 Renders into a temporary folder (deleted afterwards) through the same code path as the CLI
-(``engine.write_dataset``) and prints images/s, excluding the one-off asset loading.
+(``engine.write_dataset``) and prints images/s (wall clock, asset loading in the parent excluded),
+plus the CPU seconds per image over all processes: on a shared machine the wall clock measures
+the neighbours, the CPU time measures the pipeline; ``workers / cpu_per_image`` is the rate on
+idle cores.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 
@@ -34,13 +38,20 @@ def main() -> None:
         load_assets(args.assets)
         print(f"asset loading: {time.perf_counter() - t:.2f} s (once per run, not counted)")
     spec = DatasetSpec(n=args.n, seed=args.seed, size=args.size, assets=args.assets)
+    def cpu() -> float:
+        r = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+        return sum(x.ru_utime + x.ru_stime for x in r)
+
     with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu()
         write_dataset(d, spec, workers=args.workers)
-        dt = time.perf_counter() - t
+        dt, dc = time.perf_counter() - t, cpu() - c
+    per = dc / args.n
     print(f"{args.n} images at {args.size} px, {args.workers} workers, "
-          f"{'MakeHuman' if args.assets else 'procedural'} heads: {dt:.1f} s, "
-          f"{args.n / dt:.1f} images/s (load average {os.getloadavg()[0]:.1f})")
+          f"{'MakeHuman' if args.assets else 'procedural'} heads: {dt:.1f} s wall, "
+          f"{args.n / dt:.1f} images/s (load average {os.getloadavg()[0]:.1f}); "
+          f"CPU {1e3 * per:.1f} ms/image over all processes, "
+          f"{args.workers / per:.0f} images/s on {args.workers} idle cores")
 
 
 if __name__ == "__main__":

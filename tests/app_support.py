@@ -21,7 +21,9 @@ INPUT_SIZE = 64
 
 def make_standin_model(path: Path, input_size: int = INPUT_SIZE, seed: int = 0,
                        fixed_batch: bool = False, output_name: str = "matrix") -> Path:
-    import onnx
+    import pytest
+
+    onnx = pytest.importorskip("onnx", reason="the stand-in model is built with onnx")
     from onnx import TensorProto, helper, numpy_helper
 
     from asgpose.preprocess import metadata

@@ -118,3 +118,20 @@ def test_reduced_resolution_still_finds_the_astronaut(yunet):
     full = yunet.detect(img)
     assert len(small) == 1
     assert D.iou_matrix(small.boxes, full.boxes)[0, 0] > 0.8
+
+
+def test_freed_shapes_give_the_same_outputs_as_the_original():
+    import onnxruntime as ort
+
+    data = D.default_yunet_path().read_bytes()
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    opts.intra_op_num_threads = 1
+    orig = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+    freed = ort.InferenceSession(D.free_io_shapes(data), opts,
+                                 providers=["CPUExecutionProvider"])
+    assert orig.get_inputs()[0].shape == [1, 3, 640, 640]
+    assert not freed.get_inputs()[0].shape
+    x = np.random.default_rng(0).uniform(0, 255, (1, 3, 640, 640)).astype(np.float32)
+    for a, b in zip(orig.run(None, {"input": x}), freed.run(None, {"input": x}), strict=True):
+        assert np.array_equal(a, b)

@@ -102,8 +102,12 @@ def read_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
         return list(r.fieldnames or []), list(r)
 
 
-def compare_csv(py_csv: Path, cpp_csv: Path) -> dict[str, float]:
-    """Assert the same rows (frame, face_id, time) and boxes; return the max differences."""
+def compare_csv(py_csv: Path, cpp_csv: Path, same_pixels: bool = True) -> dict[str, float]:
+    """Assert the same rows (frame, face_id, time) and boxes; return the max differences.
+
+    ``same_pixels=False``: the two FFmpeg builds decode the video differently (HEVC), so only
+    the rows, ids and a loose agreement are checked.
+    """
     hp, rp = read_rows(py_csv)
     hc, rc = read_rows(cpp_csv)
     assert hp == hc
@@ -115,6 +119,9 @@ def compare_csv(py_csv: Path, cpp_csv: Path) -> dict[str, float]:
         assert all((a == "") == (b == "") for a, b in vals), col
         d = [abs(float(a) - float(b)) for a, b in vals if a != ""]
         out[col] = max(d) if d else 0.0
+    if not same_pixels:
+        assert max(out[c] for c in ("yaw", "pitch", "roll")) < 1.0, out
+        return out
     for col in ("x", "y", "w", "h"):
         assert out[col] <= 0.011, (col, out[col])  # last digit of %.2f
     assert out["det_score"] <= 2e-4
@@ -126,13 +133,14 @@ def compare_csv(py_csv: Path, cpp_csv: Path) -> dict[str, float]:
     return out
 
 
-def both(build: Path, tmp_path: Path, video: Path, model: Path, *opts: str) -> dict[str, float]:
+def both(build: Path, tmp_path: Path, video: Path, model: Path, *opts: str,
+         same_pixels: bool = True) -> dict[str, float]:
     py_csv, cpp_csv = tmp_path / "py.csv", tmp_path / "cpp.csv"
     rp = run_py("video", str(video), "--out", str(py_csv), "--model", str(model), *opts)
     assert rp.returncode == 0, rp.stderr
     rc = run_cpp(build, "video", str(video), "--out", str(cpp_csv), "--model", str(model), *opts)
     assert rc.returncode == 0, rc.stderr
-    return compare_csv(py_csv, cpp_csv)
+    return compare_csv(py_csv, cpp_csv, same_pixels)
 
 
 # ------------------------------------------------------------------ geometry
@@ -176,6 +184,7 @@ def test_geometry_matches_python(cpp_build: Path, tmp_path: Path) -> None:
 
 def test_constants_match_python(cpp_build: Path) -> None:
     from asgapp import detector, smoothing, tracker
+
     from asgpose import crop
 
     r = subprocess.run([str(cpp_build / "asgpose-cli"), "config"], capture_output=True,
@@ -191,6 +200,7 @@ def test_constants_match_python(cpp_build: Path) -> None:
     assert float(cfg["tracker.IOU_MIN"]) == tracker.IOU_MIN
     assert int(cfg["tracker.MAX_MISSES"]) == tracker.MAX_MISSES
     assert int(cfg["tracker.MIN_HITS"]) == tracker.MIN_HITS
+    assert float(cfg["tracker.VEL_KEEP"]) == tracker.VEL_KEEP
     assert float(cfg["smoothing.MIN_CUTOFF"]) == smoothing.MIN_CUTOFF
     assert float(cfg["smoothing.BETA"]) == smoothing.BETA
     assert float(cfg["smoothing.D_CUTOFF"]) == smoothing.D_CUTOFF
@@ -244,9 +254,13 @@ def test_video_parity_options(cpp_build: Path, standin_model: Path, tmp_path: Pa
 @pytest.mark.slow
 def test_video_parity_faces_appear_and_vanish(cpp_build: Path, standin_model: Path,
                                               tmp_path: Path) -> None:
-    """A face, then a cut to a cartoon (HEVC): rows with empty pose fields, ids identical."""
+    """A face, then a cut to a cartoon: rows with empty pose fields, ids identical.
+
+    The file is HEVC: pip OpenCV's FFmpeg and Debian's libavcodec 59 decode it up to 8 grey
+    levels apart (65% of pixels; H.264 decodes identically), hence the loose angle bound.
+    """
     video = shared_path("data", "videos", "py-feat", "face_noface.mov")
-    both(cpp_build, tmp_path, video, standin_model, "--smooth")
+    both(cpp_build, tmp_path, video, standin_model, "--smooth", same_pixels=False)
     _, rows = read_rows(tmp_path / "cpp.csv")
     assert any(r["face_id"] == "" for r in rows) and any(r["face_id"] != "" for r in rows)
 

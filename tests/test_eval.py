@@ -172,9 +172,8 @@ def test_real_process_prints_one_line_not_a_traceback(tmp_path):
 def test_aflw2000_fixtures_through_the_cli_with_known_answers(oracle_onnx, tmp_path):
     """Real AFLW2000-3D files (read from ../shared at run time): reader, protocol filter and
     landmark crops feed the figures; the oracle's errors follow from the .mat labels."""
-    from tests.conftest import shared_path
-
     from asgpose.datasets import read_dataset
+    from tests.conftest import shared_path
 
     root = shared_path("data", "pose-fixtures", "aflw2000-16")
     recs = read_dataset(root, "aflw2000")

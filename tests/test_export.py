@@ -109,7 +109,8 @@ def _need_system_cv2() -> str:
     return v
 
 
-@pytest.mark.parametrize("backbone,size", [("tiny", 32), ("resnet18", 64)])
+@pytest.mark.parametrize("backbone,size", [("tiny", 32),
+                                           pytest.param("resnet18", 64, marks=pytest.mark.slow)])
 def test_debian_opencv_dnn_loads_and_matches_at_batch_1_and_2(backbone, size, tmp_path):
     version = _need_system_cv2()
     model = _model(backbone, size, m=600)

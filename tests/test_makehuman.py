@@ -158,3 +158,27 @@ def test_bad_folder_is_a_clear_error(tmp_path):
 
     with pytest.raises(FileNotFoundError, match="not a MakeHuman asset folder"):
         MakeHumanAssets(tmp_path)
+
+
+def test_proxies_follow_the_morphs(assets):
+    """Moving the eyes up carries the fitted eyeballs along (the scale rule has its own test)."""
+    meta = {"skin": assets.skins[0], "hair": "none", "eyebrows": assets.eyebrows[0],
+            "eye_color": "brown_eye", "neck": "fade"}
+    base = assets.build({}, meta)
+    moved = assets.build({"eyes/l-eye-trans-up": 1.0, "eyes/r-eye-trans-up": 1.0}, meta)
+    kinds = [m.kind for m in base.materials]
+
+    def eye_centre(inst, sign):
+        e = inst.vertices[np.unique(inst.faces[inst.face_material == kinds.index("eye")])]
+        e = e[np.sign(e[:, 0]) == sign].astype(np.float64)
+        return 0.5 * (e.min(axis=0) + e.max(axis=0))
+
+    for side, sign in (("left", 1), ("right", -1)):
+        d_proxy = eye_centre(moved, sign) - eye_centre(base, sign)
+        d_helper = _point(moved, f"{side}_eye_center") - _point(base, f"{side}_eye_center")
+        assert np.linalg.norm(d_helper) > 0.002  # the morph really moved the eye helper
+        assert d_proxy == pytest.approx(d_helper, abs=5e-4), side
+
+
+def _point(inst, name: str) -> np.ndarray:
+    return inst.vertices[inst.face_points[AFLW21_NAMES.index(name)]].astype(np.float64)

@@ -154,6 +154,18 @@ def test_supersampling_antialiases_edges():
     assert frac > 20  # edge pixels get partial coverage
     assert abs(two.sum() - one.sum()) < 0.05 * one.sum()
 
+    def centroid(a):
+        ys, xs = np.mgrid[0:a.shape[0], 0:a.shape[1]]
+        return np.array([(xs * a).sum(), (ys * a).sum()]) / a.sum()
+
+    # The supersampled camera keeps pixel centres aligned: no half-pixel shift.
+    t_off = np.array([0.013, -0.021, 1.0])
+    c1 = centroid(render_head(inst, R, cam, FLAT, t=t_off).alpha)
+    c2 = centroid(render_head(inst, R, cam, FLAT, t=t_off, ssaa=2).alpha)
+    expected = cam.project(t_off)
+    assert c2 == pytest.approx(expected, abs=0.05)
+    assert c1 == pytest.approx(expected, abs=0.3)
+
 
 def test_same_seed_same_image():
     cam = perspective_camera(96, 96)

@@ -158,3 +158,16 @@ def test_off_centre_label_is_what_the_crop_shows(head):
     err_raw = np.abs(layout(off) - layout(raw)).max()
     assert err_label < 3.0  # perspective keeps a small residual
     assert err_raw > 3 * err_label
+
+
+def test_back_view_falls_back_to_the_head_box(head):
+    """From behind no face box exists: the default crop frames the projected head instead."""
+    from asgpose.crop import LANDMARK_MARGIN
+    from asgpose.synth.render import head_box
+
+    r = _render(head, 0.0, 170.0, 0.0, size=64)
+    assert r.mask.mean() > 0.1  # the head is in the picture, not a sliver of it
+    full = _render(head, 0.0, 170.0, 0.0)
+    hb = head_box(head, full.t, CAM)
+    side = (hb[2] - hb[0]) * (1 + 2 * LANDMARK_MARGIN)
+    assert r.camera.fx == pytest.approx(CAM.fx * 64 / side)

@@ -92,11 +92,8 @@ def test_resume_at_epoch_boundary_with_augmentation_changes_nothing(data, tmp_pa
     cfg2 = json.loads(json.dumps(cfg))
     cfg2["train"]["epochs"] = 1
     tr.train(cfg2, tmp_path / "cut", progress=False)
-    # Extending a finished run: bump the stored epoch count, then resume.
-    ck = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
-    ck["train_config"]["train"]["epochs"] = 2
-    torch.save(ck, tmp_path / "cut" / "last.pt")
-    tr.train({}, tmp_path / "cut", resume=True, progress=False)
+    # Extending a finished run by one epoch.
+    tr.train({}, tmp_path / "cut", resume=True, progress=False, resume_overrides=["epochs=2"])
     a, b = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not (tmp_path / "full" / "best.pt").exists()  # no validation set: no best.pt

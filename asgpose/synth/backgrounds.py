@@ -51,16 +51,22 @@ def photo_dir() -> Path | None:
     return d if d.is_dir() else None
 
 
-@lru_cache(maxsize=1)
-def load_photos() -> tuple[np.ndarray, ...]:
-    """The usable photos as BGR uint8, longest side <= :data:`PHOTO_MAX_SIDE`. Cached per process.
+#: Photos that look like a room or a wall behind a person (for videos); no animal faces either,
+#: so that a face detector run on the video finds only the rendered people.
+SCENE_PHOTOS = ("brick.png", "coffee.png", "gravel.png", "grass.png", "rocket.jpg",
+                "clock_motion.png", "coins.png", "text.png")
 
-    Returns an empty tuple when scikit-image is absent (procedural backgrounds only).
+
+@lru_cache(maxsize=1)
+def load_photo_dict() -> dict[str, np.ndarray]:
+    """Name -> photo, BGR uint8, longest side <= :data:`PHOTO_MAX_SIDE`. Cached per process.
+
+    Empty when scikit-image is absent (procedural backgrounds only).
     """
     d = photo_dir()
     if d is None:
-        return ()
-    out = []
+        return {}
+    out = {}
     for name in sorted(PHOTO_LICENSES):
         img = cv2.imread(str(d / name), cv2.IMREAD_COLOR)
         if img is None:
@@ -68,8 +74,14 @@ def load_photos() -> tuple[np.ndarray, ...]:
         s = PHOTO_MAX_SIDE / max(img.shape[:2])
         if s < 1:
             img = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-        out.append(np.ascontiguousarray(img))
-    return tuple(out)
+        out[name] = np.ascontiguousarray(img)
+    return out
+
+
+def load_photos(names: tuple[str, ...] | None = None) -> tuple[np.ndarray, ...]:
+    """The usable photos (all, or those of ``names`` that are available)."""
+    d = load_photo_dict()
+    return tuple(d.values()) if names is None else tuple(d[n] for n in names if n in d)
 
 
 def photo_background(rng: np.random.Generator, h: int, w: int,

@@ -8,10 +8,13 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 ASSETS_ENV = "ASGPOSE_ASSETS"
+ASSETS_HELP = f"MakeHuman assets folder (default ${ASSETS_ENV})"
+PROCEDURAL_HELP = "procedural test head instead of MakeHuman (smoke tests only, not for training)"
 
 
 def _fail(msg: str) -> None:
@@ -50,16 +53,17 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def synth(
-    n: int = typer.Option(..., "--n", help="number of images"),
-    out: Path = typer.Option(..., "--out", help="output folder (shard_XXXXX/ + manifest.json)"),
-    size: int = typer.Option(128, "--size", help="crop size S (S x S JPEG)"),
-    workers: int = typer.Option(1, "--workers", help="rendering processes"),
-    seed: int = typer.Option(0, "--seed", help="dataset seed"),
-    split: str = typer.Option("train", "--split", help="train | val | test (disjoint seeds)"),
-    assets: Path = typer.Option(None, "--assets", help=f"MakeHuman assets (default ${ASSETS_ENV})"),
-    shard_size: int = typer.Option(1000, "--shard-size", help="images per shard folder"),
-    procedural: bool = typer.Option(False, "--procedural",
-                                    help="procedural test head, no assets (smoke tests only)"),
+    n: Annotated[int, typer.Option("--n", help="number of images")],
+    out: Annotated[Path, typer.Option("--out", help="output folder (shard_XXXXX/, manifest.json)")],
+    size: Annotated[int, typer.Option("--size", help="crop size S (S x S JPEG)")] = 128,
+    workers: Annotated[int, typer.Option("--workers", help="rendering processes")] = 1,
+    seed: Annotated[int, typer.Option("--seed", help="dataset seed")] = 0,
+    split: Annotated[str, typer.Option("--split", help="train | val | test (disjoint seeds)")
+                     ] = "train",
+    assets: Annotated[Path | None, typer.Option("--assets", help=ASSETS_HELP)] = None,
+    shard_size: Annotated[int, typer.Option("--shard-size", help="images per shard folder")
+                          ] = 1000,
+    procedural: Annotated[bool, typer.Option("--procedural", help=PROCEDURAL_HELP)] = False,
 ) -> None:
     """Render a synthetic training set of labelled face crops (resumable, deterministic)."""
     from asgpose.synth.engine import SPLIT_TAGS, DatasetSpec, ManifestMismatch, write_dataset
@@ -90,16 +94,16 @@ def synth(
 
 
 def synth_video(
-    out: Path = typer.Option(..., "--out", help="output video (.mp4, mp4v codec)"),
-    seconds: float = typer.Option(6.0, "--seconds"),
-    fps: float = typer.Option(10.0, "--fps"),
-    size: str = typer.Option("640x480", "--size", help="WxH"),
-    people: int = typer.Option(1, "--people", help="1 or 2"),
-    seed: int = typer.Option(0, "--seed"),
-    assets: Path = typer.Option(None, "--assets", help=f"MakeHuman assets (default ${ASSETS_ENV})"),
-    gt: Path = typer.Option(None, "--gt", help="ground-truth CSV (default: OUT with .csv)"),
-    procedural: bool = typer.Option(False, "--procedural",
-                                    help="procedural test head, no assets (smoke tests only)"),
+    out: Annotated[Path, typer.Option("--out", help="output video (.mp4, mp4v codec)")],
+    seconds: Annotated[float, typer.Option("--seconds", help="duration")] = 6.0,
+    fps: Annotated[float, typer.Option("--fps", help="frames per second")] = 10.0,
+    size: Annotated[str, typer.Option("--size", help="frame size WxH")] = "640x480",
+    people: Annotated[int, typer.Option("--people", help="1 or 2")] = 1,
+    seed: Annotated[int, typer.Option("--seed", help="clip seed")] = 0,
+    assets: Annotated[Path | None, typer.Option("--assets", help=ASSETS_HELP)] = None,
+    gt: Annotated[Path | None, typer.Option("--gt", help="ground-truth CSV (default: OUT .csv)")
+                  ] = None,
+    procedural: Annotated[bool, typer.Option("--procedural", help=PROCEDURAL_HELP)] = False,
 ) -> None:
     """Render a synthetic video with smooth head motion and its per-frame ground-truth CSV."""
     from asgpose.synth.video import make_video

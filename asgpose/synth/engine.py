@@ -81,7 +81,8 @@ class HeadSource:
     """
 
     def __init__(self, assets: str | Path | None = None, cache_size: int = 8):
-        self.assets = None if assets is None else Path(assets)
+        # A str, always: load_assets caches per argument value (a Path would load again).
+        self.assets = None if assets is None else str(assets)
         self.cache_size = cache_size
         self._cache: OrderedDict[tuple, object] = OrderedDict()
         self._mh = None
@@ -249,6 +250,10 @@ _WORKER: dict = {}
 def _init_worker(assets: str | None, threads: int = 1) -> None:
     cv2.setNumThreads(threads)
     _WORKER["heads"] = HeadSource(assets)
+    if assets is not None:
+        from asgpose.synth.makehuman import load_assets
+
+        load_assets(str(assets))
 
 
 def _render_chunk(task: tuple) -> list[dict]:
@@ -350,9 +355,10 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
     else:
         import multiprocessing as mp
 
-        # Compile the renderer once in the parent so forked workers inherit it.
-        render_sample(0, spec.seed, 32, spec.split, heads=HeadSource(spec.assets, cache_size=1))
-        ctx = mp.get_context("fork")
+        # "spawn", not "fork": a fork after OpenCV or numba started their thread pools can
+        # deadlock the children. Each worker loads the assets once (about a second); the
+        # renderer's numba kernels come from numba's on-disk cache.
+        ctx = mp.get_context("spawn")
         with ctx.Pool(workers, initializer=_init_worker, initargs=(spec.assets,)) as pool:
             it = pool.imap_unordered(_tagged_chunk, tasks)
             for k, r in it:

@@ -161,36 +161,9 @@ def _to_head_frame(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return ((p - centre) * np.array([DM, -DM, -DM])).astype(np.float32)
 
 
-def pad_islands(img: np.ndarray, iterations: int = 12) -> np.ndarray:
-    """Grow the painted UV islands of a BGRA texture over its black background.
-
-    Bilinear lookups and downscaling near an island border would otherwise mix in the
-    background: dark seams along the UV cuts (the face midline, the neck).
-    """
-    out = img.copy()
-    mask = (img[..., :3].astype(np.int32).sum(axis=2) > 6).astype(np.uint8)
-    kernel = np.ones((3, 3), np.uint8)
-    for _ in range(iterations):
-        grown = cv2.dilate(mask, kernel)
-        ring = (grown > 0) & (mask == 0)
-        if not ring.any():
-            break
-        # Mean of the painted neighbours: a box filter of colour*mask over a box filter of mask.
-        m = mask.astype(np.float32)
-        num = cv2.blur(out[..., :3].astype(np.float32) * m[..., None], (3, 3))
-        den = cv2.blur(m, (3, 3))[..., None]
-        fill = (num / np.maximum(den, 1e-6) + 0.5).astype(np.uint8)
-        out[..., :3][ring] = fill[ring]
-        mask = grown
-    return out
-
-
 @functools.lru_cache(maxsize=64)
-def load_texture(path: str, size: int, pad: bool = False) -> np.ndarray:
-    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255.
-
-    ``pad``: bleed opaque islands into the black background first (skin maps).
-    """
+def load_texture(path: str, size: int) -> np.ndarray:
+    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255."""
     img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise FileNotFoundError(f"cannot read texture {path}")
@@ -200,8 +173,6 @@ def load_texture(path: str, size: int, pad: bool = False) -> np.ndarray:
         img = (img / 257).astype(np.uint8)
     if img.shape[2] == 3:
         img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    if pad:
-        img = pad_islands(img)
     if img.shape[:2] != (size, size):
         interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
         img = cv2.resize(img, (size, size), interpolation=interp)
@@ -454,8 +425,7 @@ class MakeHumanAssets:
         # Skin: culled, except the neck and under the jaw, whose inside shows through the
         # neck opening (drawn dark: culling would show the background there).
         mat_ids = [np.where(self.face_kind == 1, 1, np.where(self.face_low, 2, 0))]
-        skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S,
-                                pad=True)
+        skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S)
         spec, shine = meta.get("skin_specular", 0.15), meta.get("skin_shininess", 20.0)
         materials = [
             Material(skin_tex, specular=spec, shininess=shine, kind="skin"),
@@ -493,14 +463,16 @@ class MakeHumanAssets:
         if meta.get("eyebrows"):
             px = self._proxy("eyebrows", meta["eyebrows"])
             tex = load_texture(px.texture, S)
-            # Lifted 0.1 mm off the skin: brows are authored almost on it (z-fighting).
+            # Lifted 1 mm (0.01 dm) off the skin: brows are authored almost on it (z-fighting).
             add_proxy(px, tex, Material(tex, specular=0.05, shininess=10.0, alpha_test=0.5,
                                         blend=True, cull=False, kind="brow"), lift=0.01)
         if meta.get("hair") and meta["hair"] != "none":
             px = self._proxy("hair", meta["hair"])
             tex = load_texture(px.texture, S)
+            # Culled: the cards' back sides face the scalp; drawing them cost 20 % of the
+            # render time and changed no pixel we could see (front, profile, back, up, down).
             add_proxy(px, tex, Material(tex, specular=0.12, shininess=12.0, alpha_test=0.5,
-                                        blend=True, cull=False, kind="hair"))
+                                        blend=True, cull=True, kind="hair"))
         # Extra (face-less) landmark vertices.
         extra_names = ["head_center", "right_eye_center", "left_eye_center"]
         extra = [centre, full[lm["eye_center_r"]], full[lm["eye_center_l"]]]
@@ -655,7 +627,7 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
     - nose tip: most forward vertex of the head;
     - chin: the midline point touched by a 45-degree down-forward tangent (gnathion);
     - brows: the region moved by ``eyebrows-trans-up``: inner / outer ends and the top middle;
-    - eye centres: the most forward vertex of each eye helper (the cornea).
+    - eye centres: the eye-helper vertex nearest the front centre of the eyeball.
     """
     named: dict[str, int] = {}
     x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
@@ -693,8 +665,11 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
         ears[f"ear_{side}"] = tz[f"targets/ears/{p}-ear-scale-incr.index"].astype(np.int64)
     eye_c = {}
     for side in ("l", "r"):
+        # The helper vertex nearest the front centre of the eyeball (the pupil).
         hv = np.unique(fvert[group == gid[f"helper-{side}-eye"]])
-        eye_c[f"eye_center_{side}"] = int(hv[np.argmax(z[hv])])
+        lo, hi = coord[hv].min(axis=0), coord[hv].max(axis=0)
+        front = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
+        eye_c[f"eye_center_{side}"] = int(hv[np.argmin(((coord[hv] - front) ** 2).sum(1))])
     ids = set(named.values()) | set(eye_c.values())
     return {"named": named, "vertex_ids": sorted(ids), **ears, **eye_c}
 

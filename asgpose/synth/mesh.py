@@ -64,6 +64,7 @@ class HeadInstance:
     meta: dict = field(default_factory=dict)
     #: (V, 3) float32 smoothed normals used for landmark visibility (default: ``normals``)
     visibility_normals: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def landmarks_head(self) -> dict[str, np.ndarray]:
         """Name -> ``(3,)`` head-frame position."""
@@ -71,7 +72,7 @@ class HeadInstance:
 
     def packed(self) -> dict:
         """Arrays the rasterizer wants, built once and cached (textures stacked, params table)."""
-        cache = self.meta.get("_packed")
+        cache = self._cache.get("packed")
         if cache is not None:
             return cache
         size = max(m.texture.shape[0] for m in self.materials)
@@ -88,8 +89,12 @@ class HeadInstance:
             params[k] = (m.specular, m.shininess, m.alpha_test, float(m.blend), float(m.cull),
                          back[0], back[1], back[2])
         out = {"textures": tex, "params": params}
-        self.meta["_packed"] = out
+        self._cache["packed"] = out
         return out
+
+    def invalidate(self) -> None:
+        """Drop cached arrays after editing ``materials`` or textures in place."""
+        self._cache.clear()
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -102,8 +107,9 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
     fn = np.cross(b - a, c - a)
     n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    for k in range(3):  # bincount: an order of magnitude faster than np.add.at
+        for c in range(3):
+            n[:, c] += np.bincount(faces[:, k], weights=fn[:, c], minlength=len(v))
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.where(ln > 1e-20, n / np.maximum(ln, 1e-20), np.array([0.0, 0.0, -1.0]))
     return n.astype(np.float32)
@@ -117,8 +123,8 @@ def smooth_vertex_field(values: np.ndarray, faces: np.ndarray, iterations: int) 
     e = np.concatenate([e, e[:, ::-1]])
     deg = np.bincount(e[:, 0], minlength=V).astype(np.float64)[:, None]
     for _ in range(iterations):
-        acc = np.zeros_like(vals)
-        np.add.at(acc, e[:, 0], vals[e[:, 1]])
+        acc = np.stack([np.bincount(e[:, 0], weights=vals[e[:, 1], c], minlength=V)
+                        for c in range(vals.shape[1])], axis=1)
         vals = np.where(deg > 0, 0.5 * vals + 0.5 * acc / np.maximum(deg, 1), vals)
     return vals
 

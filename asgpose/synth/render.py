@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from asgpose import geometry
-from asgpose.crop import LANDMARK_MARGIN, landmark_box, landmark_crop_box
+from asgpose.crop import LANDMARK_MARGIN, expand_box, landmark_box, landmark_crop_box
 from asgpose.synth.camera import Camera, apparent_pose, ray_rotation
 from asgpose.synth.mesh import HeadInstance
 from asgpose.synth.raster import rasterize
@@ -105,6 +105,31 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     return p
 
 
+def head_box(instance: HeadInstance, t: np.ndarray, camera: Camera) -> np.ndarray:
+    """Square box of the head's projected size around the head centre (any pose). ``(4,)``."""
+    pts = instance.vertices[instance.face_points].astype(np.float64)
+    radius = 0.5 * float(np.ptp(pts[:, 0]))  # ear to ear / 2
+    c = camera.project(t)
+    r = radius * (camera.fx if camera.ortho else camera.fx / t[2])
+    return np.array([c[0] - r, c[1] - r, c[0] + r, c[1] + r])
+
+
+def default_crop_box(instance: HeadInstance, Q: np.ndarray, t: np.ndarray, camera: Camera,
+                     pts: np.ndarray | None = None, margin: float = LANDMARK_MARGIN) -> np.ndarray:
+    """The protocol crop of the visible face points, or of :func:`head_box` when they do not
+    make a face box: fewer than 3 visible, one side under a fifth of the other, or the box
+    under 0.4 of the head's size (views from behind the ears)."""
+    pts = face_points_2d(instance, Q, t, camera) if pts is None else pts
+    vis = np.isfinite(pts).all(axis=1)
+    hb = head_box(instance, t, camera)
+    if vis.sum() >= 3:
+        x0, y0, x1, y1 = landmark_box(pts)
+        w, h = x1 - x0, y1 - y0
+        if min(w, h) > 0.2 * max(w, h) and max(w, h) > 0.4 * (hb[2] - hb[0]):
+            return landmark_crop_box(pts, None, margin)
+    return expand_box(hb, margin)
+
+
 def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
                 lighting: Lighting | None = None, size: int | None = None,
                 background: np.ndarray | None = None, ssaa: int = 1, *,
@@ -120,12 +145,16 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     """
     lighting = default_lighting() if lighting is None else lighting
     Q, t = place_head(instance, R, camera, t, pose_frame)
+    pts = face_points_2d(instance, Q, t, camera)
     cam = camera
     if size is not None:
         if crop_box is None:
-            pts = face_points_2d(instance, Q, t, camera)
-            crop_box = landmark_crop_box(pts, None, margin)
+            crop_box = default_crop_box(instance, Q, t, camera, pts, margin)
         cam = camera.crop(np.asarray(crop_box, np.float64), int(size))
+        # Cropping is an affine map of the pixels: move the points instead of re-projecting.
+        sx, sy = cam.fx / camera.fx, cam.fy / camera.fy
+        pts = np.stack([(pts[:, 0] - camera.cx) * sx + cam.cx,
+                        (pts[:, 1] - camera.cy) * sy + cam.cy], axis=1)
     s = max(int(ssaa), 1)
     rcam = cam.scaled(s) if s > 1 else cam
 
@@ -134,8 +163,9 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     verts = instance.vertices @ Qf.T + t.astype(np.float32)
     normals = instance.normals @ Qf.T
     color, alpha, _, _ = rasterize(
-        verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces, instance.uvs,
-        instance.face_material, packed["textures"], _lit_params(packed["params"], lighting),
+        verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces,
+        instance.uvs, instance.face_material, packed["textures"],
+        _lit_params(packed["params"], lighting),
         np.array([rcam.fx, rcam.fy, rcam.cx, rcam.cy]), rcam.ortho, rcam.width, rcam.height,
         lighting.directions, lighting.colors, np.asarray(lighting.ambient, np.float32))
     if s > 1:
@@ -143,12 +173,12 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
         alpha = cv2.resize(alpha, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
     image = _composite(color, alpha, background)
 
-    pts = face_points_2d(instance, Q, t, cam)
-    lm = {k: cam.project(verts[i].astype(np.float64)) for k, i in instance.landmarks.items()}
-    try:
-        box = landmark_box(pts)
-    except ValueError:
-        box = np.full(4, np.nan)
+    names = list(instance.landmarks)
+    ids = [instance.landmarks[k] for k in names]
+    P = cam.project(instance.vertices[ids].astype(np.float64) @ Q.T + t)
+    lm = dict(zip(names, P, strict=True))
+    vis = np.isfinite(pts).all(axis=1)
+    box = landmark_box(pts) if vis.any() else np.full(4, np.nan)
     return RenderResult(image=image, alpha=alpha, landmarks_2d=lm, face_points_2d=pts,
                         head_center_2d=cam.project(t), face_box=box,
                         R=apparent_pose(Q, t, cam.ortho), Q=Q, t=t, camera=cam)

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from asgpose import geometry
+from asgpose.crop import clip_box
 from asgpose.synth import backgrounds, poses, scene
 
 GT_FIELDS = (["frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw", "pitch",
@@ -76,6 +77,41 @@ def _row(frame: int, fps: float, face_id: int, box: np.ndarray, R: np.ndarray) -
     return row
 
 
+@dataclass
+class VideoPlan:
+    """Everything random about a clip except the head identities (cheap to draw)."""
+
+    camera: object
+    people: list[Person]
+    background: np.ndarray  # (H, W, 3) uint8
+    lighting: scene.LightingParams
+    rng: np.random.Generator  # continues into the per-frame sensor noise
+
+
+def plan_video(seconds: float, fps: float, size: tuple[int, int], people: int, seed: int,
+               heads: list | None = None) -> VideoPlan:
+    """Draw camera, trajectories, background and lights of clip ``seed``."""
+    from asgpose.synth.camera import perspective_camera
+
+    if people not in (1, 2):
+        raise ValueError(f"--people must be 1 or 2, not {people}")
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([VIDEO_TAG, int(seed)])))
+    w, h = size
+    fov = float(rng.uniform(55, 70))
+    cam = perspective_camera(w, h, fov)
+    heads = [None] * people if heads is None else heads
+    persons = _people(people, seconds, fps, rng, heads, (w, h), fov)
+    photos = backgrounds.load_photos(backgrounds.SCENE_PHOTOS)
+    bg = backgrounds.photo_background(rng, h, w, photos=photos or None)
+    bg = cv2.GaussianBlur(bg, (0, 0), 1.2)  # a real lens is rarely focused on the wall
+    light = scene.sample_lighting(rng)
+    # Videos are lit for people: a key light in front, no coloured extremes, no darkness.
+    light = scene.LightingParams(ambient=np.clip(light.ambient, 0.3, 0.5),
+                                 directions=light.directions,
+                                 colors=np.clip(light.colors, 0.4, 0.9), specular=light.specular)
+    return VideoPlan(cam, persons, bg, light, rng)
+
+
 def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
                size: tuple[int, int] = (640, 480), people: int = 1, seed: int = 0,
                assets: str | Path | None = None, gt_csv: str | Path | None = None,
@@ -84,7 +120,6 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
 
     Both files are written atomically. Returns the CSV path.
     """
-    from asgpose.synth.camera import perspective_camera
     from asgpose.synth.engine import HeadSource
     from asgpose.synth.render import render_head
 
@@ -92,23 +127,14 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
         raise ValueError(f"--people must be 1 or 2, not {people}")
     out = Path(out)
     gt = out.with_suffix(".csv") if gt_csv is None else Path(gt_csv)
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([VIDEO_TAG, int(seed)])))
-    w, h = size
-    fov = float(rng.uniform(55, 70))
-    cam = perspective_camera(w, h, fov)
     src = HeadSource(assets)
-    # Identities from the video seed space (never the training identities).
+    # Identities from the "test" seed space (never the training or validation identities).
     heads = [src.get(seed, VIDEO_TAG * 16 + k, "test") for k in range(people)]
-    persons = _people(people, seconds, fps, rng, heads, (w, h), fov)
+    plan = plan_video(seconds, fps, size, people, seed, heads)
+    w, h = size
+    cam, persons, bg, rng = plan.camera, plan.people, plan.background, plan.rng
+    lighting = plan.lighting.to_lighting()
     T = len(persons[0].angles)
-    bg = backgrounds.photo_background(rng, h, w)
-    bg = cv2.GaussianBlur(bg, (0, 0), 1.2)  # a real lens is rarely focused on the wall
-    light = scene.sample_lighting(rng)
-    # Videos are lit for people: keep the key light in front, no coloured extremes.
-    light = scene.LightingParams(ambient=np.clip(light.ambient, 0.25, 0.5),
-                                 directions=light.directions,
-                                 colors=np.clip(light.colors, 0.3, 0.9), specular=light.specular)
-    lighting = light.to_lighting()
 
     tmp_video = out.with_name(out.stem + ".tmp" + out.suffix)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -128,7 +154,7 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
                 res = render_head(p.head, R, cam, lighting, background=frame, t=p.centre[f],
                                   pose_frame="camera")
                 frame = res.image
-                labels[k] = (res.face_box, res.R)
+                labels[k] = (clip_box(res.face_box, (w, h)), res.R)
             if noise > 0:
                 n = rng.normal(0, noise, frame.shape).astype(np.float32)
                 frame = np.clip(frame.astype(np.float32) + n, 0, 255).astype(np.uint8)
@@ -137,8 +163,11 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
                 rows.append(_row(f, fps, k, *labels[k]))
             if progress:
                 progress(1)
-    finally:
+    except BaseException:
         writer.release()
+        tmp_video.unlink(missing_ok=True)
+        raise
+    writer.release()
     os.replace(tmp_video, out)
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=GT_FIELDS, lineterminator="\n")

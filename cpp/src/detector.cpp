@@ -61,12 +61,12 @@ void Detector::detect(const cv::Mat& frame, std::vector<Detection>& out) {
   out.clear();
   if (frame.empty()) return;
   CV_Assert(frame.type() == CV_8UC3);
-  // app/detector.py letterbox_size: scale = min(1, det_size / long side), sizes rounded half to
-  // even (Python's round), padded right/bottom with zeros to multiples of 32.
+  // app/detector.py letterbox_size: scale = min(1, det_size / long side), sizes
+  // floor(x * scale + 0.5), padded right/bottom with zeros to multiples of 32.
   const double scale =
       std::min(1.0, d.opt.det_size / static_cast<double>(std::max(frame.cols, frame.rows)));
-  const int rw = std::max(1, static_cast<int>(std::nearbyint(frame.cols * scale)));
-  const int rh = std::max(1, static_cast<int>(std::nearbyint(frame.rows * scale)));
+  const int rw = std::max(1, static_cast<int>(std::floor(frame.cols * scale + 0.5)));
+  const int rh = std::max(1, static_cast<int>(std::floor(frame.rows * scale + 0.5)));
   const int pw = (rw + 31) / 32 * 32, ph = (rh + 31) / 32 * 32;
   const cv::Mat* src = &frame;
   if (rw != frame.cols || rh != frame.rows) {

@@ -17,13 +17,17 @@ void Tracker::reset() {
 void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<float>& scores,
                      Tracked& out) {
   const int nd = static_cast<int>(boxes.size()), nt = static_cast<int>(tracks_.size());
-  // 1-2. Pairs with IoU >= iou_min, by IoU descending, then track id, then detection index.
+  // 1-3. IoU of each track's prediction box + vel * (misses + 1) with each detection; pairs
+  // with IoU >= iou_min by IoU descending, then track id, then detection index.
   pairs_.clear();
-  for (int t = 0; t < nt; ++t)
+  for (int t = 0; t < nt; ++t) {
+    const Track& tr = tracks_[t];
+    const cv::Vec4d pred = tr.box + tr.vel * static_cast<double>(tr.misses + 1);
     for (int d = 0; d < nd; ++d) {
-      const double v = box_iou(tracks_[t].box, boxes[d]);
+      const double v = box_iou(pred, boxes[d]);
       if (v >= opt_.iou_min) pairs_.push_back({v, t, d});
     }
+  }
   std::sort(pairs_.begin(), pairs_.end(), [&](const Pair& a, const Pair& b) {
     if (a.iou != b.iou) return a.iou > b.iou;
     if (tracks_[a.track].id != tracks_[b.track].id) return tracks_[a.track].id < tracks_[b.track].id;
@@ -42,6 +46,12 @@ void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<floa
     const int t = det_to_track_[d];
     if (t < 0) continue;
     Track& tr = tracks_[t];
+    // Element by element: cv::Vec's operator/ multiplies by the reciprocal (not numpy's /).
+    const double m1 = static_cast<double>(tr.misses + 1);
+    for (int j = 0; j < 4; ++j) {
+      const double step = (boxes[d][j] - tr.box[j]) / m1;
+      tr.vel[j] = opt_.vel_keep * tr.vel[j] + (1.0 - opt_.vel_keep) * step;
+    }
     tr.box = boxes[d];
     tr.score = scores[d];
     tr.hits += 1;
@@ -64,7 +74,7 @@ void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<floa
   }
   for (int d = 0; d < nd; ++d)
     if (det_to_track_[d] < 0) {
-      kept_.push_back({next_id_, boxes[d], scores[d], 1, 0});
+      kept_.push_back({next_id_, boxes[d], scores[d], 1, 0, cv::Vec4d::all(0.0)});
       det_ids_[d] = next_id_++;
     }
   tracks_.swap(kept_);

@@ -26,3 +26,8 @@ target_link_libraries(asgpose_probe PRIVATE asgpose opencv_videoio)
 
 add_executable(asgpose_bench_model bench_model.cpp)
 target_link_libraries(asgpose_bench_model PRIVATE asgpose opencv_dnn)
+
+if(NOT ASGPOSE_SANITIZE)  # it replaces malloc, as ASan does
+  add_executable(asgpose_alloc_probe alloc_probe.cpp)
+  target_link_libraries(asgpose_alloc_probe PRIVATE asgpose opencv_videoio)
+endif()

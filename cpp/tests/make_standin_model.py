@@ -37,7 +37,8 @@ def build(size: int = 224, metadata: bool = True, seed: int = 0) -> onnx.ModelPr
         numpy_helper.from_array(np.array([-1, 3, 2], np.int64), "shape_a"),
     ]
     nodes = [
-        helper.make_node("Conv", ["input", "conv_w", "conv_b"], ["c1"], kernel_shape=[8, 8], strides=[8, 8]),
+        helper.make_node("Conv", ["input", "conv_w", "conv_b"], ["c1"], kernel_shape=[8, 8],
+                         strides=[8, 8]),
         helper.make_node("Relu", ["c1"], ["r1"]),
         helper.make_node("GlobalAveragePool", ["r1"], ["p1"]),
         helper.make_node("Flatten", ["p1"], ["f1"], axis=1),

@@ -426,8 +426,8 @@ int print_config() {
   std::printf("detector.SCORE_THRESHOLD=%.9g\ndetector.NMS_IOU=%.17g\ndetector.MIN_FACE=%.17g\n"
               "detector.DET_SIZE=%d\n",
               det.score_threshold, det.nms_iou, det.min_face, det.det_size);
-  std::printf("tracker.IOU_MIN=%.17g\ntracker.MAX_MISSES=%d\ntracker.MIN_HITS=%d\n", tr.iou_min,
-              tr.max_misses, tr.min_hits);
+  std::printf("tracker.IOU_MIN=%.17g\ntracker.MAX_MISSES=%d\ntracker.MIN_HITS=%d\n"
+              "tracker.VEL_KEEP=%.17g\n", tr.iou_min, tr.max_misses, tr.min_hits, tr.vel_keep);
   std::printf("smoothing.MIN_CUTOFF=%.17g\nsmoothing.BETA=%.17g\nsmoothing.D_CUTOFF=%.17g\n",
               sm.min_cutoff, sm.beta, sm.d_cutoff);
   std::printf("sources.FALLBACK_FPS=30\n");

@@ -168,11 +168,13 @@ class Estimator {
 };
 
 // ---------------------------------------------------------------- tracker / smoother
-// app/tracker.py IoUTracker (docs/PIPELINE.md, "Tracker"): greedy IoU matching, ids 1, 2, ...
+// app/tracker.py IoUTracker (docs/PIPELINE.md §5): greedy IoU matching of detections to the
+// tracks' constant-velocity predictions; ids 1, 2, ... never reused.
 struct TrackerOptions {
-  double iou_min = 0.3;  // a pair matches when IoU >= this
-  int max_misses = 15;   // detection frames a confirmed track survives unseen
-  int min_hits = 3;      // fewer hits: tentative, removed by its first miss
+  double iou_min = 0.3;   // a pair matches when IoU >= this
+  int max_misses = 15;    // detection frames a confirmed track survives unseen
+  int min_hits = 3;       // fewer hits: tentative, removed by its first miss
+  double vel_keep = 0.5;  // weight of the previous velocity in its exponential average
 };
 
 // Faces of one frame, sorted by id ascending.
@@ -200,6 +202,7 @@ class Tracker {
     cv::Vec4d box;
     float score;
     int hits, misses;
+    cv::Vec4d vel;  // box change per detection frame
   };
   TrackerOptions opt_;
   std::vector<Track> tracks_, kept_;

@@ -1,0 +1,121 @@
+"""Image effects, backgrounds and occluders of the synthetic pipeline (no rendering)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from asgpose.synth import backgrounds, occluders, post
+from asgpose.synth.mesh import AFLW21_NAMES
+
+
+def _img(seed: int = 0, size: int = 64) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (size, size, 3), dtype=np.uint8)
+
+
+def test_motion_blur_spreads_a_dot_along_its_direction_only():
+    img = np.zeros((31, 31, 3), np.uint8)
+    img[15, 15] = 255
+    out = post.motion_blur(img, length=9, angle_deg=0).astype(np.float64)
+    assert out[15, 11:20, 0].min() > 0  # along x
+    assert out[10, :, 0].max() == 0 and out[20, :, 0].max() == 0  # not along y
+    vert = post.motion_blur(img, length=9, angle_deg=90).astype(np.float64)
+    assert vert[11:20, 15, 0].min() > 0 and vert[:, 10, 0].max() == 0
+
+
+def test_defocus_keeps_the_mean_and_removes_detail():
+    img = _img(1)
+    out = post.defocus(img, 2.0)
+    assert abs(out.mean() - img.mean()) < 2.0
+    assert out.std() < 0.6 * img.std()
+
+
+def test_gray_and_nir_looks_are_grey_three_channel_images():
+    img = _img(2)
+    g = post.to_gray(img)
+    assert g.shape == img.shape
+    assert (g[..., 0] == g[..., 1]).all() and (g[..., 1] == g[..., 2]).all()
+    mask = np.zeros(img.shape[:2], bool)
+    mask[16:48, 16:48] = True
+    n = post.nir_look(img, np.random.default_rng(0), mask=mask, eyes=np.array([[20.0, 20.0]]),
+                      eye_radius=3)
+    assert n.shape == img.shape and (n[..., 0] == n[..., 2]).all()
+    assert n[20, 20, 0] < 60  # the pupil is dark
+
+
+def test_noise_and_jpeg_change_the_image_within_bounds():
+    img = np.full((64, 64, 3), 128, np.uint8)
+    noisy = post.gaussian_noise(img, 8.0, np.random.default_rng(0))
+    d = noisy.astype(np.float64) - 128
+    assert 6.0 < d.std() < 10.0 and abs(d.mean()) < 1.0
+    mono = post.gaussian_noise(img, 8.0, np.random.default_rng(0), colour=False)
+    assert (mono[..., 0] == mono[..., 1]).all()
+    j = post.jpeg(_img(3), 30)
+    assert j.shape == (64, 64, 3) and not np.array_equal(j, _img(3))
+
+
+def test_random_effects_are_deterministic_in_the_generator():
+    a, ia = post.random_effects(_img(4), np.random.default_rng(9))
+    b, ib = post.random_effects(_img(4), np.random.default_rng(9))
+    assert np.array_equal(a, b) and ia == ib and a.dtype == np.uint8
+
+
+def test_backgrounds_use_only_licensed_photos_without_people():
+    assert not {"astronaut.png", "camera.png", "lfw_subset.npy"} & set(backgrounds.PHOTO_LICENSES)
+    if backgrounds.photo_dir() is None:
+        pytest.skip("scikit-image is not installed")
+    photos = backgrounds.load_photos()
+    assert len(photos) == len(backgrounds.PHOTO_LICENSES)
+    assert all(p.ndim == 3 and p.shape[2] == 3 and max(p.shape[:2]) <= 512 for p in photos)
+
+
+def test_backgrounds_have_the_asked_size_and_are_reproducible():
+    for seed in range(12):
+        a = backgrounds.random_background(np.random.default_rng(seed), 40, 56)
+        b = backgrounds.random_background(np.random.default_rng(seed), 40, 56)
+        assert a.shape == (40, 56, 3) and a.dtype == np.uint8 and np.array_equal(a, b)
+    n = backgrounds.value_noise(np.random.default_rng(0), 32, 32)
+    assert n.min() == pytest.approx(0.0) and n.max() == pytest.approx(1.0)
+
+
+def _frontal_points() -> np.ndarray:
+    """AFLW21-like points of a frontal face in a 128 x 128 crop."""
+    p = {
+        "right_brow_outer": (38, 44), "right_brow_center": (46, 41), "right_brow_inner": (56, 43),
+        "left_brow_inner": (72, 43), "left_brow_center": (82, 41), "left_brow_outer": (90, 44),
+        "right_eye_outer": (40, 52), "right_eye_center": (47, 52), "right_eye_inner": (54, 52),
+        "left_eye_inner": (74, 52), "left_eye_center": (81, 52), "left_eye_outer": (88, 52),
+        "right_ear": (28, 60), "nose_right": (57, 72), "nose_tip": (64, 70),
+        "nose_left": (71, 72), "left_ear": (100, 60), "mouth_right": (52, 86),
+        "mouth_center": (64, 87), "mouth_left": (76, 86), "chin": (64, 104),
+    }
+    return np.array([p[n] for n in AFLW21_NAMES], np.float64)
+
+
+def test_glasses_are_drawn_around_the_eyes_and_nowhere_else():
+    img = np.full((128, 128, 3), 200, np.uint8)
+    pts = _frontal_points()
+    assert occluders.draw_glasses(img, pts, np.random.default_rng(0))
+    changed = (img != 200).any(axis=2)
+    ys, xs = np.nonzero(changed)
+    assert changed.sum() > 50
+    assert ys.min() > 35 and ys.max() < 70  # eye band (temples reach the ears at y = 60)
+    assert not changed[80:, :].any()
+
+
+def test_mask_covers_mouth_and_chin_not_the_eyes():
+    img = np.full((128, 128, 3), 90, np.uint8)
+    pts = _frontal_points()
+    assert occluders.draw_mask(img, pts, np.random.default_rng(1))
+    changed = (img != 90).any(axis=2)
+    assert changed[86, 64] and changed[100, 64]
+    assert not changed[52, 47] and not changed[52, 81]
+
+
+def test_occluders_need_visible_landmarks():
+    img = np.zeros((64, 64, 3), np.uint8)
+    pts = np.full((21, 2), np.nan)
+    assert not occluders.draw_glasses(img, pts, np.random.default_rng(0))
+    assert not occluders.draw_mask(img, pts, np.random.default_rng(0))
+    assert occluders.random_occluder(img, pts, np.random.default_rng(0), p=1.0) == ""
+    assert not img.any()
