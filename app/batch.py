@@ -39,33 +39,47 @@ def plan(in_dir: Path, out_dir: Path) -> list[Job]:
 
 _parts = None
 _opts: Options | None = None
+#: True while a pool worker processes a file (its SIGTERM then aborts the file first).
+_busy = False
+_in_pool = False
 
 
-def _raise_interrupted(signum, _frame):
-    raise Interrupted(signum)
+def _on_sigterm(signum, _frame):
+    if _busy:
+        raise Interrupted(signum)
+    # Idle in the pool's task queue: nothing to clean up.
+    os._exit(128 + signum)
 
 
 def worker_init(opts: Options) -> None:
-    global _parts, _opts
-    # The parent handles Ctrl-C and stops the pool; SIGTERM from it aborts the file cleanly.
+    global _parts, _opts, _in_pool
+    # The parent handles Ctrl-C and terminates the pool (SIGTERM): the file in progress is
+    # aborted (its temporary CSV removed) and the worker exits.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _raise_interrupted)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    _in_pool = True
     _opts = opts
     _parts = build_parts(opts)
 
 
 def work(job: Job) -> tuple[str, int, str, int, float]:
     """-> (input name, exit code, message, frames, wall seconds)."""
+    global _busy
     assert _opts is not None
     try:
+        _busy = True
         stats = run_video_to_csv(_opts, _parts, job.src, job.out, keep_partial=False)
         return job.src.name, 0, "", stats.frames, stats.wall_s
     except AppError as e:
         return job.src.name, int(e.code), e.message, 0, 0.0
-    except Interrupted:
-        return job.src.name, int(ExitCode.INTERRUPTED), "interrupted", 0, 0.0
+    except Interrupted as e:
+        if _in_pool:
+            os._exit(128 + e.signum)
+        return job.src.name, 128 + e.signum, "interrupted", 0, 0.0
     except Exception as e:  # noqa: BLE001 - one bad file must not stop the batch
         return job.src.name, int(ExitCode.INTERNAL), f"{type(e).__name__}: {e}", 0, 0.0
+    finally:
+        _busy = False
 
 
 def default_threads(workers: int) -> int:

@@ -126,12 +126,18 @@ def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max
         for s in sinks:
             s.abort()
         raise
-    pipe = make_pipeline(opts, parts, sinks, fps)
-    bar = _progress(len(source) if hasattr(source, "__len__") else 0, progress)
+    bar = None
     try:
+        pipe = make_pipeline(opts, parts, sinks, fps)
+        bar = _progress(len(source) if hasattr(source, "__len__") else 0, progress)
         stats = pipe.run(source, on_frame=lambda _r: bar.update(1))
+    except AppError:
+        for s in sinks:
+            s.abort()
+        raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     if not quiet:
         where = f" -> {out}" if out is not None else ""
         _say(f"asgapp: {stats.summary()}{where}")
@@ -259,8 +265,8 @@ def batch(
                 if batch_mod._parts is None:
                     batch_mod._parts = build_parts(opts)
                 name, code, msg, n, _ = batch_mod.work(j)
-                if code == ExitCode.INTERRUPTED:
-                    raise Interrupted(signal.SIGINT)
+                if code in (ExitCode.INTERRUPTED, ExitCode.TERMINATED):
+                    raise Interrupted(code - 128)
                 frames += n
                 if code:
                     failed.append((name, code, msg))

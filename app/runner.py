@@ -73,5 +73,12 @@ def run_video_to_csv(opts: Options, parts, src_path: Path, out_csv: Path,
 
     source = open_source(str(src_path))
     sink = CsvSink(out_csv)
-    pipe = make_pipeline(opts, parts, [sink], getattr(source, "fps", 30.0), keep_partial)
-    return pipe.run(source)
+    try:
+        pipe = make_pipeline(opts, parts, [sink], getattr(source, "fps", 30.0), keep_partial)
+        return pipe.run(source)
+    except BaseException:
+        # Also covers a signal between opening the sink and the pipeline's own handling;
+        # a no-op when the pipeline already committed or removed the file.
+        if not keep_partial:
+            sink.abort()
+        raise

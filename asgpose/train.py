@@ -352,14 +352,6 @@ def build_train_dataset(cfg: dict[str, Any]) -> Dataset:
                        augment=augment_config(cfg["data"]["aug"]), seed=int(cfg["seed"]))
 
 
-def _worker_init(_worker_id: int) -> None:
-    """One thread per loader worker: N workers x M OpenCV/torch threads oversubscribe the CPU."""
-    import cv2
-
-    cv2.setNumThreads(1)
-    torch.set_num_threads(1)
-
-
 def _split_batch(batch: Any) -> tuple[torch.Tensor, torch.Tensor]:
     """A batch of the torch dataset -> ``(x (B,3,S,S), R (B,3,3))``."""
     if isinstance(batch, dict):
@@ -539,8 +531,7 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
             loader_gen = torch.Generator().manual_seed(sample_seed(seed, epoch, 2**31 - 1))
             loader = DataLoader(train_ds, batch_size=batch, sampler=sampler, drop_last=True,
                                 num_workers=workers, pin_memory=on_cuda, generator=loader_gen,
-                                persistent_workers=False,
-                                worker_init_fn=_worker_init if workers else None)
+                                persistent_workers=False)
             net.train()
             bar = None
             if progress and _is_main():

@@ -292,3 +292,29 @@ def test_plot_writes_png(model, noise_video, tmp_path):
 
     for color in PALETTE[:2]:
         assert np.any(np.all(img == np.array(color, np.uint8), axis=-1))
+
+
+@pytest.mark.slow
+def test_batch_interrupt_stops_workers_and_leaves_no_partial_file(model, tmp_path):
+    vids = tmp_path / "in"
+    vids.mkdir()
+    frames = [np.full((240, 320, 3), 40 + k, np.uint8) for k in range(8)]
+    for name in ("a", "b", "c"):
+        write_video(vids / f"{name}.avi", frames * 150)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "asgapp.cli", "batch", str(vids), "--out-dir",
+                             str(out), "--model", str(model), "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out.is_dir() and list(out.glob(".*.tmp"))):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    # The pool must stop: no hang waiting for workers.
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == ExitCode.INTERRUPTED, err
+    assert "Traceback" not in err
+    assert not list(out.glob(".*")), "a worker left its temporary CSV"
+    for p in out.glob("*.csv"):
+        header, rows = read(p)
+        check_schema(header, rows)
+        assert len(rows) == 1200

@@ -40,15 +40,20 @@ def cpp_build() -> Path:
     missing = [str(h) for h in HEADERS if not h.exists()]
     if shutil.which("cmake") is None or shutil.which("c++") is None or missing:
         pytest.skip(f"C++ toolchain absent (cmake, c++, {', '.join(missing) or 'headers ok'})")
-    build = Path(os.environ.get("ASGPOSE_CPP_BUILD", CPP / "build"))
-    need = [build / "asgpose-cli", build / "tests" / "asgpose_geometry_io"]
-    if not all(p.exists() for p in need):
-        if "ASGPOSE_CPP_BUILD" in os.environ:
+    if "ASGPOSE_CPP_BUILD" in os.environ:  # CTest: that build, as it is
+        build = Path(os.environ["ASGPOSE_CPP_BUILD"])
+        need = [build / "asgpose-cli", build / "tests" / "asgpose_geometry_io"]
+        if not all(p.exists() for p in need):
             pytest.fail(f"ASGPOSE_CPP_BUILD={build} lacks {need}")
-        r = subprocess.run(["bash", str(REPO / "scripts" / "build_cpp.sh"), "--no-test"],
-                           capture_output=True, text=True, timeout=1800)
-        if r.returncode != 0:
-            pytest.fail(f"C++ build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+        return build
+    build = CPP / "build"
+    # Configure if needed, then an incremental build (about a second when up to date).
+    cmd = (["cmake", "--build", str(build), "-j", "2"] if (build / "CMakeCache.txt").exists()
+           else ["bash", str(REPO / "scripts" / "build_cpp.sh"), "--no-test",
+                 "--no-install-check"])
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    if r.returncode != 0:
+        pytest.fail(f"C++ build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
     return build
 
 
@@ -364,3 +369,23 @@ def test_bad_model_or_output_same_exit_code(cpp_build: Path, standin_model: Path
         codes[who] = r.returncode
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) >= 1
     assert codes == {"py": expected, "cpp": expected}
+
+
+# ------------------------------------------------------------------ steady state
+
+
+def test_steady_state_allocates_only_inside_cv_dnn(cpp_build: Path, standin_model: Path) -> None:
+    """Pipeline::process reuses its buffers: the crop, the network input, the tracker and the
+    smoother allocate nothing per frame once warm (cv::dnn's forward() itself still does)."""
+    probe = cpp_build / "tests" / "asgpose_alloc_probe"
+    if not probe.exists():
+        pytest.skip("alloc probe not built (sanitizer build)")
+    video = shared_path("data", "videos", "facenet-pytorch", "video.mp4")  # several faces
+    yunet = REPO / "app" / "models" / "face_detection_yunet_2023mar.onnx"
+    r = subprocess.run([str(probe), str(standin_model), str(yunet), str(video), "12"],
+                       capture_output=True, text=True, check=True, timeout=120)
+    line = next(x for x in r.stdout.splitlines() if x.startswith("per frame:"))
+    parts = dict(p.strip().rsplit(" ", 1) for p in line.split(":", 1)[1].split(","))
+    assert float(parts["crop+input"]) == 0.0, line
+    assert float(parts["tracker"]) == 0.0, line
+    assert float(parts["smoother"]) == 0.0, line

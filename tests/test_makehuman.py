@@ -89,6 +89,13 @@ def test_brows_and_hair_are_fitted_where_they_belong(neutral):
     assert brow[:, 1].mean() < eye_y - 0.005  # above the eyes (y down)
     assert brow[:, 2].min() < lm["left_eye_outer"][2]  # on the front of the face
     assert hair[:, 1].min() < neutral.vertices[:, 1].min() + 0.02  # covers the top of the head
+    lash = neutral.vertices[np.unique(neutral.faces[neutral.face_material == kinds.index("lash")])]
+    for side, sign in (("left", 1), ("right", -1)):
+        s = lash[np.sign(lash[:, 0]) == sign]
+        inner, outer = lm[f"{side}_eye_inner"], lm[f"{side}_eye_outer"]
+        assert np.abs(s[:, 1].mean() - 0.5 * (inner[1] + outer[1])) < 0.006  # along the lids
+        assert min(abs(inner[0]), abs(outer[0])) - 0.004 < np.abs(s[:, 0]).mean() \
+            < max(abs(inner[0]), abs(outer[0])) + 0.004
 
 
 def test_textures_loaded(neutral):
@@ -96,10 +103,18 @@ def test_textures_loaded(neutral):
     for k in ("skin", "eye", "brow", "hair"):
         t = kinds[k].texture
         assert t.dtype == np.uint8 and t.shape == (512, 512, 4)
-        assert t[..., :3].std() > 5  # an image, not a flat fill
+        # An image, not a flat fill (brows: dark colour everywhere, the shape is in alpha).
+        assert (t[..., 3] if k == "brow" else t[..., :3]).std() > 5, k
     assert (kinds["hair"].texture[..., 3] < 128).mean() > 0.05  # hair cards need the alpha test
     assert (kinds["hair"].texture[..., 3] > 128).mean() > 0.05
     assert kinds["hair"].alpha_test > 0 and kinds["brow"].alpha_test > 0
+    # Transparent texels carry the hair colour, not black (no dark fringes when blended).
+    import cv2
+
+    hair = kinds["hair"].texture
+    solid = (hair[..., 3] > 200).astype(np.uint8)
+    fringe = (cv2.dilate(solid, np.ones((5, 5), np.uint8)) > 0) & (hair[..., 3] < 20)
+    assert hair[fringe][:, :3].mean() > 0.5 * hair[solid > 0][:, :3].mean()
 
 
 def test_landmarks_by_geometry(neutral):
@@ -182,3 +197,23 @@ def test_proxies_follow_the_morphs(assets):
 
 def _point(inst, name: str) -> np.ndarray:
     return inst.vertices[inst.face_points[AFLW21_NAMES.index(name)]].astype(np.float64)
+
+
+def test_frame_pitch_offset_tilts_the_canonical_head(assets):
+    """frame_pitch_deg = 10: the head at R = I is the default head at pitch +10 (looks up)."""
+    from asgpose import geometry
+    from asgpose.synth.camera import perspective_camera
+    from asgpose.synth.makehuman import MakeHumanAssets
+    from asgpose.synth.render import render_head
+
+    tilted = MakeHumanAssets(assets.root, frame_pitch_deg=10.0)
+    meta = {"skin": assets.skins[0], "hair": "none", "eyebrows": None, "eye_color": None,
+            "neck": "fade"}
+    a, b = assets.build({}, meta), tilted.build({}, meta)
+    cam = perspective_camera(200, 200)
+    t = np.array([0.0, 0.0, 0.7])
+    ra = render_head(a, geometry.euler_deg_to_matrix([10.0, 0, 0]), cam, t=t)
+    rb = render_head(b, np.eye(3), cam, t=t)
+    for k in ra.landmarks_2d:
+        assert rb.landmarks_2d[k] == pytest.approx(ra.landmarks_2d[k], abs=1e-3), k
+    assert np.array_equal(np.isnan(ra.face_points_2d), np.isnan(rb.face_points_2d))

@@ -22,7 +22,9 @@ def head(request):
     from asgpose.synth.makehuman import load_assets
 
     assets = load_assets(str(shared_path("assets", "makehuman")))
-    return assets.sample(np.random.default_rng(7), expression=False, hair="none")
+    # The neutral (symmetric) base head: sampled identities carry one-sided targets.
+    return assets.build({}, {"skin": assets.skins[0], "hair": "none", "eyebrows": None,
+                             "eye_color": assets.eye_colors[0], "neck": "fade"})
 
 
 def _render(head, pitch=0.0, yaw=0.0, roll=0.0, **kw):
@@ -50,8 +52,11 @@ def test_positive_yaw_moves_nose_to_image_left(head):
         r = _render(head, yaw=yaw)
         shift = r.landmarks_2d["nose_tip"][0] - r.head_center_2d[0]
         assert shift < -5.0 and r.landmarks_2d["nose_tip"][0] < base - 5.0
-    # And in the pixels: the silhouette's mass moves the other way less than the nose did.
     assert _render(head, yaw=-30.0).landmarks_2d["nose_tip"][0] > base + 5.0
+    # In the pixels: the head is drawn where the nose tip projects.
+    r = _render(head, yaw=45.0)
+    x, y = np.round(r.landmarks_2d["nose_tip"]).astype(int)
+    assert r.mask[y, max(x - 1, 0) : x + 2].any()
 
 
 def test_positive_pitch_moves_nose_up(head):

@@ -119,3 +119,16 @@ def test_occluders_need_visible_landmarks():
     assert not occluders.draw_mask(img, pts, np.random.default_rng(0))
     assert occluders.random_occluder(img, pts, np.random.default_rng(0), p=1.0) == ""
     assert not img.any()
+
+
+def test_color_jitter_known_answers():
+    img = _img(5)
+    assert np.array_equal(post.color_jitter(img), img)
+    grey = post.color_jitter(img, saturation=0.0)
+    assert np.abs(grey.astype(int) - post.to_gray(img).astype(int)).max() <= 1
+    dark = post.color_jitter(img, brightness=0.5)
+    assert np.abs(dark.astype(int) - img.astype(int) // 2).max() <= 1
+    flat = post.color_jitter(img, contrast=0.0)
+    assert flat.std(axis=(0, 1)).max() < 0.6
+    g = post.color_jitter(np.full((4, 4, 3), 64, np.uint8), gamma=0.5)
+    assert g[0, 0, 0] == round(255 * (64 / 255) ** 0.5)

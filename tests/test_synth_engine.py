@@ -39,6 +39,7 @@ def test_label_is_a_rotation_generated_by_the_stored_angles():
         assert np.allclose(geometry.euler_deg_to_matrix(s.angles), s.R, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_dataset_is_identical_for_any_worker_count(tmp_path):
     spec = DatasetSpec(n=40, seed=5, size=48, shard_size=16)
     m1 = write_dataset(tmp_path / "w1", spec, workers=1)
@@ -184,3 +185,25 @@ def test_on_the_fly_datasets_yield_network_inputs_and_labels():
     loader = torch.utils.data.DataLoader(SynthStream(n=5, seed=4, size=32), batch_size=5)
     xb, Rb = next(iter(loader))
     assert xb.shape == (5, 3, 32, 32) and Rb.shape == (5, 3, 3)
+
+
+def test_crop_parts_outside_the_camera_frame_are_black():
+    from asgpose.synth.camera import perspective_camera
+
+    cam = perspective_camera(100, 100, 60)
+    img = np.full((100, 100, 3), 200, np.uint8)
+    out = engine._black_outside_frame(img, np.array([-50.0, 0.0, 50.0, 100.0]), cam)
+    assert (out[:, :50] == 0).all() and (out[:, 50:] == 200).all()
+    same = engine._black_outside_frame(img, np.array([10.0, 10.0, 90.0, 90.0]), cam)
+    assert same is img
+
+
+@pytest.mark.slow
+def test_makehuman_dataset_is_identical_for_any_worker_count(makehuman_dir, tmp_path):
+    spec = DatasetSpec(n=6, seed=9, size=32, shard_size=3, assets=str(makehuman_dir))
+    write_dataset(tmp_path / "w1", spec, workers=1)
+    write_dataset(tmp_path / "w2", spec, workers=2)
+    files = sorted(p.relative_to(tmp_path / "w1") for p in (tmp_path / "w1").rglob("*.*"))
+    assert len([f for f in files if f.suffix == ".jpg"]) == 6
+    for rel in files:
+        assert (tmp_path / "w1" / rel).read_bytes() == (tmp_path / "w2" / rel).read_bytes(), rel

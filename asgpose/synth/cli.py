@@ -22,6 +22,32 @@ def _fail(msg: str) -> None:
     raise typer.Exit(2)
 
 
+def _guard(fn, user_errors: tuple[type[BaseException], ...], bar=None):
+    """Run ``fn``: user errors and OS errors -> one line, exit 2; anything else -> one line, 1.
+
+    ``bar``: a progress bar to close first, so that the message gets a line of its own.
+    ``ASGPOSE_DEBUG=1`` lets the traceback through.
+    """
+    if os.environ.get("ASGPOSE_DEBUG"):
+        return fn()
+    try:
+        return fn()
+    except typer.Exit:
+        raise
+    except BaseException as e:  # the contract is one line, never a traceback
+        if bar is not None:
+            bar.close()
+        if isinstance(e, KeyboardInterrupt):
+            typer.echo("error: interrupted (complete shards are kept: run again to resume)",
+                       err=True)
+            raise typer.Exit(130) from None
+        msg = " ".join(str(e).split())
+        if isinstance(e, (*user_errors, OSError)):
+            _fail(msg)
+        typer.echo(f"error: {type(e).__name__}: {msg}", err=True)
+        raise typer.Exit(1) from None
+
+
 def resolve_assets(assets: Path | None, procedural: bool) -> str | None:
     """The assets folder (``--assets``, else ``$ASGPOSE_ASSETS``); None with ``--procedural``."""
     if procedural:
@@ -86,10 +112,8 @@ def synth(
     from tqdm import tqdm
 
     with tqdm(total=n, unit="img", desc="synth") as bar:
-        try:
-            write_dataset(out, spec, workers=workers, progress=bar.update)
-        except ManifestMismatch as e:
-            _fail(str(e))
+        _guard(lambda: write_dataset(out, spec, workers=workers, progress=bar.update),
+               (ManifestMismatch,), bar)
     typer.echo(f"wrote {n} images to {out}")
 
 
@@ -122,11 +146,8 @@ def synth_video(
 
     total = max(int(round(seconds * fps)), 1)
     with tqdm(total=total, unit="frame", desc="synth-video") as bar:
-        try:
-            csv_path = make_video(out, seconds, fps, wh, people, seed, assets_dir, gt,
-                                  progress=bar.update)
-        except RuntimeError as e:
-            _fail(str(e))
+        csv_path = _guard(lambda: make_video(out, seconds, fps, wh, people, seed, assets_dir, gt,
+                                             progress=bar.update), (RuntimeError, ValueError), bar)
     typer.echo(f"wrote {out} and {csv_path}")
 
 

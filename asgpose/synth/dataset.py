@@ -8,12 +8,19 @@ so an epoch needs no disk. Both datasets yield ``(x, R)``: ``x`` ``(3, S, S)`` f
 * :class:`SynthStream`: iterable, endless or of fixed length; each worker renders whole blocks of
   ``SAMPLES_PER_IDENTITY`` consecutive samples (head cache hits), blocks in a per-epoch shuffled
   order. ``set_epoch(e)`` moves to fresh samples each epoch (index space ``[e * n, (e+1) * n)``).
+
+Shuffling a :class:`SynthDataset` index by index defeats the head cache (every item would build
+a new head, ~100 ms): prefer :class:`SynthStream`, or sample whole identity blocks. The samples
+are already in random poses, so block order is the only order that matters. DataLoader workers:
+``multiprocessing_context="spawn"`` is the safe choice once the parent has used OpenCV threads
+(the dataset writer uses spawn for that reason); each worker loads the assets once.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
@@ -83,6 +90,7 @@ class SynthStream(IterableDataset):
             yield range(base + lo, base + min(lo + b, self.n))
 
     def __iter__(self):
+        cv2.setNumThreads(1)  # one render per worker process; no oversubscription
         info = get_worker_info()
         wid, nw = (0, 1) if info is None else (info.id, info.num_workers)
         heads = HeadSource(self.assets)

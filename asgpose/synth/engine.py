@@ -34,7 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from asgpose import geometry
+from asgpose import crop, geometry
 from asgpose.synth import backgrounds, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
@@ -47,7 +47,7 @@ SAMPLES_PER_IDENTITY = 32
 #: Samples per shard folder.
 SHARD_SIZE = 1000
 #: Samples per multiprocessing task (a multiple of SAMPLES_PER_IDENTITY: cache hits).
-CHUNK = 64
+CHUNK = 32
 
 CSV_FIELDS = (["image", "pitch", "yaw", "roll"] + [f"r{i}{j}" for i in range(3) for j in range(3)]
               + ["index", "seed", "split", "identity", "framing", "occluder", "look"])
@@ -122,11 +122,48 @@ class Sample:
     meta: dict = field(default_factory=dict)
 
 
-def _fallback_face_box(cam, t: np.ndarray) -> np.ndarray:
-    """Box of a ~0.16 m wide face at the head centre, for views where no face point is visible."""
-    c = cam.project(t)
-    half = 0.08 * cam.fx / max(float(t[2]), 1e-6)
-    return np.array([c[0] - half, c[1] - half, c[0] + half, c[1] + half])
+#: The framing box is never smaller than this fraction of the frontal face-point box: at extreme
+#: poses (back of the head, chin up) the few visible points would frame a patch of hair or skin.
+MIN_FACE_FRACTION = 0.5
+#: ... and never more elongated than this (long side / short side).
+MAX_ASPECT = 1.8
+
+
+def _framing_points(pts: np.ndarray, inst, cam, t: np.ndarray) -> np.ndarray:
+    """Visible face points, or the corners of a minimum-size box around them (see above)."""
+    head = inst.vertices[inst.face_points].astype(np.float64)
+    frontal = cam.fx * float(max(np.ptp(head[:, 0]), np.ptp(head[:, 1]))) / max(float(t[2]), 1e-6)
+    ok = np.isfinite(pts).all(axis=1)
+    if ok.sum() >= 3:
+        b = np.r_[pts[ok].min(0), pts[ok].max(0)]
+        centre = 0.5 * (b[:2] + b[2:])
+    else:
+        b, centre = None, cam.project(t)
+    if b is None:
+        hw = hh = 0.5 * MIN_FACE_FRACTION * frontal
+    else:
+        w, h = b[2] - b[0], b[3] - b[1]
+        # A few points on a line (an ear and the jaw) would stretch the crop 3:1.
+        lo = max(MIN_FACE_FRACTION * frontal, max(w, h)) / MAX_ASPECT
+        if max(w, h) >= MIN_FACE_FRACTION * frontal and min(w, h) >= lo:
+            return pts
+        hw = 0.5 * max(w, lo, MIN_FACE_FRACTION * frontal if w >= h else 0.0)
+        hh = 0.5 * max(h, lo, MIN_FACE_FRACTION * frontal if h > w else 0.0)
+    return np.array([[centre[0] - hw, centre[1] - hh], [centre[0] + hw, centre[1] + hh]])
+
+
+def _black_outside_frame(img: np.ndarray, box: np.ndarray, cam) -> np.ndarray:
+    """Black where the crop reaches past the camera frame, as ``crop.crop`` pads a real frame."""
+    size = img.shape[0]
+    A = crop.crop_affine(box, size)
+    j = np.arange(size, dtype=np.float64)
+    # Frame pixel of each crop pixel centre; inside when within the frame's pixel borders.
+    fx, fy = (j - A[0, 2]) / A[0, 0], (j - A[1, 2]) / A[1, 1]
+    in_x = (fx >= -0.5) & (fx <= cam.width - 0.5)
+    in_y = (fy >= -0.5) & (fy <= cam.height - 0.5)
+    if in_x.all() and in_y.all():
+        return img
+    return img * (in_y[:, None] & in_x[None, :])[..., None].astype(img.dtype)
 
 
 def _eye_centres(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -161,18 +198,22 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     R = geometry.euler_deg_to_matrix(angles)
     cam, t = scene.sample_camera(rng)
     Q, t = place_head(inst, R, cam, t, pose_frame="apparent")
-    pts = face_points_2d(inst, Q, t, cam)
-    ok = np.isfinite(pts).all(axis=1)
-    face_points = pts if ok.sum() >= 3 else None
-    if face_points is None:
-        b = _fallback_face_box(cam, t)
-        face_points = np.array([[b[0], b[1]], [b[2], b[3]]])
+    face_points = _framing_points(face_points_2d(inst, Q, t, cam), inst, cam, t)
     box, framing, _ = scene.sample_crop_box(face_points, rng, detector_p=detector_p)
     lighting = scene.sample_lighting(rng).to_lighting()
     bg = backgrounds.random_background(rng, size, size)
-    res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                      pose_frame="apparent")
-    img = res.image
+    try:
+        res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
+                          pose_frame="apparent")
+    except ValueError:
+        # The renderer's face box drops points with x < 0 (crop.landmark_box's AFLW rule) and
+        # fails when a jittered box leaves every visible point left of the crop: use the
+        # protocol box, which contains them.
+        box = scene.sample_crop_box(face_points, rng, detector_p=0.0)[0]
+        framing = "landmark"
+        res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
+                          pose_frame="apparent")
+    img = _black_outside_frame(res.image, box, cam)
     occ = ""
     if occluder_p > 0:
         tex = backgrounds.random_background(rng, size, size) if rng.random() < 0.5 else None

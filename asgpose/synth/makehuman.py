@@ -2,11 +2,12 @@
 
 Everything that does not depend on the sampled identity is done once in
 :class:`MakeHumanAssets` (mesh crop, target tables restricted to the vertices in use, proxy
-parsing, landmark vertex ids, texture cache). :meth:`MakeHumanAssets.sample` then costs a few
-milliseconds: apply morphs, fit proxies, assemble arrays.
+parsing, landmark vertex ids, texture cache). :meth:`MakeHumanAssets.sample` then costs
+15-30 ms (apply morphs, fit proxies, assemble arrays), plus once per texture file its loading.
 
 MakeHuman's frame: x = subject's left, y up, z forward (the face looks toward +z), decimetres.
-The head frame of the renderer (``mesh`` module) is ``(x, -y, -z) * 0.1`` about the head centre.
+The head frame of the renderer (``mesh`` module) is ``(x, -y, -z) * 0.1`` about the head centre
+(optionally tilted by ``frame_pitch_deg``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from asgpose import geometry
 from asgpose.synth.mesh import (
     AFLW21_NAMES,
     LANDMARK_NAMES,
@@ -35,6 +37,8 @@ NECK_CUT_Y, NECK_TOP_Y, NECK_RADIUS, NECK_Z = 5.4, 6.0, 0.56, 0.22
 NECK_FADE_DM = 0.4
 #: Skin faces below this height (dm) are drawn two-sided (the inside seen through the neck).
 LOW_SKIN_Y = 6.4
+#: Opacity (0-255) of the eyelash film.
+LASH_ALPHA = 150
 TARGET_SCALE = 1e-3  # int16 target offsets -> decimetres
 DM = 0.1  # decimetres -> metres
 #: Shape-target groups sampled for identity (small random weights).
@@ -161,6 +165,29 @@ def _to_head_frame(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return ((p - centre) * np.array([DM, -DM, -DM])).astype(np.float32)
 
 
+def bleed_colors(img: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """Spread the colour of opaque texels into the transparent ones (alpha kept).
+
+    Hair and brow maps are black where transparent: bilinear lookups and the blended fringe
+    would otherwise darken every card edge.
+    """
+    out = img.copy()
+    mask = (img[..., 3] >= 128).astype(np.float32)
+    col = out[..., :3].astype(np.float32) * mask[..., None]
+    for _ in range(iterations):
+        num = cv2.blur(col, (3, 3))
+        den = cv2.blur(mask, (3, 3))
+        ring = (den > 0) & (mask == 0)
+        if not ring.any():
+            break
+        col[ring] = num[ring] / den[ring, None]
+        mask = np.where(ring, 1.0, mask).astype(np.float32)
+    keep = img[..., 3] >= 128
+    out[..., :3] = np.where(keep[..., None], img[..., :3],
+                            np.clip(col + 0.5, 0, 255).astype(np.uint8))
+    return out
+
+
 @functools.lru_cache(maxsize=64)
 def load_texture(path: str, size: int) -> np.ndarray:
     """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255."""
@@ -173,6 +200,8 @@ def load_texture(path: str, size: int) -> np.ndarray:
         img = (img / 257).astype(np.uint8)
     if img.shape[2] == 3:
         img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    elif (img[..., 3] < 128).any():
+        img = bleed_colors(img)
     if img.shape[:2] != (size, size):
         interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
         img = cv2.resize(img, (size, size), interpolation=interp)
@@ -218,8 +247,16 @@ class MakeHumanAssets:
     """
 
     def __init__(self, assets_dir: str | Path, texture_size: int = 512,
-                 eyes: str = "low-poly") -> None:
+                 eyes: str = "low-poly", frame_pitch_deg: float = 0.0) -> None:
+        """``frame_pitch_deg``: tilt of the canonical head (R = I) against MakeHuman's own
+        upright axes, project sign (+ = the canonical head looks up). 0 keeps MakeHuman's
+        axes, which put the ear axis and the lower orbit rims level within a few degrees
+        (the Frankfurt horizontal); a dataset whose "frontal" differs needs this offset.
+        """
         root = Path(assets_dir).expanduser()
+        self.frame_pitch_deg = float(frame_pitch_deg)
+        self._Q0 = geometry.to_camera_orientation(
+            geometry.euler_deg_to_matrix([self.frame_pitch_deg, 0.0, 0.0])).astype(np.float32)
         base = root / "3dobjs" / "base.npz"
         if not base.is_file() or not (root / "targets.npz").is_file():
             raise FileNotFoundError(f"{root} is not a MakeHuman asset folder "
@@ -240,18 +277,21 @@ class MakeHumanAssets:
         keep = body & _neck_keep(coord)[fvert].all(axis=1)
         extra = np.isin(group, [gid[g] for g in ("helper-upper-teeth", "helper-lower-teeth",
                                                  "helper-tongue") if g in gid])
-        quads = np.concatenate([fvert[keep], fvert[extra]])
-        quv = np.concatenate([fuvs[keep], fuvs[extra]])
+        lashes = np.isin(group, [i for n, i in gid.items() if "eyelashes" in n])
+        quads = np.concatenate([fvert[keep], fvert[extra], fvert[lashes]])
+        quv = np.concatenate([fuvs[keep], fuvs[extra], fuvs[lashes]])
         self._n_body_quads = int(keep.sum())
         tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
         tuv = np.concatenate([quv[:, [0, 1, 2]], quv[:, [0, 2, 3]]])
         kind = np.concatenate([np.zeros(int(keep.sum()), np.int64),
-                               np.ones(int(extra.sum()), np.int64)])
+                               np.ones(int(extra.sum()), np.int64),
+                               np.full(int(lashes.sum()), 2, np.int64)])
         kind = np.concatenate([kind, kind])
         ok = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
         tri, tuv, kind = tri[ok], tuv[ok], kind[ok]
         # The tongue/teeth groups share no vertices with the skin; shade them flat.
-        extra_groups = group[np.concatenate([np.where(keep)[0], np.where(extra)[0]])]
+        extra_groups = group[np.concatenate([np.where(keep)[0], np.where(extra)[0],
+                                             np.where(lashes)[0]])]
         extra_groups = np.concatenate([extra_groups, extra_groups])[ok]
 
         # Landmarks on the base mesh (MakeHuman ids), found from geometry and targets.
@@ -289,7 +329,7 @@ class MakeHumanAssets:
         uv = texco[tuv].copy()
         uv[..., 1] = 1.0 - uv[..., 1]
         self.uvs = uv.astype(np.float32)
-        self.face_kind = kind  # 0 skin, 1 mouth interior (teeth, tongue)
+        self.face_kind = kind  # 0 skin, 1 mouth interior (teeth, tongue), 2 eyelash fins
         self.face_low = (kind == 0) & (self.coord[self.faces][:, :, 1].mean(axis=1) < LOW_SKIN_Y)
         self.face_group = extra_groups
         self.gid = gid
@@ -298,6 +338,7 @@ class MakeHumanAssets:
         # Teeth and tongue have their own boundaries: measure on the skin only.
         self.neck_dist = _distance_to_boundary(self.coord, self.faces[kind == 0],
                                                self.n_render_verts)
+        self.cap_edges, self.cap_uvs = _boundary_edges(self.faces[kind == 0], self.uvs[kind == 0])
         # Visibility normals from the whole base mesh, smoothed (morphs barely change them).
         body_tri = np.concatenate([fvert[body][:, [0, 1, 2]], fvert[body][:, [0, 2, 3]]])
         nb = smooth_vertex_field(vertex_normals(coord, body_tri), body_tri, 4)
@@ -424,7 +465,8 @@ class MakeHumanAssets:
         parts_uv = [self.uvs]
         # Skin: culled, except the neck and under the jaw, whose inside shows through the
         # neck opening (drawn dark: culling would show the background there).
-        mat_ids = [np.where(self.face_kind == 1, 1, np.where(self.face_low, 2, 0))]
+        mat_ids = [np.select([self.face_kind == 1, self.face_kind == 2, self.face_low],
+                             [1, 3, 2], 0)]
         skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S)
         spec, shine = meta.get("skin_specular", 0.15), meta.get("skin_shininess", 20.0)
         materials = [
@@ -432,6 +474,12 @@ class MakeHumanAssets:
             Material(_mouth_texture(S), specular=0.3, shininess=30.0, cull=True, kind="other"),
             Material(skin_tex, specular=spec, shininess=shine, cull=False,
                      back_color=(0.06, 0.06, 0.16), kind="skin"),
+            # The helper eyelash fins as a translucent dark film: a lash line, not strands
+            # (there is no eyelash texture in the assets).
+            Material(_lash_texture(S), specular=0.0, alpha_test=0.9, blend=True, cull=False,
+                     kind="lash"),
+            # Neck cap: two-sided and lit on both sides (the fan folds over the uneven cut).
+            Material(skin_tex, specular=0.0, cull=False, kind="skin"),
         ]
         # Teeth and tongue: pick texels of the flat-colour texture.
         teeth = np.isin(self.face_group, [self.gid.get("helper-upper-teeth", -1),
@@ -439,6 +487,7 @@ class MakeHumanAssets:
         parts_uv[0] = parts_uv[0].copy()
         parts_uv[0][self.face_kind == 1] = np.array([0.75, 0.5], np.float32)
         parts_uv[0][teeth] = np.array([0.25, 0.5], np.float32)
+        parts_uv[0][self.face_kind == 2] = np.array([0.5, 0.5], np.float32)
         offset = self.n_render_verts
 
         def add_proxy(px: _Proxy, tex: np.ndarray, mat: Material, lift: float = 0.0):
@@ -473,12 +522,32 @@ class MakeHumanAssets:
             # render time and changed no pixel we could see (front, profile, back, up, down).
             add_proxy(px, tex, Material(tex, specular=0.12, shininess=12.0, alpha_test=0.5,
                                         blend=True, cull=True, kind="hair"))
+        # Neck cap: a fan over the cut, so that from below the neck does not open onto the
+        # background; it fades with the neck (its rim is on the cut, alpha 0).
+        cap_rim = np.zeros(0, np.int64)
+        cap_centre = -1
+        if len(self.cap_edges):
+            # Own rim vertices (copies), so the cap shades flat instead of taking the neck's
+            # sideways normals (spokes).
+            rim, local = np.unique(self.cap_edges, return_inverse=True)
+            local = local.reshape(-1, 2) + offset
+            cap_rim = np.arange(offset, offset + len(rim))
+            cap_centre = offset + len(rim)
+            parts_v.append(np.concatenate([c_used[rim], c_used[rim].mean(axis=0, keepdims=True)]))
+            a, b = local[:, 0], local[:, 1]
+            parts_f.append(np.stack([b, a, np.full_like(a, cap_centre)], axis=1))
+            # One skin texel for the whole cap: the rim's uvs run around the neck's UV strip.
+            corners = self.cap_uvs.reshape(-1, 2)
+            uv_c = corners[np.argmin(((corners - corners.mean(axis=0)) ** 2).sum(axis=1))]
+            parts_uv.append(np.broadcast_to(uv_c, (len(a), 3, 2)))
+            mat_ids.append(np.full(len(a), 4, np.int64))
+            offset = cap_centre + 1
         # Extra (face-less) landmark vertices.
         extra_names = ["head_center", "right_eye_center", "left_eye_center"]
         extra = [centre, full[lm["eye_center_r"]], full[lm["eye_center_l"]]]
         parts_v.append(np.asarray(extra))
         verts_mh = np.concatenate(parts_v)
-        verts = _to_head_frame(verts_mh, centre)
+        verts = _to_head_frame(verts_mh, centre) @ self._Q0.T
         faces = np.concatenate(parts_f).astype(np.int32)
         uvs = np.concatenate(parts_uv).astype(np.float32)
         fmat = np.concatenate(mat_ids).astype(np.int32)
@@ -494,8 +563,9 @@ class MakeHumanAssets:
         for k, name in enumerate(extra_names):
             ids[name] = first_extra + k
         vis_n = normals.copy()
-        vis_n[: self.n_render_verts] = self.base_normals * np.array([1.0, -1.0, -1.0])
-        vis_n[first_extra + 1:] = np.array([0.0, 0.0, -1.0], np.float32)  # eye centres face front
+        vis_n[: self.n_render_verts] = (self.base_normals * np.array([1.0, -1.0, -1.0])) \
+            @ self._Q0.T
+        vis_n[first_extra + 1:] = self._Q0 @ np.array([0.0, 0.0, -1.0])  # eye centres: front
 
         # Neck fade / collar (base-mesh heights, so morphs do not move the band).
         alpha = np.ones(V, np.float32)
@@ -507,8 +577,12 @@ class MakeHumanAssets:
             vcol[:nr, :3] = collar_color
             vcol[:nr, 3] = np.clip((1.0 - band) * 3.0, 0.0, 1.0)
             alpha[:nr] = np.clip(ramp * 4.0, 0.0, 1.0)
+            if cap_centre >= 0:
+                vcol[cap_rim] = (*collar_color, 1.0)
+                vcol[cap_centre] = (*collar_color, 1.0)
         else:
             alpha[:nr] = ramp * ramp * (3 - 2 * ramp)
+        alpha[cap_rim] = 0.0  # the cap fades in from the cut like the neck fades out
         alpha[: self.n_render_verts][self.face_kind_vertex_mask()] = 1.0
 
         missing = [k for k in LANDMARK_NAMES if k not in ids]
@@ -533,9 +607,10 @@ class MakeHumanAssets:
 
 
 @functools.lru_cache(maxsize=4)
-def load_assets(assets_dir: str | Path, texture_size: int = 512) -> MakeHumanAssets:
-    """:class:`MakeHumanAssets`, cached per process (loading takes about a second)."""
-    return MakeHumanAssets(assets_dir, texture_size)
+def load_assets(assets_dir: str | Path, texture_size: int = 512,
+                frame_pitch_deg: float = 0.0) -> MakeHumanAssets:
+    """:class:`MakeHumanAssets`, cached per process (loading takes a few seconds)."""
+    return MakeHumanAssets(assets_dir, texture_size, frame_pitch_deg=frame_pitch_deg)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -566,6 +641,16 @@ def _distance_to_boundary(coord: np.ndarray, faces: np.ndarray, n: int) -> np.nd
     return np.asarray(d)
 
 
+def _boundary_edges(faces: np.ndarray, uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Directed boundary edges ``(E, 2)`` as their faces wind them, and their uvs ``(E, 2, 2)``."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    euv = np.concatenate([uvs[:, [0, 1]], uvs[:, [1, 2]], uvs[:, [2, 0]]])
+    key = np.sort(e, axis=1)
+    _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    once = count[inv.ravel()] == 1
+    return e[once], euv[once].astype(np.float32)
+
+
 def _add(w: dict[str, float], key: str, value: float) -> None:
     if value:
         w[key] = w.get(key, 0.0) + float(value)
@@ -594,6 +679,14 @@ def _hair_texture(d: Path) -> Path | None:
         if "normal" not in p.stem and "spec" not in p.stem and "thumb" not in p.stem:
             return p
     return None
+
+
+@functools.lru_cache(maxsize=4)
+def _lash_texture(size: int) -> np.ndarray:
+    t = np.empty((size, size, 4), np.uint8)
+    t[:] = (18, 20, 24, LASH_ALPHA)
+    t.setflags(write=False)
+    return t
 
 
 @functools.lru_cache(maxsize=4)
@@ -644,8 +737,7 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
     mid = head_v[(np.abs(x[head_v]) < 1e-3) & (y[head_v] < y[named["mouth_left"]])
                  & (z[head_v] > 0.9)]
     named["chin"] = int(mid[np.argmax(z[mid] - y[mid])])
-    named["mouth_center"] = int(mid[np.argmax(y[mid])]) if False else _mouth_center(
-        coord, head_v, named)
+    named["mouth_center"] = _mouth_center(coord, head_v, named)
     # Brows.
     bidx = tz["targets/eyebrows/eyebrows-trans-up.index"].astype(np.int64)
     bd = np.linalg.norm(tz["targets/eyebrows/eyebrows-trans-up.vector"].astype(np.float64), 1)

@@ -70,26 +70,36 @@ class HeadInstance:
         """Name -> ``(3,)`` head-frame position."""
         return {k: self.vertices[i].astype(np.float64) for k, i in self.landmarks.items()}
 
-    def packed(self) -> dict:
-        """Arrays the rasterizer wants, built once and cached (textures stacked, params table)."""
-        cache = self._cache.get("packed")
+    def packed(self, level: int = 0) -> dict:
+        """Arrays the rasterizer wants, built once and cached: the texture stack
+        ``(T, S, S, 4)`` (mip ``level``: S halved ``level`` times) and the params table."""
+        key = f"packed{level}"
+        cache = self._cache.get(key)
         if cache is not None:
             return cache
+        import cv2
+
+        if level > 0:
+            base = self.packed(level - 1)
+            S = max(base["textures"].shape[1] // 2, 1)
+            tex = np.stack([cv2.resize(t, (S, S), interpolation=cv2.INTER_AREA)
+                            for t in base["textures"]])
+            out = {"textures": tex, "params": base["params"]}
+            self._cache[key] = out
+            return out
         size = max(m.texture.shape[0] for m in self.materials)
         tex = np.zeros((len(self.materials), size, size, 4), np.uint8)
         params = np.zeros((len(self.materials), 8), np.float32)
         for k, m in enumerate(self.materials):
             t = m.texture
             if t.shape[0] != size or t.shape[1] != size:
-                import cv2
-
                 t = cv2.resize(t, (size, size), interpolation=cv2.INTER_AREA)
             tex[k] = t
             back = m.back_color if m.back_color is not None else (-1.0, -1.0, -1.0)
             params[k] = (m.specular, m.shininess, m.alpha_test, float(m.blend), float(m.cull),
                          back[0], back[1], back[2])
         out = {"textures": tex, "params": params}
-        self._cache["packed"] = out
+        self._cache[key] = out
         return out
 
     def invalidate(self) -> None:

@@ -14,15 +14,23 @@ import numpy as np
 def color_jitter(img: np.ndarray, brightness: float = 1.0, contrast: float = 1.0,
                  saturation: float = 1.0, gamma: float = 1.0,
                  white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
-    """Gain, contrast about the mean, saturation about the grey, gamma and per-channel gains."""
-    x = img.astype(np.float32) * (1.0 / 255.0)
-    x = x * np.asarray(white_balance, np.float32) * brightness
-    grey = x @ np.array([0.114, 0.587, 0.299], np.float32)
-    x = grey[..., None] + saturation * (x - grey[..., None])
-    m = float(grey.mean())
-    x = m + contrast * (x - m)
-    x = np.clip(x, 0.0, 1.0) ** gamma
-    return (x * 255.0 + 0.5).astype(np.uint8)
+    """Per-channel gains (white balance x brightness), saturation about the grey, contrast about
+    the mean grey, then gamma.
+
+    The first three are linear, so they fold into one 3x4 colour matrix (``cv2.transform``,
+    saturating to uint8); gamma is a lookup table.
+    """
+    g = np.asarray(white_balance, np.float64) * brightness
+    w = np.array([0.114, 0.587, 0.299]) * g  # grey of the gained image, BGR weights
+    m = float(np.dot(cv2.mean(img)[:3], w))  # its mean
+    M = np.zeros((3, 4))
+    M[:, :3] = contrast * (saturation * np.diag(g) + (1.0 - saturation) * w[None, :])
+    M[:, 3] = (1.0 - contrast) * m
+    out = cv2.transform(img, M)
+    if gamma != 1.0:
+        lut = (255.0 * (np.arange(256) / 255.0) ** gamma + 0.5).astype(np.uint8)
+        out = cv2.LUT(out, lut)
+    return out
 
 
 def to_gray(img: np.ndarray) -> np.ndarray:

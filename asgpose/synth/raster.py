@@ -282,6 +282,10 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                 bary[py, px, 1] = w2
 
     # Pass 2: shade visible pixels (premultiplied colour).
+    mixed = np.zeros(F, np.bool_)  # faces with a colour mix on some vertex
+    for f in range(F):
+        mixed[f] = (vcol[faces[f, 0], 3] > 0.0 or vcol[faces[f, 1], 3] > 0.0
+                    or vcol[faces[f, 2], 3] > 0.0)
     color = np.zeros((H, W, 3), np.float32)
     alpha = np.zeros((H, W), np.float32)
     rgba = np.empty(4, np.float64)
@@ -305,12 +309,15 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
             nx = w0 * normals[i0, 0] + w1 * normals[i1, 0] + w2 * normals[i2, 0]
             ny = w0 * normals[i0, 1] + w1 * normals[i1, 1] + w2 * normals[i2, 1]
             nz = w0 * normals[i0, 2] + w1 * normals[i1, 2] + w2 * normals[i2, 2]
-            X = w0 * verts[i0, 0] + w1 * verts[i1, 0] + w2 * verts[i2, 0]
-            Y = w0 * verts[i0, 1] + w1 * verts[i1, 1] + w2 * verts[i2, 1]
-            Z = w0 * verts[i0, 2] + w1 * verts[i1, 2] + w2 * verts[i2, 2]
-            for c in range(4):
-                mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
-            _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol, amb,
+            # View ray of the pixel (any point on it gives the same view vector).
+            X = (px - cx) / fx
+            Y = (py - cy) / fy
+            if mixed[f]:
+                for c in range(4):
+                    mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
+            else:
+                mix[3] = 0.0
+            _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, 1.0, ortho, ldir, lcol, amb,
                    mix, rgba)
             a = w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2]
             color[py, px, 0] = rgba[0] * a

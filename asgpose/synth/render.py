@@ -105,6 +105,22 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     return p
 
 
+#: Mip levels available below the full texture (512 -> 256 -> 128).
+MAX_MIP = 2
+
+
+def mip_level(instance: HeadInstance, t: np.ndarray, camera: Camera) -> int:
+    """Texture level for the head's size in ``camera``: about one texel per pixel.
+
+    Sampling a 512 texture for a 60-pixel face aliases (speckled skin) and thrashes the cache.
+    The face is taken to span a third of the texture, as the MakeHuman head island does.
+    """
+    S = max(m.texture.shape[0] for m in instance.materials)
+    hb = head_box(instance, t, camera)
+    face_px = max(hb[2] - hb[0], 1.0)
+    return int(np.clip(np.floor(np.log2(S / 3.0 / face_px)), 0, MAX_MIP))
+
+
 def head_box(instance: HeadInstance, t: np.ndarray, camera: Camera) -> np.ndarray:
     """Square box of the head's projected size around the head centre (any pose). ``(4,)``."""
     pts = instance.vertices[instance.face_points].astype(np.float64)
@@ -158,7 +174,7 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     s = max(int(ssaa), 1)
     rcam = cam.scaled(s) if s > 1 else cam
 
-    packed = instance.packed()
+    packed = instance.packed(mip_level(instance, t, rcam))
     Qf = Q.astype(np.float32)
     verts = instance.vertices @ Qf.T + t.astype(np.float32)
     normals = instance.normals @ Qf.T

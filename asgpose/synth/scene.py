@@ -148,7 +148,17 @@ def sample_crop_box(points: np.ndarray, rng: np.random.Generator,
     ``points``: ``(K, 2)`` face points in full-frame pixels, NaN where hidden.
     Returns ``(crop_box, framing, detection_box_or_None)``.
     """
+    # crop.landmark_box drops points with x < 0 (AFLW's "missing" marker); a synthetic face may
+    # reach past the frame's left edge, so frame in coordinates shifted to positive x and shift
+    # the box back (every crop function here commutes with translation).
+    off = np.array([FRAME_OFFSET, FRAME_OFFSET])
+    p = np.asarray(points, dtype=np.float64) + off
+    o4 = np.r_[off, off]
     if rng.random() < detector_p:
-        det = jitter_detection_box(clean_detection_box(crop.landmark_box(points)), rng)
-        return crop.crop_box_from_detection(det), "detector", det
-    return crop.landmark_crop_box(points), "landmark", None
+        det = jitter_detection_box(clean_detection_box(crop.landmark_box(p)), rng)
+        return crop.crop_box_from_detection(det) - o4, "detector", det - o4
+    return crop.landmark_crop_box(p) - o4, "landmark", None
+
+
+#: Shift (pixels) that makes every plausible face point positive before calling asgpose.crop.
+FRAME_OFFSET = 1.0e5

@@ -41,6 +41,12 @@ inline float px(const cv::Mat& img, int x, int y, int c) {
   return static_cast<float>(img.ptr<uchar>(y)[3 * x + c]);
 }
 
+// fmaf(a, b, c) without needing FMA hardware: the double product of two floats is exact, so
+// only the final double -> float rounding can differ from a true fma (a ~2^-29 event).
+inline float fma_f(float a, float b, float c) {
+  return static_cast<float>(static_cast<double>(a) * b + c);
+}
+
 // Bilinear warp with float32 coordinates and weights: the algorithm of OpenCV >= 4.11's
 // warpAffine (pip opencv-python 4.11+/5.x, what asgpose.crop.crop runs), which replaced the
 // 5-bit fixed-point tables of 4.6 (Debian) that differ by up to 2 levels on ~3% of pixels.
@@ -50,11 +56,11 @@ void warp_float(const cv::Mat& src, const cv::Matx23d& A, int size, cv::Mat& dst
   for (int i = 0; i < 6; ++i) m[i] = static_cast<float>(Mi.val[i]);
   for (int y = 0; y < size; ++y) {
     const float fy_row = static_cast<float>(y);
-    const float rx = std::fma(m[1], fy_row, m[2]), ry = std::fma(m[4], fy_row, m[5]);
+    const float rx = fma_f(m[1], fy_row, m[2]), ry = fma_f(m[4], fy_row, m[5]);
     uchar* out = dst.ptr<uchar>(y);
     for (int x = 0; x < size; ++x) {
-      const float sx = std::fma(m[0], static_cast<float>(x), rx);
-      const float sy = std::fma(m[3], static_cast<float>(x), ry);
+      const float sx = fma_f(m[0], static_cast<float>(x), rx);
+      const float sy = fma_f(m[3], static_cast<float>(x), ry);
       if (!(std::fabs(sx) < 1e8f && std::fabs(sy) < 1e8f)) {
         out[3 * x] = out[3 * x + 1] = out[3 * x + 2] = 0;
         continue;
@@ -62,12 +68,23 @@ void warp_float(const cv::Mat& src, const cv::Matx23d& A, int size, cv::Mat& dst
       const float x0f = std::floor(sx), y0f = std::floor(sy);
       const float ax = sx - x0f, ay = sy - y0f;
       const int x0 = static_cast<int>(x0f), y0 = static_cast<int>(y0f);
+      if (x0 >= 0 && y0 >= 0 && x0 + 1 < src.cols && y0 + 1 < src.rows) {
+        // Inside: no border tests (same arithmetic as below).
+        const uchar* r0 = src.ptr<uchar>(y0) + 3 * x0;
+        const uchar* r1 = src.ptr<uchar>(y0 + 1) + 3 * x0;
+        for (int c = 0; c < 3; ++c) {
+          const float p00 = r0[c], p01 = r0[3 + c], p10 = r1[c], p11 = r1[3 + c];
+          const float top = p00 + ax * (p01 - p00), bot = p10 + ax * (p11 - p10);
+          out[3 * x + c] = cv::saturate_cast<uchar>(cvRound(top + ay * (bot - top)));  // half to even
+        }
+        continue;
+      }
       for (int c = 0; c < 3; ++c) {
         const float p00 = px(src, x0, y0, c), p01 = px(src, x0 + 1, y0, c);
         const float p10 = px(src, x0, y0 + 1, c), p11 = px(src, x0 + 1, y0 + 1, c);
         const float top = p00 + ax * (p01 - p00), bot = p10 + ax * (p11 - p10);
         const float v = top + ay * (bot - top);
-        out[3 * x + c] = cv::saturate_cast<uchar>(std::nearbyint(v));
+        out[3 * x + c] = cv::saturate_cast<uchar>(cvRound(v));
       }
     }
   }

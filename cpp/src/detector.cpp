@@ -25,7 +25,7 @@ struct Detector::Impl {
   cv::dnn::Net net;
   std::vector<std::string> out_names;
   // reused between frames
-  cv::Mat resized, padded, blob;
+  cv::Mat resized, blob;
   std::vector<cv::Mat> outs;
   std::vector<cv::Vec4d> boxes;
   std::vector<float> scores;
@@ -73,10 +73,20 @@ void Detector::detect(const cv::Mat& frame, std::vector<Detection>& out) {
     cv::resize(frame, d.resized, cv::Size(rw, rh), 0, 0, cv::INTER_LINEAR);
     src = &d.resized;
   }
-  d.padded.create(ph, pw, CV_8UC3);
-  if (pw != rw || ph != rh) d.padded.setTo(cv::Scalar::all(0));
-  src->copyTo(d.padded(cv::Rect(0, 0, rw, rh)));
-  cv::dnn::blobFromImage(d.padded, d.blob);  // BGR, 0..255 floats, NCHW
+  // NCHW float32 BGR 0..255 with zero padding (what blobFromImage gives, without its
+  // temporary float image).
+  const int sizes[4] = {1, 3, ph, pw};
+  if (d.blob.dims != 4 || d.blob.size[2] != ph || d.blob.size[3] != pw)
+    d.blob.create(4, sizes, CV_32F);
+  d.blob.setTo(cv::Scalar::all(0));
+  for (int c = 0; c < 3; ++c) {
+    float* plane = d.blob.ptr<float>(0, c);
+    for (int y = 0; y < rh; ++y) {
+      const uchar* row = src->ptr<uchar>(y);
+      float* out = plane + static_cast<size_t>(y) * pw;
+      for (int x = 0; x < rw; ++x) out[x] = static_cast<float>(row[3 * x + c]);
+    }
+  }
   d.net.setInput(d.blob);
   d.net.forward(d.outs, d.out_names);
 
@@ -125,8 +135,11 @@ void Detector::detect(const cv::Mat& frame, std::vector<Detection>& out) {
   const size_t m = d.boxes.size();
   d.order.resize(m);
   for (size_t i = 0; i < m; ++i) d.order[i] = i;
-  std::stable_sort(d.order.begin(), d.order.end(),
-                   [&](size_t a, size_t b) { return d.scores[a] > d.scores[b]; });
+  // (score desc, index asc) is numpy's stable argsort of -score; std::sort, unlike
+  // std::stable_sort, allocates nothing.
+  std::sort(d.order.begin(), d.order.end(), [&](size_t a, size_t b) {
+    return d.scores[a] != d.scores[b] ? d.scores[a] > d.scores[b] : a < b;
+  });
   d.suppressed.assign(m, 0);
   for (size_t i : d.order) {
     if (d.suppressed[i]) continue;

@@ -40,6 +40,12 @@ struct Pipeline::Impl {
         estimator(o.pose_model, o.estimator),
         tracker(o.tracker),
         smoother(smoother_options(o)) {
+    for (auto* v : {&tracked.ids, &tracked.index, &tracked.removed}) v->reserve(64);
+    tracked.boxes.reserve(64);
+    tracked.scores.reserve(64);
+    boxes.reserve(64);
+    scores.reserve(64);
+    dets.reserve(64);
     if (opt.detect_every < 1) opt.detect_every = 1;
     if (!(opt.fps > 0)) opt.fps = 30.0;
   }

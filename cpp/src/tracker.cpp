@@ -7,7 +7,16 @@
 
 namespace asgpose {
 
-Tracker::Tracker(TrackerOptions opt) : opt_(opt) {}
+Tracker::Tracker(TrackerOptions opt) : opt_(opt) {
+  // Room for 64 faces: no allocation per frame below that.
+  tracks_.reserve(64);
+  kept_.reserve(64);
+  pairs_.reserve(256);
+  det_to_track_.reserve(64);
+  det_ids_.reserve(64);
+  track_matched_.reserve(64);
+  order_.reserve(64);
+}
 
 void Tracker::reset() {
   tracks_.clear();
@@ -81,8 +90,9 @@ void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<floa
   // Report every detection with its id, sorted by id (stable).
   order_.resize(nd);
   for (int d = 0; d < nd; ++d) order_[d] = static_cast<size_t>(d);
-  std::stable_sort(order_.begin(), order_.end(),
-                   [&](size_t a, size_t b) { return det_ids_[a] < det_ids_[b]; });
+  // Ids are distinct, so std::sort (which, unlike stable_sort, never allocates) is enough.
+  std::sort(order_.begin(), order_.end(),
+            [&](size_t a, size_t b) { return det_ids_[a] < det_ids_[b]; });
   out.ids.resize(nd);
   out.boxes.resize(nd);
   out.scores.resize(nd);
@@ -147,17 +157,18 @@ cv::Matx33d Smoother::so3_exp(const cv::Vec3d& w) {
   return cv::Matx33d::eye() + std::sin(angle) * K + (1.0 - std::cos(angle)) * (K * K);
 }
 
-Smoother::Smoother(SmootherOptions opt) : opt_(opt) {}
+Smoother::Smoother(SmootherOptions opt) : opt_(opt) { state_.reserve(64); }
 
 void Smoother::reset() { state_.clear(); }
 
 cv::Matx33d Smoother::update(int track_id, const cv::Matx33d& R, double t) {
-  auto it = state_.find(track_id);
+  auto it = std::find_if(state_.begin(), state_.end(),
+                         [&](const State& s) { return s.id == track_id; });
   if (it == state_.end()) {
-    state_.emplace(track_id, State{R, 0.0, t});
+    state_.push_back({track_id, R, 0.0, t});
     return R;
   }
-  State& s = it->second;
+  State& s = *it;
   double dt = t - s.t;
   if (!(dt > 0)) dt = 1.0 / opt_.fps;
   s.t = t;
@@ -169,7 +180,11 @@ cv::Matx33d Smoother::update(int track_id, const cv::Matx33d& R, double t) {
 }
 
 void Smoother::forget(const std::vector<int>& ids) {
-  for (int id : ids) state_.erase(id);
+  state_.erase(std::remove_if(state_.begin(), state_.end(),
+                              [&](const State& s) {
+                                return std::find(ids.begin(), ids.end(), s.id) != ids.end();
+                              }),
+               state_.end());
 }
 
 }  // namespace asgpose

@@ -85,7 +85,56 @@ int main(int argc, char** argv) {
   }
   g_count = false;
   const double n = static_cast<double>(video.size() - 5);
-  std::printf("frames=%zu faces=%ld new_per_frame=%.1f bytes_per_frame=%.0f\n", video.size() - 5,
-              faces, g_news.load() / n, g_bytes.load() / n);
+  std::printf("pipeline frames=%zu faces=%ld allocs_per_frame=%.1f bytes_per_frame=%.0f\n",
+              video.size() - 5, faces, g_news.load() / n, g_bytes.load() / n);
+  // The same stages one by one, to see where the allocations are.
+  asgpose::Detector det(po.detector_model);
+  asgpose::Estimator est(po.pose_model);
+  asgpose::Tracker tr;
+  asgpose::Smoother sm;
+  std::vector<asgpose::Detection> dets;
+  std::vector<cv::Vec4d> boxes;
+  std::vector<float> scores;
+  asgpose::Tracked tracked;
+  cv::Mat crop, blob;
+  asgpose::PoseOutput pose;
+  boxes.reserve(64);
+  scores.reserve(64);
+  dets.reserve(64);
+  for (auto* v : {&tracked.ids, &tracked.index, &tracked.removed}) v->reserve(64);
+  tracked.boxes.reserve(64);
+  tracked.scores.reserve(64);
+  long a_det = 0, a_crop = 0, a_pose = 0, a_track = 0, a_smooth = 0;
+  for (int pass = 0; pass < 2; ++pass) {  // pass 0 warms up every buffer
+    for (size_t i = 0; i < video.size(); ++i) {
+      auto count = [&](long& acc, auto&& fn) {
+        const long before = g_news.load();
+        g_count = pass == 1;
+        fn();
+        g_count = false;
+        acc += g_news.load() - before;
+      };
+      count(a_det, [&] { det.detect(video[i], dets); });
+      boxes.clear();
+      scores.clear();
+      for (const auto& d : dets) {
+        boxes.push_back(d.box);
+        scores.push_back(d.score);
+      }
+      count(a_track, [&] { tr.update(boxes, scores, tracked); });
+      for (size_t k = 0; k < tracked.ids.size(); ++k) {
+        count(a_crop, [&] {
+          asgpose::crop::crop(video[i], asgpose::crop::crop_box_from_detection(tracked.boxes[k]),
+                              est.preprocessing().input_size, crop);
+          asgpose::to_input(crop, est.preprocessing(), blob);
+        });
+        count(a_pose, [&] { est.estimate_crop(crop, pose); });
+        count(a_smooth, [&] { sm.update(tracked.ids[k], pose.R, i / 30.0); });
+      }
+    }
+  }
+  const double m = static_cast<double>(video.size());
+  std::printf("per frame: detector %.1f, crop+input %.1f, pose network %.1f, tracker %.1f, smoother %.1f\n",
+              a_det / m, a_crop / m, a_pose / m, a_track / m, a_smooth / m);
   return 0;
 }

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -23,6 +24,29 @@ int main(int argc, char** argv) {
     for (const auto& bt : cv::dnn::getAvailableBackends())
       std::printf("backend=%d target=%d\n", bt.first, bt.second);
     std::printf("threads=%d\n", cv::getNumThreads());
+    return 0;
+  }
+  if (argc >= 3 && std::strcmp(argv[2], "--profile") == 0) {
+    // Per-layer-type time of one forward (cv::dnn's own profile), after warm-up.
+    cv::dnn::Net net = cv::dnn::readNetFromONNX(argv[1]);
+    const int s = asgpose::preprocessing_from_metadata(asgpose::read_onnx_metadata(argv[1])).input_size;
+    const int shape[4] = {1, 3, s, s};
+    cv::Mat x(4, shape, CV_32F);
+    cv::randn(x, 0, 1);
+    std::map<std::string, double> by_type;
+    double total = 0;
+    for (int r = 0; r < 8; ++r) {
+      net.setInput(x);
+      net.forward("matrix");
+      if (r < 3) continue;
+      std::vector<double> t;
+      total += net.getPerfProfile(t) * 1000.0 / cv::getTickFrequency();
+      const auto names = net.getLayerNames();
+      for (size_t i = 0; i < t.size() && i < names.size(); ++i)
+        by_type[net.getLayer(net.getLayerId(names[i]))->type] += t[i] * 1000.0 / cv::getTickFrequency();
+    }
+    std::printf("forward_ms=%.2f\n", total / 5);
+    for (const auto& kv : by_type) std::printf("%s_ms=%.2f\n", kv.first.c_str(), kv.second / 5);
     return 0;
   }
   int runs = 30;

@@ -160,6 +160,14 @@ static void test_tracker() {
   CHECK(out.removed == std::vector<int>({1}));
   tr.update({{1, 0, 11, 10}}, {0.9f}, out);
   CHECK(out.ids == std::vector<int>({4}));  // ids are never reused
+
+  // Constant velocity: a face moving 8 px per detection frame, missed once, is still matched
+  // at 24 px from its last box, where the plain IoU (0.2) would start a new track.
+  asgpose::Tracker mv;
+  for (int k = 0; k < 6; ++k) mv.update({{8.0 * k, 0, 8.0 * k + 20, 20}}, {0.9f}, out);
+  mv.update({}, {}, out);
+  mv.update({{8.0 * 7, 0, 8.0 * 7 + 20, 20}}, {0.9f}, out);
+  CHECK(out.ids == std::vector<int>({1}));
 }
 
 static void test_smoother() {

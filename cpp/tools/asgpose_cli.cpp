@@ -222,7 +222,9 @@ void open_source(const std::string& spec, Source& src) {
     throw Error(ExitCode::kInputUnreadable, "not a video (empty file): " + path);
   bool ok = false;
   try {
-    ok = src.cap.open(path);
+    // FFmpeg only, like pip OpenCV: Debian's build would fall back to GStreamer, which
+    // decodes differently and prints its own warnings.
+    ok = src.cap.open(path, cv::CAP_FFMPEG);
   } catch (const cv::Exception&) {
     ok = false;
   }

@@ -238,11 +238,12 @@ class Smoother {
 
  private:
   struct State {
+    int id;
     cv::Matx33d R;
-    double w = 0, t = 0;
+    double w, t;
   };
   SmootherOptions opt_;
-  std::map<int, State> state_;
+  std::vector<State> state_;  // flat and reserved: a new face reuses freed slots
 };
 
 // ---------------------------------------------------------------- pipeline
