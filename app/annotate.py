@@ -71,6 +71,7 @@ class AnnotatedVideoSink:
         self.fps = float(fps) if fps > 0 else 30.0
         self.writer: cv2.VideoWriter | None = None
         self.frames = 0
+        self._done = False
 
     def write(self, res: FrameResult) -> None:
         if res.image is None:
@@ -89,6 +90,9 @@ class AnnotatedVideoSink:
         self.frames += 1
 
     def close(self, partial: bool = False) -> None:
+        if self._done:
+            return
+        self._done = True
         if self.writer is not None:
             self.writer.release()
             self.writer = None
@@ -102,6 +106,7 @@ class AnnotatedVideoSink:
                            f"cannot write {self.path}: {e.strerror or e}") from e
 
     def abort(self) -> None:
+        self._done = True
         if self.writer is not None:
             self.writer.release()
             self.writer = None

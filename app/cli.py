@@ -135,6 +135,11 @@ def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max
         for s in sinks:
             s.abort()
         raise
+    except (Interrupted, KeyboardInterrupt):
+        # The pipeline commits on interruption; this covers a signal before it started.
+        for s in sinks:
+            s.close(partial=True)
+        raise
     finally:
         if bar is not None:
             bar.close()

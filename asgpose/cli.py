@@ -113,13 +113,6 @@ def eval_(
     def run() -> None:
         from asgpose.evaluate import run_eval
 
-        if threads:
-            try:
-                import torch
-
-                torch.set_num_threads(threads)
-            except ImportError:
-                pass
         res = run_eval(data, format, model, crop, json_out, per_image, size, batch_size,
                        progress, threads)
         keys = ("n", "mae", "pitch", "yaw", "roll", "maev", "yaw_median")
@@ -198,6 +191,7 @@ def _add_synth_commands() -> None:
 
 
 _add_synth_commands()
+
 
 def main() -> None:  # pragma: no cover - console entry
     app()

@@ -148,6 +148,8 @@ def load_predictor(path: str | Path | None, threads: int = 0) -> OnnxPredictor |
         raise EvalError(f"cannot load checkpoint {p}: {' '.join(str(e).split())[:300]}") from e
     import torch
 
+    if threads:
+        torch.set_num_threads(threads)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     return TorchPredictor(model.to(device), device=device)
 

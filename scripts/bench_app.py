@@ -7,7 +7,7 @@ do not change the speed). Runs the same Pipeline as ``asgapp video`` with a CSV 
 
 Usage:
     python scripts/bench_app.py [--model M.onnx] [--input-size 224] [--threads 2]
-                                [--frames 300] [--configs 640x1,320x1,320x3]
+                                [--frames 300] [--configs 640x1,320x1,320x3] [--cores 2]
 
 Each config is ``DETSIZExEVERY[s]`` (detector long side, detect every Nth frame; a trailing
 ``s`` runs detection sequentially instead of one frame ahead in a thread).
@@ -61,10 +61,15 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--configs", default="640x1,320x1,320x3")
     ap.add_argument("--repeat", type=int, default=1, help="Runs per config; the best is shown.")
+    ap.add_argument("--cores", type=int, default=2,
+                    help="Pin the process to this many CPUs (0: no pinning).")
     ap.add_argument("--spinning", action="store_true",
                     help="Let onnxruntime threads busy-wait (its own default).")
     args = ap.parse_args()
 
+    if args.cores and hasattr(os, "sched_setaffinity"):
+        cpus = sorted(os.sched_getaffinity(0))[: args.cores]
+        os.sched_setaffinity(0, cpus)
     import asgapp.ortsession
 
     asgapp.ortsession.ALLOW_SPINNING = args.spinning
@@ -80,7 +85,7 @@ def main() -> None:
         what = model.name if args.model else f"random ResNet-18 ASG-LDL at {args.input_size} px"
         print(f"load average {os.getloadavg()[0]:.2f}; clip 640x480, {args.frames} frames; "
               f"model {what}; threads {args.threads}; spinning {args.spinning}; "
-              f"cores {os.cpu_count()}")
+              f"CPUs {len(os.sched_getaffinity(0))} of {os.cpu_count()}")
         for cfg in args.configs.split(","):
             seq = cfg.endswith("s")
             det_size, every = (int(v) for v in cfg.rstrip("s").split("x"))

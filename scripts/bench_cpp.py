@@ -72,7 +72,7 @@ def cpp_pipeline(video: Path, model: Path, threads: int, frames: int) -> dict[st
     return out
 
 
-def ort_model_ms(model: Path, threads: int, runs: int = 30) -> float:
+def ort_model_ms(model: Path, threads: int, runs: int = 30) -> tuple[float, float]:
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -89,18 +89,18 @@ def ort_model_ms(model: Path, threads: int, runs: int = 30) -> float:
         t0 = time.perf_counter()
         s.run(["matrix"], {"input": x})
         ms.append(1000 * (time.perf_counter() - t0))
-    return float(np.median(ms))
+    return float(np.min(ms)), float(np.median(ms))
 
 
 def cv_model_ms(model: Path, threads: int, backend: int = -1, target: int = -1,
-                runs: int = 30) -> float | None:
+                runs: int = 30) -> tuple[float, float] | None:
     r = subprocess.run([str(BUILD / "tests" / "asgpose_bench_model"), str(model), "--runs",
                         str(runs), "--threads", str(threads), "--backend", str(backend),
                         "--target", str(target)], capture_output=True, text=True)
     if r.returncode != 0:
         return None
     kv = dict(t.split("=") for t in r.stdout.split())
-    return float(kv["median_ms"])
+    return float(kv["min_ms"]), float(kv["median_ms"])
 
 
 def export_random(size: int, out: Path) -> Path:
@@ -112,6 +112,14 @@ def export_random(size: int, out: Path) -> Path:
     torch.manual_seed(0)
     m = create_model("asg", backbone="resnet18", input_size=size, pretrained=None)
     return export_onnx(m, out)
+
+
+def _versus(model: Path, threads: int) -> str:
+    o, c = ort_model_ms(model, threads), cv_model_ms(model, threads)
+    if c is None:
+        return f"threads={threads}: cv::dnn cannot run {model}"
+    return (f"threads={threads}: onnxruntime {o[0]:.1f} / {o[1]:.1f} ms, cv::dnn {c[0]:.1f} / "
+            f"{c[1]:.1f} ms, ratio of mins {c[0] / o[0]:.2f}")
 
 
 def fmt(d: dict[str, float]) -> str:
@@ -138,10 +146,9 @@ def main() -> None:
         print(f"threads={t} python: {fmt(py)}")
         print(f"threads={t} c++   : {fmt(cc)}")
         print(f"threads={t} FPS ratio python/c++ = {py['fps'] / cc['fps']:.2f}")
+    print("network alone, min / median of 30 runs (min is the least disturbed by other load):")
     for t in a.threads:
-        o, c = ort_model_ms(model, t), cv_model_ms(model, t)
-        print(f"pose net alone, threads={t}: onnxruntime {o:.1f} ms, cv::dnn {c:.1f} ms, "
-              f"ratio {c / o:.2f}")
+        print(f"  {_versus(model, t)}")
     if a.backends:
         r = subprocess.run([str(BUILD / "tests" / "asgpose_bench_model"), "--list"],
                            capture_output=True, text=True, check=True)
@@ -149,13 +156,12 @@ def main() -> None:
             if line.startswith("backend="):
                 kv = dict(x.split("=") for x in line.split())
                 ms = cv_model_ms(model, a.threads[-1], int(kv["backend"]), int(kv["target"]))
-                print(f"cv::dnn {line}: {ms if ms is None else f'{ms:.1f} ms'}")
+                print(f"  cv::dnn {line}: " + ("fails" if ms is None else
+                                                f"{ms[0]:.1f} / {ms[1]:.1f} ms"))
     for s in a.sizes:
         m = export_random(s, tmp / f"asg{s}.onnx")
         for t in a.threads:
-            o, c = ort_model_ms(m, t), cv_model_ms(m, t)
-            print(f"input {s}px threads={t}: onnxruntime {o:.1f} ms, cv::dnn {c:.1f} ms, "
-                  f"ratio {c / o:.2f}")
+            print(f"  input {s}px {_versus(m, t)}")
 
 
 if __name__ == "__main__":

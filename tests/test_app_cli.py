@@ -223,8 +223,10 @@ def test_interruption_keeps_whole_frames(model, tmp_path, sig, code):
     frames = [np.full((240, 320, 3), 40 + k, np.uint8) for k in range(8)]
     src = write_video(tmp_path / "long.avi", frames * 150)
     out = tmp_path / "p.csv"
+    annotated = tmp_path / "a.avi"
     proc = subprocess.Popen([sys.executable, "-m", "asgapp.cli", "video", str(src), "--out",
-                             str(out), "--model", str(model), "--threads", "1"],
+                             str(out), "--model", str(model), "--threads", "1", "--annotate",
+                             str(annotated)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -241,7 +243,13 @@ def test_interruption_keeps_whole_frames(model, tmp_path, sig, code):
     n = len(rows)
     assert 5 <= n < 1200
     assert [int(r[0]) for r in rows] == list(range(n))
-    assert not list(tmp_path.glob(".p.csv.*"))
+    assert not list(tmp_path.glob(".p.csv.*")) and not list(tmp_path.glob(".a.avi.*"))
+    # The annotated video is closed properly too (the signal may fall between the two sinks).
+    cap = cv2.VideoCapture(str(annotated))
+    count = 0
+    while cap.read()[0]:
+        count += 1
+    assert n - 1 <= count <= n
 
 
 def test_batch_resumes(model, tmp_path):

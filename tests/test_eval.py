@@ -160,6 +160,15 @@ def test_bad_inputs_exit_nonzero_with_one_line(csv_data, oracle_onnx, tmp_path, 
     assert "default model" in r.stderr
 
 
+def test_onnx_evaluation_does_not_load_torch(csv_data, oracle_onnx):
+    root, _ = csv_data
+    code = ("import sys; from asgpose.evaluate import run_eval; "
+            f"r = run_eval({str(root)!r}, 'csv', {str(oracle_onnx)!r}, progress=False); "
+            "assert r['n'] == 8; "
+            "assert not [m for m in sys.modules if m.split('.')[0] == 'torch'], 'torch loaded'")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
 def test_real_process_prints_one_line_not_a_traceback(tmp_path):
     r = subprocess.run([sys.executable, "-m", "asgpose.cli", "eval", "--data", str(tmp_path),
                         "--format", "nosuch", "--json", str(tmp_path / "x.json")],

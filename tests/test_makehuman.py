@@ -49,7 +49,7 @@ def test_read_mhclo_header_and_verts():
 
 
 def test_mesh_is_cropped_to_head_and_neck(assets, neutral):
-    skin = neutral.faces[np.isin(neutral.face_material, [0, 2])]
+    skin = neutral.faces[np.isin(neutral.face_material, [0, 2, 5])]
     v = neutral.vertices[np.unique(skin)]
     ext = v.max(axis=0) - v.min(axis=0)
     assert 0.14 < ext[0] < 0.22  # ear to ear, no shoulders (those are ~0.37 m)

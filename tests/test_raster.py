@@ -186,3 +186,20 @@ def test_background_composite():
     assert r.alpha[y, x] == 1.0 and tuple(r.image[y, x]) != (10, 200, 30)
     with pytest.raises(ValueError):
         render_head(procedural_head(), np.eye(3), cam, background=bg[:10])
+
+
+def test_shared_edges_are_drawn_once():
+    """Pixel centres exactly on the diagonal of a quad: no crack, and no double blend."""
+    cam = perspective_camera(100, 100, fov_deg=60.0)  # cx = cy = 49.5: the diagonal x = y
+    t = np.array([0.0, 0.0, 1.0])
+    opaque = render_head(_quad(_square(0.2), _uv_texture(32)), np.eye(3), cam, FLAT, t=t)
+    tex = np.full((8, 8, 4), 255, np.uint8)
+    tex[..., 3] = 128
+    glass = render_head(_quad(_square(0.2), tex, alpha_test=0.9, blend=True), np.eye(3), cam,
+                        FLAT, t=t)
+    diag = np.arange(40, 60)
+    on_edge = cam.project(np.array([[0.01, 0.01, 1.0]]))  # sanity: centre maps to 49.5 + 0.87
+    assert on_edge[0, 0] == pytest.approx(on_edge[0, 1])
+    assert (opaque.alpha[diag, diag] == 1.0).all()
+    assert glass.alpha[diag, diag] == pytest.approx(np.full(20, 128 / 255), abs=1e-6)
+    assert glass.alpha[45, 52] == pytest.approx(128 / 255, abs=1e-6)

@@ -479,7 +479,10 @@ class MakeHumanAssets:
             Material(_lash_texture(S), specular=0.0, alpha_test=0.9, blend=True, cull=False,
                      kind="lash"),
             # Neck cap: two-sided and lit on both sides (the fan folds over the uneven cut).
-            Material(skin_tex, specular=0.0, cull=False, kind="skin"),
+            Material(skin_tex, specular=0.0, cull=False, blend=True, kind="skin"),
+            # The fading neck band: blended, not depth-writing, so hair and the cap behind a
+            # transparent neck stay visible.
+            Material(skin_tex, specular=spec, shininess=shine, blend=True, kind="skin"),
         ]
         # Teeth and tongue: pick texels of the flat-colour texture.
         teeth = np.isin(self.face_group, [self.gid.get("helper-upper-teeth", -1),
@@ -527,13 +530,17 @@ class MakeHumanAssets:
         cap_rim = np.zeros(0, np.int64)
         cap_centre = -1
         if len(self.cap_edges):
-            # Own rim vertices (copies), so the cap shades flat instead of taking the neck's
-            # sideways normals (spokes).
+            # Own rim vertices, so the cap shades flat instead of taking the neck's sideways
+            # normals.
             rim, local = np.unique(self.cap_edges, return_inverse=True)
             local = local.reshape(-1, 2) + offset
             cap_rim = np.arange(offset, offset + len(rim))
             cap_centre = offset + len(rim)
-            parts_v.append(np.concatenate([c_used[rim], c_used[rim].mean(axis=0, keepdims=True)]))
+            # Flat, at the cut's lowest point: over the uneven cut a fan would fold and blend
+            # twice where it overlaps itself.
+            disc = c_used[rim].copy()
+            disc[:, 1] = disc[:, 1].min()
+            parts_v.append(np.concatenate([disc, disc.mean(axis=0, keepdims=True)]))
             a, b = local[:, 0], local[:, 1]
             parts_f.append(np.stack([b, a, np.full_like(a, cap_centre)], axis=1))
             # One skin texel for the whole cap: the rim's uvs run around the neck's UV strip.
@@ -583,6 +590,8 @@ class MakeHumanAssets:
         else:
             alpha[:nr] = ramp * ramp * (3 - 2 * ramp)
         alpha[cap_rim] = 0.0  # the cap fades in from the cut like the neck fades out
+        band = np.isin(fmat, [0, 2]) & (alpha[faces] < 0.999).any(axis=1)
+        fmat = np.where(band, 5, fmat).astype(np.int32)
         alpha[: self.n_render_verts][self.face_kind_vertex_mask()] = 1.0
 
         missing = [k for k in LANDMARK_NAMES if k not in ids]

@@ -23,9 +23,8 @@ P_SPEC, P_SHINE, P_ATEST, P_BLEND, P_CULL, P_BACK_B, P_BACK_G, P_BACK_R = range(
 #: Fractional alpha below which a blended fragment is ignored.
 BLEND_MIN = 0.04
 _NEAR = 1e-3
-#: Barycentric tolerance: pixel centres exactly on a shared edge (a symmetric face centred
-#: in the crop puts its midline there) must not fall through both triangles.
-_EPS = 1e-9
+#: Barycentric band around an edge where the stepped values are re-decided exactly.
+_TOL = 1e-7
 
 
 @njit(cache=True, inline="always")
@@ -203,20 +202,11 @@ def _setup(scr, faces, f, W, H):
 
 
 @njit(cache=True, inline="always")
-def _edges(scr, faces, f, area):
-    """Barycentric planes: b_k(px, py) = A_k px + B_k py + C_k for k = 0, 1."""
-    i0 = faces[f, 0]
-    i1 = faces[f, 1]
-    i2 = faces[f, 2]
-    x0 = scr[i0, 0]
-    y0 = scr[i0, 1]
-    x1 = scr[i1, 0]
-    y1 = scr[i1, 1]
-    x2 = scr[i2, 0]
-    y2 = scr[i2, 1]
-    inv = 1.0 / area
-    return ((y1 - y2) * inv, (x2 - x1) * inv, (x1 * y2 - x2 * y1) * inv,
-            (y2 - y0) * inv, (x0 - x2) * inv, (x2 * y0 - x0 * y2) * inv)
+def _top_left(a, b):
+    """Fill rule for pixel centres exactly on an edge with inward normal (a, b): a shared edge
+    belongs to exactly one of its two triangles (no crack, no double blend). The edge
+    functions are evaluated directly, so the two triangles see exactly opposite values."""
+    return a > 0.0 or (a == 0.0 and b > 0.0)
 
 
 @njit(cache=True)
@@ -245,7 +235,17 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         i2 = faces[f, 2]
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        A0, B0, C0, A1, B1, C1 = _edges(scr, faces, f, area)
+        x0, y0 = scr[i0, 0], scr[i0, 1]
+        x1, y1 = scr[i1, 0], scr[i1, 1]
+        x2, y2 = scr[i2, 0], scr[i2, 1]
+        sg = 1.0 if area > 0.0 else -1.0
+        inv = sg / area
+        tl0 = _top_left(sg * (y1 - y2), sg * (x2 - x1))
+        tl1 = _top_left(sg * (y2 - y0), sg * (x0 - x2))
+        tl2 = _top_left(sg * (y0 - y1), sg * (x1 - x0))
+        # Barycentric planes b_k = A_k px + B_k py + C_k, stepped along the row.
+        A0, B0, C0 = (y1 - y2) / area, (x2 - x1) / area, (x1 * y2 - x2 * y1) / area
+        A1, B1, C1 = (y2 - y0) / area, (x0 - x2) / area, (x2 * y0 - x0 * y2) / area
         atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
             b0 = A0 * xmin + B0 * py + C0
@@ -256,7 +256,18 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                     b0 += A0
                     b1 += A1
                 b2 = 1.0 - b0 - b1
-                if b0 < -_EPS or b1 < -_EPS or b2 < -_EPS:
+                out = b0 < -_TOL or b1 < -_TOL or b2 < -_TOL
+                if not out and (b0 < _TOL or b1 < _TOL or b2 < _TOL):
+                    # On an edge within rounding: decide with the exact edge functions.
+                    e0 = sg * ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py))
+                    e1 = sg * ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py))
+                    e2 = sg * ((x0 - px) * (y1 - py) - (x1 - px) * (y0 - py))
+                    out = (e0 < 0.0 or e1 < 0.0 or e2 < 0.0 or (e0 == 0.0 and not tl0)
+                           or (e1 == 0.0 and not tl1) or (e2 == 0.0 and not tl2))
+                    b0 = e0 * inv
+                    b1 = e1 * inv
+                    b2 = 1.0 - b0 - b1
+                if out:
                     if inside:
                         break  # convex: the span is over
                     continue
@@ -341,7 +352,17 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         i2 = faces[f, 2]
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        A0, B0, C0, A1, B1, C1 = _edges(scr, faces, f, area)
+        x0, y0 = scr[i0, 0], scr[i0, 1]
+        x1, y1 = scr[i1, 0], scr[i1, 1]
+        x2, y2 = scr[i2, 0], scr[i2, 1]
+        sg = 1.0 if area > 0.0 else -1.0
+        inv = sg / area
+        tl0 = _top_left(sg * (y1 - y2), sg * (x2 - x1))
+        tl1 = _top_left(sg * (y2 - y0), sg * (x0 - x2))
+        tl2 = _top_left(sg * (y0 - y1), sg * (x1 - x0))
+        # Barycentric planes b_k = A_k px + B_k py + C_k, stepped along the row.
+        A0, B0, C0 = (y1 - y2) / area, (x2 - x1) / area, (x1 * y2 - x2 * y1) / area
+        A1, B1, C1 = (y2 - y0) / area, (x0 - x2) / area, (x2 * y0 - x0 * y2) / area
         atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
             b0 = A0 * xmin + B0 * py + C0
@@ -352,7 +373,18 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                     b0 += A0
                     b1 += A1
                 b2 = 1.0 - b0 - b1
-                if b0 < -_EPS or b1 < -_EPS or b2 < -_EPS:
+                out = b0 < -_TOL or b1 < -_TOL or b2 < -_TOL
+                if not out and (b0 < _TOL or b1 < _TOL or b2 < _TOL):
+                    # On an edge within rounding: decide with the exact edge functions.
+                    e0 = sg * ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py))
+                    e1 = sg * ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py))
+                    e2 = sg * ((x0 - px) * (y1 - py) - (x1 - px) * (y0 - py))
+                    out = (e0 < 0.0 or e1 < 0.0 or e2 < 0.0 or (e0 == 0.0 and not tl0)
+                           or (e1 == 0.0 and not tl1) or (e2 == 0.0 and not tl2))
+                    b0 = e0 * inv
+                    b1 = e1 * inv
+                    b2 = 1.0 - b0 - b1
+                if out:
                     if inside:
                         break  # convex: the span is over
                     continue

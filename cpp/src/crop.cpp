@@ -65,9 +65,11 @@ void warp_float(const cv::Mat& src, const cv::Matx23d& A, int size, cv::Mat& dst
         out[3 * x] = out[3 * x + 1] = out[3 * x + 2] = 0;
         continue;
       }
-      const float x0f = std::floor(sx), y0f = std::floor(sy);
-      const float ax = sx - x0f, ay = sy - y0f;
-      const int x0 = static_cast<int>(x0f), y0 = static_cast<int>(y0f);
+      // floor without a libm call (|sx|, |sy| < 1e8 fit an int).
+      int x0 = static_cast<int>(sx), y0 = static_cast<int>(sy);
+      x0 -= static_cast<float>(x0) > sx;
+      y0 -= static_cast<float>(y0) > sy;
+      const float ax = sx - static_cast<float>(x0), ay = sy - static_cast<float>(y0);
       if (x0 >= 0 && y0 >= 0 && x0 + 1 < src.cols && y0 + 1 < src.rows) {
         // Inside: no border tests (same arithmetic as below).
         const uchar* r0 = src.ptr<uchar>(y0) + 3 * x0;
