@@ -30,8 +30,9 @@ def landmark_box(points: np.ndarray) -> np.ndarray:
     return np.array([p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()])
 
 
-def expand_box(box: np.ndarray, margin: float, image_wh: tuple[int, int] | None = None) -> np.ndarray:
-    """Grow a box by ``margin`` of its width/height on each side, optionally clipped to the image."""
+def expand_box(box: np.ndarray, margin: float,
+               image_wh: tuple[int, int] | None = None) -> np.ndarray:
+    """Grow a box by ``margin`` of its width/height on each side, optionally clipped."""
     x0, y0, x1, y1 = np.asarray(box, dtype=np.float64)
     w, h = x1 - x0, y1 - y0
     out = np.array([x0 - margin * w, y0 - margin * h, x1 + margin * w, y1 + margin * h])
@@ -47,7 +48,8 @@ def clip_box(box: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
     return np.array([max(x0, 0.0), max(y0, 0.0), min(x1, float(W)), min(y1, float(H))])
 
 
-def square_box(box: np.ndarray, scale: float = 1.0, shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+def square_box(box: np.ndarray, scale: float = 1.0,
+               shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Square box centred on ``box`` (plus ``shift`` x side), side = ``scale`` x max(w, h)."""
     x0, y0, x1, y1 = np.asarray(box, dtype=np.float64)
     side = scale * max(x1 - x0, y1 - y0)

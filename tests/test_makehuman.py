@@ -217,3 +217,16 @@ def test_frame_pitch_offset_tilts_the_canonical_head(assets):
     for k in ra.landmarks_2d:
         assert rb.landmarks_2d[k] == pytest.approx(ra.landmarks_2d[k], abs=1e-3), k
     assert np.array_equal(np.isnan(ra.face_points_2d), np.isnan(rb.face_points_2d))
+
+
+@pytest.mark.parametrize("neck", ["fade", "collar"])
+def test_faded_faces_do_not_write_depth(assets, neck):
+    """Every face that is partly transparent (the neck fade) is blended, so it cannot hide
+    the hair behind it; the opaque skin has full alpha."""
+    inst = assets.sample(np.random.default_rng(3), neck=neck)
+    a = inst.vertex_alpha[inst.faces].min(axis=1)
+    blended = np.array([m.blend for m in inst.materials])[inst.face_material]
+    assert (a < 1.0).any()
+    assert blended[a < 0.999].all()
+    kinds = np.array([m.kind for m in inst.materials])[inst.face_material]
+    assert (a[(kinds == "skin") & ~blended] == 1.0).all()
