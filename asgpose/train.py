@@ -48,6 +48,12 @@ DEFAULTS: dict[str, Any] = {
         "num_workers": 4,
         # Cap on validation images (None = all): validation runs every epoch.
         "val_limit": None,
+        # Extra validation sources evaluated every epoch and logged under their name:
+        # a list of {format, root, name[, limit][, reader options]}. They never train.
+        "monitor": [],
+        # "SOURCE.METRIC" that picks best.pt, e.g. "val.mae" or "aflw-yaw.yaw" (lower is
+        # better); "auto": the val source with train.select_metric.
+        "select": "auto",
     },
     "train": {
         "epochs": 50,
@@ -188,6 +194,55 @@ def validate_config(cfg: dict[str, Any]) -> None:
             raise ConfigError(f"a data source must be {{format, root}}, got {src!r}")
         if not Path(src["root"]).exists():
             raise ConfigError(f"data root not found: {src['root']}")
+    monitor_sources(cfg)
+    source, _ = select_spec(cfg)
+    if source is not None and source != "val" and source not in \
+            {m["name"] for m in d.get("monitor") or []}:
+        raise ConfigError(f"data.select {d.get('select')!r}: no validation source named "
+                          f"{source!r}")
+    if source == "val" and not d["val"]:
+        raise ConfigError(f"data.select {d.get('select')!r} needs data.val")
+
+
+#: Keys of an epoch record that a monitor name may not shadow.
+RESERVED_NAMES = frozenset({"epoch", "global_step", "lr", "loss", "val"})
+
+
+def monitor_sources(cfg: dict[str, Any]) -> list[dict[str, Any]]:
+    """``data.monitor`` checked: a list of ``{format, root, name[, limit], ...}``, unique names
+    that do not shadow an epoch-record key. Raises :class:`ConfigError`."""
+    mons = cfg["data"].get("monitor") or []
+    if not isinstance(mons, list):
+        raise ConfigError(f"data.monitor must be a list of sources, got {mons!r}")
+    seen: set[str] = set()
+    for m in mons:
+        if not isinstance(m, dict) or not {"format", "root", "name"} <= set(m):
+            raise ConfigError(f"a data.monitor source must be {{format, root, name}}, got {m!r}")
+        name = m["name"]
+        if not isinstance(name, str) or not name or "." in name or name in RESERVED_NAMES \
+                or name.startswith("loss"):
+            raise ConfigError(f"data.monitor name {name!r} is empty, has a dot or is reserved")
+        if name in seen:
+            raise ConfigError(f"data.monitor name {name!r} is used twice")
+        seen.add(name)
+        limit = m.get("limit")
+        if limit is not None and (not isinstance(limit, int) or limit < 1):
+            raise ConfigError(f"data.monitor {name}: limit must be a positive integer")
+        if not Path(m["root"]).exists():
+            raise ConfigError(f"data root not found: {m['root']}")
+    return mons
+
+
+def select_spec(cfg: dict[str, Any]) -> tuple[str | None, str | None]:
+    """``data.select`` -> ``(source, metric)``; ``("val", None)`` = the val source with
+    ``train.select_metric``; ``(None, None)`` when nothing selects (no val, "auto")."""
+    sel = cfg["data"].get("select", "auto")
+    if sel in ("auto", None):
+        return ("val", None) if cfg["data"]["val"] else (None, None)
+    if not isinstance(sel, str) or "." not in sel:
+        raise ConfigError(f"data.select must be 'SOURCE.METRIC' (e.g. val.mae), got {sel!r}")
+    source, metric = sel.rsplit(".", 1)
+    return source, metric
 
 
 # ----------------------------------------------------------------------------- RNG and files
@@ -310,11 +365,12 @@ def _resolve_bool(value: Any, on_cuda: bool) -> bool:
 def read_source(src: dict[str, Any]) -> list:
     """``{format, root[, options]}`` -> ``PoseRecord`` list (``asgpose.datasets.read_dataset``).
 
-    Extra keys of the source (``max_abs_deg``, ``margin``...) go to the reader.
+    Extra keys of the source (``max_abs_deg``, ``margin``...) go to the reader; ``name`` and
+    ``limit`` (of monitor sources) do not.
     """
     from asgpose.datasets import read_dataset
 
-    options = {k: v for k, v in src.items() if k not in ("format", "root")}
+    options = {k: v for k, v in src.items() if k not in ("format", "root", "name", "limit")}
     try:
         return read_dataset(src["root"], src["format"], **options)
     except (OSError, ValueError, TypeError) as e:
@@ -493,12 +549,17 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
     if steps_per_epoch == 0:
         raise ConfigError(f"fewer training images per process ({len(base_sampler)}) than "
                           f"train.batch_size ({batch})")
-    val_records = None
+    # Validation sources by name: "val" (data.val) and the data.monitor ones.
+    evals: dict[str, list] = {}
     if cfg["data"]["val"]:
-        val_records = read_source(cfg["data"]["val"])
+        evals["val"] = read_source(cfg["data"]["val"])
         if cfg["data"].get("val_limit"):
-            val_records = val_records[: int(cfg["data"]["val_limit"])]
-    elif _is_main() and progress:
+            evals["val"] = evals["val"][: int(cfg["data"]["val_limit"])]
+    for m in monitor_sources(cfg):
+        recs = read_source(m)
+        evals[m["name"]] = recs[: int(m["limit"])] if m.get("limit") else recs
+    sel_source, sel_metric = select_spec(cfg)
+    if sel_source is None and _is_main() and progress:
         print("note: no data.val: best.pt is not written (last.pt only)", flush=True)
 
     every = int(t["checkpoint_every_steps"] or 0)
@@ -586,19 +647,25 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                            for k, v in state["loss_sum"].items()})
             scheduler.step()
             improved = False
-            if val_records is not None and _is_main():
+            if evals and _is_main():
                 from asgpose.evaluate import TorchPredictor, evaluate_records
 
-                metrics = evaluate_records(TorchPredictor(model, device=device), val_records,
-                                           batch_size=int(t["val_batch_size"]), progress=False)
-                name = select_metric(cfg, metrics)
-                record["val"] = {k: v for k, v in metrics.items() if k != "crop"}
-                value = metrics.get(name)
-                if value is not None and math.isfinite(value):
-                    best = state["best"]
-                    improved = best is None or value < best["value"]
-                    if improved:
-                        state["best"] = {"metric": name, "value": float(value), "epoch": epoch + 1}
+                predictor = TorchPredictor(model, device=device)
+                for src_name, recs in evals.items():
+                    metrics = evaluate_records(predictor, recs,
+                                               batch_size=int(t["val_batch_size"]),
+                                               progress=False)
+                    record[src_name] = {k: v for k, v in metrics.items() if k != "crop"}
+                if sel_source is not None:
+                    metrics = record[sel_source]
+                    name = sel_metric or select_metric(cfg, metrics)
+                    value = metrics.get(name)
+                    if isinstance(value, int | float) and math.isfinite(value):
+                        best = state["best"]
+                        improved = best is None or value < best["value"]
+                        if improved:
+                            state["best"] = {"metric": name, "value": float(value),
+                                             "epoch": epoch + 1, "source": sel_source}
             state["history"].append(record)
             state["epoch"] = epoch + 1
             state["step_in_epoch"] = 0
@@ -607,7 +674,8 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                 if improved:
                     save_atomic({"version": CHECKPOINT_VERSION, "model_config": dict(model.config),
                                  "state_dict": model.state_dict(), "epoch": epoch + 1,
-                                 "val": record.get("val"), "best": state["best"]}, best_path)
+                                 "val": record.get("val"), "best": state["best"],
+                                 **{n: record[n] for n in evals if n != "val"}}, best_path)
                 save_last()
                 with open(log_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
@@ -615,6 +683,10 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                     v = record.get("val", {})
                     shown = {k: round(v[k], 3) for k in ("mae", "yaw", "maev")
                              if isinstance(v.get(k), float)}
+                    for n in evals:
+                        if n != "val":
+                            shown[n] = {k: round(record[n][k], 3) for k in ("mae", "yaw")
+                                        if isinstance(record[n].get(k), float)}
                     print(f"epoch {epoch + 1}: loss {record['loss']:.4f}"
                           + (f" val {shown}" if shown else ""), flush=True)
             if dist.is_initialized():

@@ -227,6 +227,6 @@ def test_faded_faces_do_not_write_depth(assets, neck):
     a = inst.vertex_alpha[inst.faces].min(axis=1)
     blended = np.array([m.blend for m in inst.materials])[inst.face_material]
     assert (a < 1.0).any()
-    assert blended[a < 0.999].all()
+    assert blended[a < 1.0].all()
     kinds = np.array([m.kind for m in inst.materials])[inst.face_material]
     assert (a[(kinds == "skin") & ~blended] == 1.0).all()

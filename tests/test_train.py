@@ -255,3 +255,51 @@ def test_bf16_autocast_and_channels_last_on_cpu(data, tmp_path):
     assert np.isfinite(rec["loss"]) and np.isfinite(rec["val"]["mae"])
     w = _weights(tmp_path / "amp" / "last.pt")
     assert all(v.dtype != torch.bfloat16 for v in w.values())  # weights stay float32
+
+
+def test_monitor_sources_are_logged_and_select_picks_best(data, tmp_path):
+    from _asgdata import write_yaw_dataset
+
+    from asgpose.models import load_checkpoint
+
+    write_yaw_dataset(tmp_path / "yaw", [-40.0, -5.0, 10.0, 60.0, 20.0])
+    cfg = tiny_config(data / "train", data / "val", epochs=3)
+    cfg["data"]["monitor"] = [{"format": "aflw-yaw", "root": str(tmp_path / "yaw"),
+                               "name": "real", "limit": 4},
+                              {"format": "csv", "root": str(data / "train"), "name": "tr"}]
+    cfg["data"]["select"] = "real.yaw"
+    tr.train(cfg, tmp_path / "run", progress=False)
+    lines = [json.loads(s) for s in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    for r in lines:
+        assert r["real"]["n"] == 4 and r["real"]["mae"] is None  # yaw-only, limited to 4
+        assert r["tr"]["n"] == 12 and r["val"]["n"] == 8
+    best_epoch = 1 + int(np.argmin([r["real"]["yaw"] for r in lines]))
+    _, best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["best"] == {"metric": "yaw", "value": pytest.approx(lines[best_epoch - 1]
+                                                                     ["real"]["yaw"]),
+                            "epoch": best_epoch, "source": "real"}
+    assert best["real"]["yaw"] == pytest.approx(lines[best_epoch - 1]["real"]["yaw"])
+
+
+def test_default_select_is_val_mae_and_bad_monitor_configs_are_errors(data, tmp_path):
+    cfg = tiny_config(data / "train", data / "val", epochs=1)
+    assert tr.select_spec(cfg) == ("val", None)
+    assert tr.select_spec(tiny_config(data / "train", None)) == (None, None)
+    good = {"format": "csv", "root": str(data / "val"), "name": "m"}
+    for monitor, select, match in (
+            ([good, good], "auto", "used twice"),
+            ([{**good, "name": "val"}], "auto", "reserved"),
+            ([{**good, "name": "a.b"}], "auto", "has a dot"),
+            ([{"format": "csv", "root": str(data / "val")}], "auto", "format, root, name"),
+            ([{**good, "root": str(tmp_path / "none")}], "auto", "data root not found"),
+            ([{**good, "limit": 0}], "auto", "limit"),
+            ([good], "other.mae", "no validation source named 'other'"),
+            ([good], "mae", "SOURCE.METRIC")):
+        c = json.loads(json.dumps(cfg))
+        c["data"]["monitor"], c["data"]["select"] = monitor, select
+        with pytest.raises(tr.ConfigError, match=match):
+            tr.validate_config(c)
+    c = json.loads(json.dumps(tiny_config(data / "train", None)))
+    c["data"]["select"] = "val.mae"
+    with pytest.raises(tr.ConfigError, match="needs data.val"):
+        tr.validate_config(c)

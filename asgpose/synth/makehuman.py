@@ -590,7 +590,7 @@ class MakeHumanAssets:
         else:
             alpha[:nr] = ramp * ramp * (3 - 2 * ramp)
         alpha[cap_rim] = 0.0  # the cap fades in from the cut like the neck fades out
-        band = np.isin(fmat, [0, 2]) & (alpha[faces] < 0.999).any(axis=1)
+        band = np.isin(fmat, [0, 2]) & (alpha[faces] < 1.0).any(axis=1)
         fmat = np.where(band, 5, fmat).astype(np.int32)
         alpha[: self.n_render_verts][self.face_kind_vertex_mask()] = 1.0
 
