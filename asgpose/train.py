@@ -66,6 +66,10 @@ DEFAULTS: dict[str, Any] = {
         "channels_last": "auto",
         # A checkpoint (last.pt) every N optimizer steps, besides the one at each epoch end.
         "checkpoint_every_steps": 500,
+        # Samples per epoch (None: the whole training set). Smaller: an epoch is a slice of
+        # one shuffled pass, so consecutive epochs cover the data once per pass, and
+        # validation, lr decay and best.pt come that much more often.
+        "epoch_samples": None,
         "val_batch_size": 128,
         # Metric that picks best.pt ("auto": mae for full-pose validation, yaw for yaw-only).
         "select_metric": "auto",
@@ -184,6 +188,10 @@ def validate_config(cfg: dict[str, Any]) -> None:
     for k in ("epochs", "batch_size"):
         if not isinstance(t[k], int) or t[k] < 1:
             raise ConfigError(f"train.{k} must be a positive integer, got {t[k]!r}")
+    es = t.get("epoch_samples")
+    if es is not None and (not isinstance(es, int) or es < t["batch_size"]):
+        raise ConfigError(f"train.epoch_samples must be null or an integer >= batch_size, "
+                          f"got {es!r}")
     for k in ("lr", "lr_gamma"):
         if not isinstance(t[k], int | float) or t[k] <= 0:
             raise ConfigError(f"train.{k} must be a positive number, got {t[k]!r}")
@@ -300,18 +308,24 @@ def write_text_atomic(path: str | Path, text: str) -> None:
 
 
 class SkipSampler(Sampler[int]):
-    """The indices of ``base`` from position ``skip`` on: resumes an epoch mid-way."""
+    """The indices of ``base`` at positions ``[skip, stop)``: resumes an epoch mid-way, and
+    cuts one slice of a pass (``stop`` None: to the end)."""
 
-    def __init__(self, base: Sampler[int], skip: int = 0):
-        self.base, self.skip = base, int(skip)
+    def __init__(self, base: Sampler[int], skip: int = 0, stop: int | None = None):
+        self.base, self.skip, self.stop = base, int(skip), stop
 
     def __iter__(self) -> Iterator[int]:
         for i, idx in enumerate(self.base):
+            if self.stop is not None and i >= self.stop:
+                return
             if i >= self.skip:
                 yield idx
 
     def __len__(self) -> int:
-        return max(len(self.base) - self.skip, 0)  # type: ignore[arg-type]
+        n = len(self.base)  # type: ignore[arg-type]
+        if self.stop is not None:
+            n = min(n, self.stop)
+        return max(n - self.skip, 0)
 
 
 def sample_seed(seed: int, epoch: int, index: int) -> int:
@@ -545,10 +559,16 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
     batch = int(t["batch_size"])
     base_sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
                                       seed=seed, drop_last=True)
-    steps_per_epoch = len(base_sampler) // batch
+    per_rank = len(base_sampler)
+    if t.get("epoch_samples"):
+        per_rank = min(per_rank, int(t["epoch_samples"]) // world)
+    steps_per_epoch = per_rank // batch
     if steps_per_epoch == 0:
-        raise ConfigError(f"fewer training images per process ({len(base_sampler)}) than "
+        raise ConfigError(f"fewer training images per process ({per_rank}) than "
                           f"train.batch_size ({batch})")
+    # Epochs per pass over the data: epoch e is slice e % k of the order of pass e // k.
+    epochs_per_pass = max(len(base_sampler) // (steps_per_epoch * batch), 1)
+    epoch_len = steps_per_epoch * batch
     # Validation sources by name: "val" (data.val) and the data.monitor ones.
     evals: dict[str, list] = {}
     if cfg["data"]["val"]:
@@ -587,8 +607,10 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
         while state["epoch"] < int(t["epochs"]):
             epoch = state["epoch"]
             train_ds.set_epoch(epoch)
-            base_sampler.set_epoch(epoch)
-            sampler = SkipSampler(base_sampler, state["step_in_epoch"] * batch)
+            base_sampler.set_epoch(epoch // epochs_per_pass)
+            lo = (epoch % epochs_per_pass) * epoch_len
+            sampler = SkipSampler(base_sampler, lo + state["step_in_epoch"] * batch,
+                                  lo + epoch_len)
             loader_gen = torch.Generator().manual_seed(sample_seed(seed, epoch, 2**31 - 1))
             loader = DataLoader(train_ds, batch_size=batch, sampler=sampler, drop_last=True,
                                 num_workers=workers, pin_memory=on_cuda, generator=loader_gen,

@@ -204,6 +204,14 @@ def test_bad_input_is_one_line_with_its_code(bad, case):
     assert not [x for x in d.iterdir() if x.name.startswith(".")]
 
 
+def test_output_under_a_regular_file_is_unwritable(model, noise_video, tmp_path):
+    # Unlike permission bits, this holds for root too (CI runs as root).
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    p = run_cli("video", str(noise_video), "--out", str(blocker / "p.csv"), "--model", str(model))
+    assert_one_line_error(p, ExitCode.OUTPUT_UNWRITABLE)
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root ignores directory permissions")
 def test_read_only_output_folder(model, noise_video, tmp_path):
     ro = tmp_path / "ro"

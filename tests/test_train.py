@@ -303,3 +303,34 @@ def test_default_select_is_val_mae_and_bad_monitor_configs_are_errors(data, tmp_
     c["data"]["select"] = "val.mae"
     with pytest.raises(tr.ConfigError, match="needs data.val"):
         tr.validate_config(c)
+
+
+def test_epoch_samples_slices_one_pass_per_k_epochs(data, tmp_path, monkeypatch):
+    """12 images, batch 4, epoch_samples 4: 3 epochs of 1 step cover each pass exactly once."""
+    seen: list[int] = []
+    build = tr.build_train_dataset
+
+    class Spy(torch.utils.data.Dataset):
+        def __init__(self, ds):
+            self.ds = ds
+
+        def set_epoch(self, e):
+            self.ds.set_epoch(e)
+
+        def __len__(self):
+            return len(self.ds)
+
+        def __getitem__(self, i):
+            seen.append(int(i))
+            return self.ds[i]
+
+    monkeypatch.setattr(tr, "build_train_dataset", lambda c: Spy(build(c)))
+    cfg = tiny_config(data / "train", None, epochs=6, epoch_samples=4)
+    state = tr.train(cfg, tmp_path / "run", progress=False)
+    assert (state["epoch"], state["global_step"]) == (6, 6)
+    assert sorted(seen[:12]) == list(range(12)) and sorted(seen[12:]) == list(range(12))
+    assert seen[:12] != seen[12:]  # each pass has its own order
+    assert tr.SkipSampler(range(10), 2, 5).__len__() == 3
+    assert list(tr.SkipSampler(range(10), 2, 5)) == [2, 3, 4]
+    with pytest.raises(tr.ConfigError, match="epoch_samples"):
+        tr.validate_config(tiny_config(data / "train", None, epoch_samples=2))

@@ -2,6 +2,16 @@ add_executable(asgpose_test_core test_core.cpp)
 target_link_libraries(asgpose_test_core PRIVATE asgpose)
 add_test(NAME core COMMAND asgpose_test_core WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
 
+# CLI smoke tests that need neither Python nor a pose model: one-line errors.
+add_test(NAME cli_missing_input COMMAND asgpose-cli video /nonexistent/in.mp4 --out x.csv)
+set_tests_properties(cli_missing_input PROPERTIES PASS_REGULAR_EXPRESSION "error: input not found")
+add_test(NAME cli_bad_url COMMAND asgpose-cli video ftp://host/in.mp4 --out x.csv)
+set_tests_properties(cli_bad_url PROPERTIES PASS_REGULAR_EXPRESSION "unsupported URL scheme")
+add_test(NAME cli_usage COMMAND asgpose-cli vidoe in.mp4)
+set_tests_properties(cli_usage PROPERTIES PASS_REGULAR_EXPRESSION "expected the command 'video'")
+add_test(NAME cli_config COMMAND asgpose-cli config)
+set_tests_properties(cli_config PROPERTIES PASS_REGULAR_EXPRESSION "crop.DETECTION_SCALE=")
+
 add_executable(asgpose_geometry_io geometry_io.cpp)
 target_link_libraries(asgpose_geometry_io PRIVATE asgpose)
 

@@ -281,9 +281,10 @@ class Pipeline {
   ~Pipeline();
   Pipeline(const Pipeline&) = delete;
   Pipeline& operator=(const Pipeline&) = delete;
-  // Frame in, poses out (sorted by face_id). No per-frame allocation in steady state: the
-  // detector blobs, crops, network inputs, tracker scratch and `out` are reused (cv::dnn's
-  // own forward() keeps its buffers between calls of the same input shape).
+  // Frame in, poses out (sorted by face_id). Our code allocates nothing per frame in steady
+  // state (up to 64 faces): the detector blob, crops, network inputs, tracker and smoother
+  // state and `out` are reused. cv::dnn::Net::forward() itself still makes ~1000 small
+  // allocations per YuNet run and ~70 per pose run (OpenCV 4.6; tests/alloc_probe.cpp).
   // Frame i (counted from construction or reset()) has time i / fps.
   void process(const cv::Mat& frame_bgr, std::vector<FacePose>& out);
   // The same with the frame's time in seconds (used by the smoother).

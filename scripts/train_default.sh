@@ -1,0 +1,140 @@
+#!/usr/bin/env bash
+# Train the default model (configs/default_cpu.yaml) on CC0 synthetic data, in the background.
+#
+#   scripts/train_default.sh            start in the background (nohup + setsid), print PID/log
+#   scripts/train_default.sh status     is it running, last log lines, last epoch record
+#   scripts/train_default.sh stop       SIGTERM the job (training checkpoints the step in flight)
+#   scripts/train_default.sh run        the job itself, in the foreground
+#
+# Idempotent and safe to re-run after a kill at any moment: a lock lets one job run at a time;
+# `asgpose synth` skips complete shards and redoes the partial one; training continues from
+# last.pt (written atomically) with --resume. Everything lives OUTSIDE the repository in
+# $ASGPOSE_WORK (default /work/asgpose-work):
+#   synth/val_s0_128/     2,000 validation crops (--split val: identities disjoint from train)
+#   synth/train_s0_128/   48,000 training crops
+#   runs/default_cpu/     last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
+#   logs/train_default.log, train_default.pid
+#
+# Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
+# ASGPOSE_AFLW_YAW (real yaw-only validation set, research-only, monitored never trained on;
+# default ../shared/data/aflw-yaw-val, skipped when absent), N_TRAIN, RENDER_WORKERS.
+# A finished run is extended with:  asgpose train --out RUN --resume --set epochs=N
+set -euo pipefail
+
+REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+WORK=${ASGPOSE_WORK:-/work/asgpose-work}
+PY=${ASGPOSE_PYTHON:-$REPO/.venv/bin/python}
+ASSETS=${ASGPOSE_ASSETS:-$REPO/../shared/assets/makehuman}
+AFLW=${ASGPOSE_AFLW_YAW:-$REPO/../shared/data/aflw-yaw-val}
+N_TRAIN=${N_TRAIN:-48000}
+N_VAL=2000
+SIZE=128
+RENDER_WORKERS=${RENDER_WORKERS:-2}
+RUN=$WORK/runs/default_cpu
+LOG=$WORK/logs/train_default.log
+PIDFILE=$WORK/train_default.pid
+LOCK=$WORK/train_default.lock
+
+log() { echo "[$(date -u +%FT%TZ)] $*"; }
+
+running_pid() {
+    local pid
+    pid=$(cat "$PIDFILE" 2>/dev/null) || return 1
+    [[ -n $pid ]] && kill -0 "$pid" 2>/dev/null && echo "$pid"
+}
+
+cmd_start() {
+    mkdir -p "$WORK/logs"
+    if pid=$(running_pid); then
+        echo "already running: PID $pid, log $LOG"
+        return 0
+    fi
+    setsid nohup "$0" run >>"$LOG" 2>&1 </dev/null &
+    echo $! >"$PIDFILE"
+    echo "started: PID $! (process group leader), log $LOG, work folder $WORK"
+}
+
+cmd_status() {
+    if pid=$(running_pid); then echo "running: PID $pid"; else echo "not running"; fi
+    echo "log: $LOG"
+    [[ -f $LOG ]] && tr '\r' '\n' <"$LOG" | grep -v '^\s*$' | tail -n 5
+    [[ -f $RUN/metrics.jsonl ]] && echo "last epoch: $(tail -n 1 "$RUN/metrics.jsonl")"
+    return 0
+}
+
+cmd_stop() {
+    if pid=$(running_pid); then
+        # The whole process group: the script, the trainer (checkpoints, then exits), workers.
+        kill -TERM -- "-$pid"
+        echo "sent SIGTERM to process group $pid"
+    else
+        echo "not running"
+    fi
+}
+
+cmd_run() {
+    mkdir -p "$WORK/logs" "$WORK/synth" "$WORK/runs"
+    exec 9>"$LOCK"
+    if ! flock -n 9; then
+        log "another train_default.sh job holds $LOCK; nothing to do"
+        return 0
+    fi
+    echo $$ >"$PIDFILE"
+    child=0
+    trap 'log "SIGTERM: stopping"; [[ $child -gt 0 ]] && kill -TERM $child 2>/dev/null;
+          wait $child 2>/dev/null; exit 143' TERM INT
+    export ASGPOSE_ASSETS=$ASSETS
+    # Other jobs share the 2 cores: passive OpenMP waits instead of spinning threads that a
+    # busy scheduler preempts (measured: 2 spinning threads ran ~3x slower than 1 under load).
+    export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
+    export TQDM_MININTERVAL=${TQDM_MININTERVAL:-60}
+    cd "$WORK"
+    log "train_default.sh: repo $REPO, work $WORK, git $(git -C "$REPO" rev-parse --short HEAD \
+        2>/dev/null || echo '?')"
+
+    log "render val: $N_VAL images at $SIZE px"
+    "$PY" -m asgpose.cli synth --n "$N_VAL" --out synth/val_s0_128 --size "$SIZE" \
+        --workers "$RENDER_WORKERS" --seed 0 --split val & child=$!; wait $child
+    log "render train: $N_TRAIN images at $SIZE px"
+    "$PY" -m asgpose.cli synth --n "$N_TRAIN" --out synth/train_s0_128 --size "$SIZE" \
+        --workers "$RENDER_WORKERS" --seed 0 --split train & child=$!; wait $child
+
+    local args=()
+    if [[ -f $RUN/last.pt ]]; then
+        args=(--resume)
+        if [[ ! -d $AFLW ]] && grep -q '"aflw-yaw"' "$RUN/config.json" 2>/dev/null; then
+            args+=(--set "data.monitor=[]")
+        fi
+        log "resume training from $RUN/last.pt"
+    else
+        args=(--config "$REPO/configs/default_cpu.yaml")
+        if [[ -d $AFLW ]]; then
+            args+=(--set "data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), \
+name: aflw-yaw}]")
+        else
+            log "no $AFLW: training without the real-face monitor"
+        fi
+        log "start training into $RUN"
+    fi
+    # A crash (not a stop) is retried from last.pt a few times.
+    local tries=0 rc=0
+    while :; do
+        rc=0
+        "$PY" -m asgpose.cli train --out "$RUN" "${args[@]}" & child=$!
+        wait $child || rc=$?
+        [[ $rc -eq 0 ]] && { log "training finished"; break; }
+        tries=$((tries + 1))
+        log "training exited with code $rc (try $tries)"
+        [[ $tries -ge 3 || $rc -eq 2 ]] && { log "giving up"; exit "$rc"; }
+        sleep 30
+        args=(--resume)
+    done
+}
+
+case "${1:-start}" in
+    start) cmd_start ;;
+    run) cmd_run ;;
+    status) cmd_status ;;
+    stop) cmd_stop ;;
+    *) echo "usage: $0 [start|status|stop|run]" >&2; exit 2 ;;
+esac
