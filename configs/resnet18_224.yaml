@@ -18,6 +18,10 @@ data:
   # Validation set picks best.pt: a validation split you choose, never the benchmark test set.
   val: {format: csv, root: data/synth/val}
   val_limit: null
+  # More validation sources, evaluated and logged every epoch under their name (never
+  # trained on), e.g. [{format: aflw-yaw, root: ../shared/data/aflw-yaw-val, name: aflw-yaw}]
+  monitor: []
+  select: auto              # SOURCE.METRIC that picks best.pt (val.mae, aflw-yaw.yaw...)
   # asgpose.datasets.augment.AugmentConfig fields; {} = its defaults; null = no augmentation.
   aug: {}
   num_workers: 8
@@ -30,5 +34,6 @@ train:
   amp: auto                 # bf16 autocast on CUDA
   channels_last: auto       # on CUDA
   checkpoint_every_steps: 500
+  epoch_samples: null        # samples per epoch; null = the whole training set
   val_batch_size: 128
   select_metric: auto       # mae (full pose) or yaw (yaw-only validation)

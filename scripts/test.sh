@@ -22,5 +22,8 @@ python3.11 -m venv "$VENV" 2>/dev/null || python3 -m venv "$VENV"
 "$VENV/bin/pip" install -q --upgrade pip
 "$VENV/bin/pip" install -q -e ".[train,dev]"
 "$VENV/bin/ruff" check .
+# The C++ client: build, CTest (its own tests and the Python parity test), the installed
+# package consumed through find_package. pytest below reuses this build.
+ASGPOSE_PYTHON="$PWD/$VENV/bin/python" bash scripts/build_cpp.sh
 # pytest exits 5 when it collects nothing: with set -e that fails the run too.
 "$VENV/bin/pytest" -q -p no:cacheprovider -rs

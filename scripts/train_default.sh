@@ -27,7 +27,7 @@ PY=${ASGPOSE_PYTHON:-$REPO/.venv/bin/python}
 ASSETS=${ASGPOSE_ASSETS:-$REPO/../shared/assets/makehuman}
 AFLW=${ASGPOSE_AFLW_YAW:-$REPO/../shared/data/aflw-yaw-val}
 N_TRAIN=${N_TRAIN:-48000}
-N_VAL=2000
+N_VAL=${N_VAL:-2000}
 SIZE=128
 RENDER_WORKERS=${RENDER_WORKERS:-2}
 RUN=$WORK/runs/default_cpu
@@ -39,17 +39,22 @@ log() { echo "[$(date -u +%FT%TZ)] $*"; }
 
 running_pid() {
     local pid
+    flock -n "$LOCK" true 2>/dev/null && return 1
     pid=$(cat "$PIDFILE" 2>/dev/null) || return 1
     [[ -n $pid ]] && kill -0 "$pid" 2>/dev/null && echo "$pid"
 }
 
 cmd_start() {
     mkdir -p "$WORK/logs"
-    if pid=$(running_pid); then
-        echo "already running: PID $pid, log $LOG"
+    # The lock, not the PID file, says whether a job runs (a PID can be stale or reused).
+    # It is taken here and inherited by the job, so two quick starts cannot both launch one.
+    exec 9>"$LOCK"
+    if ! flock -n 9; then
+        echo "already running: PID $(cat "$PIDFILE" 2>/dev/null || echo '?'), log $LOG"
         return 0
     fi
-    setsid nohup "$0" run >>"$LOG" 2>&1 </dev/null &
+    echo "[$(date -u +%FT%TZ)] start requested" >>"$LOG"
+    ASGPOSE_TD_LOCKED=1 setsid nohup "$0" run >>"$LOG" 2>&1 </dev/null &
     echo $! >"$PIDFILE"
     echo "started: PID $! (process group leader), log $LOG, work folder $WORK"
 }
@@ -64,9 +69,11 @@ cmd_status() {
 
 cmd_stop() {
     if pid=$(running_pid); then
-        # The whole process group: the script, the trainer (checkpoints, then exits), workers.
-        kill -TERM -- "-$pid"
-        echo "sent SIGTERM to process group $pid"
+        # The script only: it forwards SIGTERM to the trainer, which finishes the step in
+        # flight and checkpoints it. (Signalling the group would kill the data-loader
+        # workers first and lose the steps since the last periodic checkpoint.)
+        kill -TERM "$pid"
+        echo "sent SIGTERM to PID $pid; it exits after writing last.pt"
     else
         echo "not running"
     fi
@@ -74,11 +81,14 @@ cmd_stop() {
 
 cmd_run() {
     mkdir -p "$WORK/logs" "$WORK/synth" "$WORK/runs"
-    exec 9>"$LOCK"
-    if ! flock -n 9; then
-        log "another train_default.sh job holds $LOCK; nothing to do"
-        return 0
+    if [[ ${ASGPOSE_TD_LOCKED:-} != 1 ]]; then
+        exec 9>"$LOCK"
+        if ! flock -n 9; then
+            log "another train_default.sh job holds $LOCK; nothing to do"
+            return 0
+        fi
     fi
+    unset ASGPOSE_TD_LOCKED
     echo $$ >"$PIDFILE"
     child=0
     trap 'log "SIGTERM: stopping"; [[ $child -gt 0 ]] && kill -TERM $child 2>/dev/null;
@@ -99,6 +109,8 @@ cmd_run() {
     "$PY" -m asgpose.cli synth --n "$N_TRAIN" --out synth/train_s0_128 --size "$SIZE" \
         --workers "$RENDER_WORKERS" --seed 0 --split train & child=$!; wait $child
 
+    # Temporary files of a checkpoint write that a kill -9 interrupted.
+    rm -f "$RUN"/.last.pt.tmp* "$RUN"/.best.pt.tmp* 2>/dev/null || true
     local args=()
     if [[ -f $RUN/last.pt ]]; then
         args=(--resume)
@@ -125,7 +137,9 @@ name: aflw-yaw}]")
         [[ $rc -eq 0 ]] && { log "training finished"; break; }
         tries=$((tries + 1))
         log "training exited with code $rc (try $tries)"
-        [[ $tries -ge 3 || $rc -eq 2 ]] && { log "giving up"; exit "$rc"; }
+        # 2: bad config or data; 130 / 143: someone interrupted the trainer itself.
+        [[ $tries -ge 3 || $rc -eq 2 || $rc -eq 130 || $rc -eq 143 ]] && {
+            log "not retrying"; exit "$rc"; }
         sleep 30
         args=(--resume)
     done

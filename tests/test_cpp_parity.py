@@ -286,6 +286,27 @@ def test_video_parity_resnet18(cpp_build: Path, resnet_model: Path, tmp_path: Pa
     both(cpp_build, tmp_path, video, resnet_model)
 
 
+@pytest.mark.slow
+def test_video_parity_folder_and_image(cpp_build: Path, standin_model: Path,
+                                       tmp_path: Path) -> None:
+    """A folder of recordings is one stream (frames and times continue); a still image."""
+    import cv2
+
+    single = shared_path("data", "videos", "py-feat", "single_face.mp4")
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    shutil.copy(single, folder / "b.mp4")
+    shutil.copy(single, folder / "a.MP4")
+    (folder / "notes.txt").write_text("not a video\n")
+    both(cpp_build, tmp_path, folder, standin_model, "--smooth")
+    _, rows = read_rows(tmp_path / "cpp.csv")
+    assert rows[-1]["frame"] == "143" and rows[-1]["time_s"] == "4.7667"
+    ok, img = cv2.VideoCapture(str(single)).read()
+    still = tmp_path / "still.png"
+    cv2.imwrite(str(still), img)
+    both(cpp_build, tmp_path, still, standin_model)
+
+
 def test_model_without_metadata(cpp_build: Path, tmp_path: Path) -> None:
     """No asgpose.* metadata: both clients take S from the input shape (here 160)."""
     import onnx

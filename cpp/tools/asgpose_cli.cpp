@@ -4,6 +4,7 @@
 //                        [--max-faces K] [--smooth] [--every N] [--det-size N] [--threads N]
 //                        [--times FILE]
 #include <opencv2/core/utils/logger.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
@@ -119,7 +120,7 @@ Args parse(int argc, char** argv) {
     else if (s == "--model") a.model = value();
     else if (s == "--detector") a.detector = value();
     else if (s == "--times") a.times = value();
-    else if (s == "--max-faces") a.max_faces = to_int(s, value(), 1);
+    else if (s == "--max-faces") a.max_faces = to_int(s, value(), 0);
     else if (s == "--every") a.every = to_int(s, value(), 1);
     else if (s == "--det-size") a.det_size = to_int(s, value(), 32);
     else if (s == "--threads") a.threads = to_int(s, value(), 0);
@@ -182,12 +183,112 @@ std::string url_scheme(const std::string& s) {
   return scheme;
 }
 
+constexpr const char* kVideoExtensions[] = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v",
+                                            ".mpg", ".mpeg", ".wmv", ".flv", ".ts", ".mts",
+                                            ".m2ts", ".3gp", ".ogv"};
+
+constexpr const char* kImageExtensions[] = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff",
+                                            ".webp", ".pgm", ".ppm"};
+
+std::string lower_ext(const std::string& name) {
+  const auto k = name.find_last_of('.');
+  if (k == std::string::npos || k == 0) return {};
+  std::string e = name.substr(k);
+  for (char& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return e;
+}
+
+// app/sources.py VideoFile / VideoFolder / LiveCapture (without the live frame dropping):
+// frame = decode index continued across the files of a folder, time_s = its offset + i / fps.
 struct Source {
   cv::VideoCapture cap;
-  double fps = 30.0;
-  int header_frames = 0;
-  std::string path;
+  double fps = 30.0;        // of the first file: what the smoother and the writer use
   bool live = false;
+  std::string path;         // the file being read
+  std::vector<std::string> files;
+  size_t next_file = 0;
+  double file_fps = 30.0;
+  int header_frames = 0, frames_read = 0, first_index = 0;
+  double time_offset = 0;
+  int total = 0;
+  bool image = false;  // a still image: one frame at time 0 (app/sources.py ImageFiles)
+
+  void check_complete() const {
+    const int n = frames_read, h = header_frames;
+    if (n == 0) {
+      if (h > 0)
+        throw Error(ExitCode::kInputCorrupt, "corrupt video: no frame decodes (header says " +
+                                                 std::to_string(h) + "): " + path);
+      throw Error(ExitCode::kInputEmpty, "video has zero frames: " + path);
+    }
+    if (h > 0 && n < h - std::max(3.0, 0.05 * h))
+      throw Error(ExitCode::kInputCorrupt, "corrupt or truncated video: decoded " +
+                                               std::to_string(n) + " of " + std::to_string(h) +
+                                               " frames: " + path);
+  }
+
+  void open_file(const std::string& p) {
+    struct stat st{};
+    if (::stat(p.c_str(), &st) != 0) throw Error(ExitCode::kInputUnreadable, "input not found: " + p);
+    if (S_ISDIR(st.st_mode)) throw Error(ExitCode::kInputUnreadable, "not a video file: " + p);
+    if (::access(p.c_str(), R_OK) != 0)
+      throw Error(ExitCode::kInputUnreadable, "input not readable: " + p);
+    if (st.st_size == 0) throw Error(ExitCode::kInputUnreadable, "not a video (empty file): " + p);
+    bool ok = false;
+    try {
+      // FFmpeg only, like pip OpenCV: Debian's build would fall back to GStreamer, which
+      // decodes differently and prints its own warnings.
+      ok = cap.open(p, cv::CAP_FFMPEG);
+    } catch (const cv::Exception&) {
+      ok = false;
+    }
+    if (!ok)
+      throw Error(ExitCode::kInputUnreadable,
+                  "not a readable video (cannot open or corrupt header): " + p);
+    const double f = cap.get(cv::CAP_PROP_FPS);
+    file_fps = std::isfinite(f) && f > 0 && f < 1000 ? f : 30.0;
+    const double count = cap.get(cv::CAP_PROP_FRAME_COUNT);
+    header_frames = std::isfinite(count) && count > 0 ? static_cast<int>(count) : 0;
+    frames_read = 0;
+    path = p;
+  }
+
+  // Next frame; false at the end of the source. Throws for a corrupt or truncated file.
+  bool read(cv::Mat& frame, int& index, double& t, double elapsed_s) {
+    if (image) {
+      if (total > 0) return false;
+      frame = cv::imread(path, cv::IMREAD_COLOR);
+      if (frame.empty()) throw Error(ExitCode::kInputUnreadable, "not a readable image: " + path);
+      index = 0;
+      t = 0.0;
+      ++total;
+      return true;
+    }
+    while (true) {
+      bool ok = false;
+      try {
+        ok = cap.read(frame) && !frame.empty();
+      } catch (const cv::Exception&) {
+        ok = false;
+      }
+      if (ok) {
+        const int i = frames_read++;
+        index = live ? total : first_index + i;
+        t = live ? elapsed_s : time_offset + i / file_fps;
+        ++total;
+        return true;
+      }
+      if (live) {
+        if (total == 0) throw Error(ExitCode::kInputEmpty, "no frame from " + path);
+        return false;
+      }
+      check_complete();
+      if (next_file >= files.size()) return false;
+      first_index += frames_read;
+      time_offset += frames_read / file_fps;
+      open_file(files[next_file++]);
+    }
+  }
 };
 
 void open_source(const std::string& spec, Source& src) {
@@ -206,50 +307,52 @@ void open_source(const std::string& spec, Source& src) {
       if (!src.cap.open(spec, cv::CAP_FFMPEG))
         throw Error(ExitCode::kInputUnreadable, "cannot open " + spec);
       src.path = spec;
-      src.live = true;
+      // A video file served over HTTP is read like a file (every frame, checked at the end).
+      src.live = !((scheme == "http" || scheme == "https") &&
+                   std::find(std::begin(kVideoExtensions), std::end(kVideoExtensions),
+                             lower_ext(spec.substr(0, spec.find('?')))) !=
+                       std::end(kVideoExtensions));
       const double fps = src.cap.get(cv::CAP_PROP_FPS);
-      src.fps = std::isfinite(fps) && fps > 0 && fps < 1000 ? fps : 30.0;
+      src.fps = src.file_fps = std::isfinite(fps) && fps > 0 && fps < 1000 ? fps : 30.0;
+      const double count = src.cap.get(cv::CAP_PROP_FRAME_COUNT);
+      src.header_frames = std::isfinite(count) && count > 0 ? static_cast<int>(count) : 0;
       return;
     }
   }
   struct stat st{};
   if (::stat(path.c_str(), &st) != 0)
     throw Error(ExitCode::kInputUnreadable, "input not found: " + path);
-  if (S_ISDIR(st.st_mode)) throw Error(ExitCode::kInputUnreadable, "not a video file: " + path);
-  if (::access(path.c_str(), R_OK) != 0)
-    throw Error(ExitCode::kInputUnreadable, "input not readable: " + path);
-  if (st.st_size == 0)
-    throw Error(ExitCode::kInputUnreadable, "not a video (empty file): " + path);
-  bool ok = false;
-  try {
-    // FFmpeg only, like pip OpenCV: Debian's build would fall back to GStreamer, which
-    // decodes differently and prints its own warnings.
-    ok = src.cap.open(path, cv::CAP_FFMPEG);
-  } catch (const cv::Exception&) {
-    ok = false;
+  if (S_ISDIR(st.st_mode)) {
+    // A folder of recordings: its video files in name order, one stream.
+    if (::access(path.c_str(), R_OK) != 0)
+      throw Error(ExitCode::kInputUnreadable, "input not readable: " + path);
+    cv::glob(path + "/*", src.files, false);
+    std::vector<std::string> videos;
+    for (const auto& f : src.files) {
+      struct stat fs{};
+      const std::string name = f.substr(f.find_last_of('/') + 1);
+      if (::stat(f.c_str(), &fs) == 0 && S_ISREG(fs.st_mode) &&
+          std::find(std::begin(kVideoExtensions), std::end(kVideoExtensions), lower_ext(name)) !=
+              std::end(kVideoExtensions))
+        videos.push_back(f);
+    }
+    std::sort(videos.begin(), videos.end());
+    if (videos.empty()) throw Error(ExitCode::kInputUnreadable, "no video files in folder: " + path);
+    src.files = videos;
+    src.open_file(src.files[0]);
+    src.next_file = 1;
+  } else if (std::find(std::begin(kImageExtensions), std::end(kImageExtensions),
+                       lower_ext(path.substr(path.find_last_of('/') + 1))) !=
+             std::end(kImageExtensions)) {
+    if (::access(path.c_str(), R_OK) != 0)
+      throw Error(ExitCode::kInputUnreadable, "input not readable: " + path);
+    src.image = true;
+    src.path = path;
+    src.file_fps = 1.0;
+  } else {
+    src.open_file(path);
   }
-  if (!ok)
-    throw Error(ExitCode::kInputUnreadable,
-                "not a readable video (cannot open or corrupt header): " + path);
-  const double fps = src.cap.get(cv::CAP_PROP_FPS);
-  src.fps = std::isfinite(fps) && fps > 0 && fps < 1000 ? fps : 30.0;
-  const double count = src.cap.get(cv::CAP_PROP_FRAME_COUNT);
-  src.header_frames = std::isfinite(count) && count > 0 ? static_cast<int>(count) : 0;
-  src.path = path;
-}
-
-void check_complete(const Source& src, int n) {
-  const int h = src.header_frames;
-  if (n == 0) {
-    if (h > 0)
-      throw Error(ExitCode::kInputCorrupt, "corrupt video: no frame decodes (header says " +
-                                               std::to_string(h) + "): " + src.path);
-    throw Error(ExitCode::kInputEmpty, "video has zero frames: " + src.path);
-  }
-  if (h > 0 && n < h - std::max(3.0, 0.05 * h))
-    throw Error(ExitCode::kInputCorrupt, "corrupt or truncated video: decoded " +
-                                             std::to_string(n) + " of " + std::to_string(h) +
-                                             " frames: " + src.path);
+  src.fps = src.file_fps;
 }
 
 // ---- atomic output (app/sinks.py open_atomic): a hidden temporary sibling, renamed on commit
@@ -465,7 +568,9 @@ int run(const Args& a) {
   po.max_faces = a.max_faces;
   po.smooth = a.smooth;
   po.detector.det_size = a.det_size;
-  if (a.threads >= 0) cv::setNumThreads(a.threads);
+  // --threads 0 means the library default, as in asgapp (cv::setNumThreads(0) would mean
+  // "no threading"; -1 restores the default).
+  if (a.threads >= 0) cv::setNumThreads(a.threads == 0 ? -1 : a.threads);
   po.fps = src.fps;
   po.detect_every = a.every;
   asgpose::Pipeline pipe(po);
@@ -495,18 +600,13 @@ int run(const Args& a) {
   const auto start = Clock::now();
   while (!g_signal.load()) {
     auto t0 = Clock::now();
-    bool ok = false;
-    try {
-      ok = src.cap.read(frame);
-    } catch (const cv::Exception&) {
-      ok = false;
-    }
-    if (!ok || frame.empty()) break;
+    int index = 0;
+    double t = 0;
+    if (!src.read(frame, index, t, ms(start) / 1000.0)) break;
     if (frame.channels() == 1) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
     else if (frame.channels() == 4) cv::cvtColor(frame, frame, cv::COLOR_BGRA2BGR);
     const double decode_ms = ms(t0);
-    const int index = n++;
-    const double t = src.live ? ms(start) / 1000.0 : index / src.fps;
+    ++n;
     pipe.process(frame, t, poses);
     t0 = Clock::now();
     rows.clear();
@@ -543,8 +643,6 @@ int run(const Args& a) {
                 "interrupted by signal " + std::to_string(sig) + " after " + std::to_string(n) +
                     " frames (partial output kept)");
   }
-  if (!src.live) check_complete(src, n);
-  else if (n == 0) throw Error(ExitCode::kInputEmpty, "no frame from " + src.path);
   csv.commit();
   if (times) times->commit();
   if (video) video->commit();
@@ -565,8 +663,8 @@ int main(int argc, char** argv) {
   try {
     return run(parse(argc, argv));
   } catch (const Error& e) {
-    std::cerr << "asgpose-cli: error: " << e.what() << "\n";
-    if (e.code() == ExitCode::kUsage) std::cerr << kUsage;
+    std::cerr << "asgpose-cli: error: " << e.what()
+              << (e.code() == ExitCode::kUsage ? " (see asgpose-cli --help)" : "") << "\n";
     return static_cast<int>(e.code());
   } catch (const cv::Exception& e) {
     std::cerr << "asgpose-cli: internal error: " << e.err << "\n";
