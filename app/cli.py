@@ -87,6 +87,9 @@ ProgressOpt = Annotated[bool | None, typer.Option(
     "--progress/--no-progress", help="Progress bar (default: when stderr is a terminal).")]
 AnnotateOpt = Annotated[Path | None, typer.Option(
     "--annotate", help="Also write an annotated video (.mp4: mp4v, .avi: MJPG).")]
+OutCsvOpt = Annotated[Path | None, typer.Option(
+    "--out", "-o", help="Poses CSV (default: stdout).")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
 
 
 def _options(model, det_size=640, threads=0, max_faces=0, smooth=False, every=1):
@@ -154,8 +157,7 @@ def video(
     source: Annotated[str, typer.Argument(
         help="Video file, folder of recordings (played in name order), or rtsp:// / http:// "
              "URL.")],
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Poses CSV (default: stdout).")
-                   ] = None,
+    out: OutCsvOpt = None,
     annotate: AnnotateOpt = None,
     model: ModelOpt = None,
     max_faces: MaxFacesOpt = 0,
@@ -164,7 +166,7 @@ def video(
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
     progress: ProgressOpt = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Poses of every face in every frame of a video, as CSV (docs/PIPELINE.md schema)."""
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
@@ -175,8 +177,7 @@ def video(
 @handled
 def webcam(
     device: Annotated[int, typer.Option("--device", "-d", help="Camera index.")] = 0,
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Poses CSV (default: stdout).")
-                   ] = None,
+    out: OutCsvOpt = None,
     annotate: AnnotateOpt = None,
     model: ModelOpt = None,
     max_faces: MaxFacesOpt = 0,
@@ -184,7 +185,7 @@ def webcam(
     every: EveryOpt = 1,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
     _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
@@ -195,8 +196,7 @@ def webcam(
 @handled
 def image(
     images: Annotated[list[Path], typer.Argument(help="Image files.")],
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Poses CSV (default: stdout).")
-                   ] = None,
+    out: OutCsvOpt = None,
     model: ModelOpt = None,
     max_faces: MaxFacesOpt = 0,
     det_size: DetSizeOpt = 640,
@@ -262,6 +262,15 @@ def batch(
     failed: list[tuple[str, int, str]] = []
     frames = 0
     bar = _progress(len(todo), progress, unit="file")
+
+    def tally(name: str, code: int, msg: str, n: int) -> None:
+        nonlocal frames
+        frames += n
+        if code:
+            failed.append((name, code, msg))
+            _say(f"asgapp: {name}: {msg}")
+        bar.update(1)
+
     try:
         if workers == 1 or len(todo) <= 1:
             batch_mod._opts = opts
@@ -272,11 +281,7 @@ def batch(
                 name, code, msg, n, _ = batch_mod.work(j)
                 if code in (ExitCode.INTERRUPTED, ExitCode.TERMINATED):
                     raise Interrupted(code - 128)
-                frames += n
-                if code:
-                    failed.append((name, code, msg))
-                    _say(f"asgapp: {name}: {msg}")
-                bar.update(1)
+                tally(name, code, msg, n)
         else:
             import multiprocessing as mp
 
@@ -284,11 +289,7 @@ def batch(
                                                 (opts,))
             try:
                 for name, code, msg, n, _ in pool.imap_unordered(batch_mod.work, todo):
-                    frames += n
-                    if code:
-                        failed.append((name, code, msg))
-                        _say(f"asgapp: {name}: {msg}")
-                    bar.update(1)
+                    tally(name, code, msg, n)
                 pool.close()
             except BaseException:
                 pool.terminate()

@@ -131,6 +131,7 @@ class PoseEstimator:
         """``(K, S, S, 3)`` BGR crops -> raw ``(K, 3, 3)`` matrix output."""
         if len(crops_bgr) == 0:
             return np.zeros((0, 3, 3))
+        # to_input always swaps BGR -> RGB; for a BGR model, pre-swap (a view) to undo it.
         c = crops_bgr if self.color_order == "rgb" else crops_bgr[..., ::-1]
         x = preprocess.to_input(c, self.mean, self.std)
         if self.max_batch == 1:

@@ -6,8 +6,6 @@ The parts never import each other; this module passes plain arrays between them
 
 from __future__ import annotations
 
-import queue
-import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -15,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import Interrupted
+from .prefetch import iter_ahead
 from .results import FrameResult
 
 STAGES = ("decode", "detect", "pose", "track", "smooth", "write")
@@ -157,46 +156,17 @@ class Pipeline:
         The queue is bounded (2 frames): memory stays flat. ``decode`` then measures the
         main thread's wait, ``detect`` the thread's own time.
         """
-        q: queue.Queue = queue.Queue(maxsize=2)
-        stop = threading.Event()
-        end = object()
 
-        def put(item) -> bool:
-            while not stop.is_set():
-                try:
-                    q.put(item, timeout=0.1)
-                    return True
-                except queue.Full:
-                    continue
-            return False
+        def work() -> Iterator:
+            for n, frame in enumerate(source):
+                det = None
+                if self._wants_detection(n):
+                    t0 = time.perf_counter()
+                    det = self.detector(frame.image)
+                    stats.stage_s["detect"] += time.perf_counter() - t0
+                yield frame, det
 
-        def work() -> None:
-            try:
-                for n, frame in enumerate(source):
-                    det = None
-                    if self._wants_detection(n):
-                        t0 = time.perf_counter()
-                        det = self.detector(frame.image)
-                        stats.stage_s["detect"] += time.perf_counter() - t0
-                    if not put((frame, det)):
-                        return
-                put(end)
-            except BaseException as e:  # handed to the main thread
-                put(e)
-
-        t = threading.Thread(target=work, daemon=True)
-        t.start()
-        try:
-            while True:
-                item = q.get()
-                if item is end:
-                    return
-                if isinstance(item, BaseException):
-                    raise item
-                yield item
-        finally:
-            stop.set()
-            t.join(timeout=5.0)
+        return iter_ahead(work(), depth=2, join_s=5.0)
 
     def _close(self, partial: bool) -> None:
         for s in self.sinks:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,7 +26,6 @@ class FrameResult:
     confidence: np.ndarray
     image: np.ndarray | None = None
     origin: str = ""
-    timings_ms: dict[str, float] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.face_ids)

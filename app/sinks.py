@@ -78,8 +78,7 @@ class CsvSink:
         self.prefix_column = prefix_column
         self.frames = 0
         self.rows = 0
-        head = HEADER if prefix_column is None else f"{prefix_column},{HEADER}"
-        self._write([head])
+        self._write([_header(prefix_column)])
 
     def _write(self, lines: list[str]) -> None:
         assert self.fh is not None
@@ -91,9 +90,7 @@ class CsvSink:
                            f"cannot write {self.path}: {e.strerror or e}") from e
 
     def write(self, res: FrameResult) -> None:
-        lines = format_rows(res)
-        if self.prefix_column is not None:
-            lines = [f"{_csv_field(res.origin)},{line}" for line in lines]
+        lines = _lines(res, self.prefix_column)
         # One write per frame: an interruption between frames never splits one.
         self._write(lines)
         self.frames += 1
@@ -140,14 +137,11 @@ class StdoutSink:
 
         self.stream = stream or sys.stdout
         self.prefix_column = prefix_column
-        head = HEADER if prefix_column is None else f"{prefix_column},{HEADER}"
-        self.stream.write(head + "\n")
+        self.stream.write(_header(prefix_column) + "\n")
         self.frames = 0
 
     def write(self, res: FrameResult) -> None:
-        lines = format_rows(res)
-        if self.prefix_column is not None:
-            lines = [f"{_csv_field(res.origin)},{line}" for line in lines]
+        lines = _lines(res, self.prefix_column)
         self.stream.write("".join(line + "\n" for line in lines))
         self.stream.flush()
         self.frames += 1
@@ -157,6 +151,18 @@ class StdoutSink:
 
     def abort(self) -> None:
         self.stream.flush()
+
+
+def _header(prefix_column: str | None) -> str:
+    return HEADER if prefix_column is None else f"{prefix_column},{HEADER}"
+
+
+def _lines(res: FrameResult, prefix_column: str | None) -> list[str]:
+    """The CSV rows of one frame, with ``res.origin`` first when there is a prefix column."""
+    lines = format_rows(res)
+    if prefix_column is None:
+        return lines
+    return [f"{_csv_field(res.origin)},{line}" for line in lines]
 
 
 def _csv_field(text: str) -> str:

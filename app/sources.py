@@ -9,7 +9,6 @@ is the capture time since the source opened. Nothing is accumulated: memory stay
 from __future__ import annotations
 
 import os
-import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -20,6 +19,7 @@ import cv2
 import numpy as np
 
 from .errors import AppError, ExitCode
+from .prefetch import iter_ahead
 
 # FFmpeg prints decoder complaints straight to stderr; the runtime reports its own one-line
 # errors instead. Read by OpenCV when it opens the first capture.
@@ -285,38 +285,7 @@ class Prefetch:
         return len(self.source)
 
     def __iter__(self) -> Iterator[Frame]:
-        q: queue.Queue = queue.Queue(maxsize=self.depth)
-        stop = threading.Event()
-        end = object()
-
-        def work() -> None:
-            try:
-                for f in self.source:
-                    while not stop.is_set():
-                        try:
-                            q.put(f, timeout=0.1)
-                            break
-                        except queue.Full:
-                            continue
-                    if stop.is_set():
-                        return
-                q.put(end)
-            except BaseException as e:  # handed to the consumer thread
-                q.put(e)
-
-        t = threading.Thread(target=work, daemon=True)
-        t.start()
-        try:
-            while True:
-                item = q.get()
-                if item is end:
-                    return
-                if isinstance(item, BaseException):
-                    raise item
-                yield item
-        finally:
-            stop.set()
-            t.join(timeout=2.0)
+        return iter_ahead(self.source, depth=self.depth)
 
 
 def parse_url(text: str) -> str | None:

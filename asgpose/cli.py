@@ -10,49 +10,20 @@ from __future__ import annotations
 import json
 import os
 import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
+
+from asgpose.cli_errors import EXIT_CHECK_FAILED, fail, guard
 
 app = typer.Typer(no_args_is_help=True, add_completion=False,
                   help="ASG-LDL facial pose estimation: train, evaluate, export.")
 
-#: Exit codes of this CLI: 2 = bad usage or input (typer/click also use 2 for usage errors).
-EXIT_INPUT = 2
-EXIT_CHECK_FAILED = 3
-EXIT_INTERNAL = 1
-
-
-def _fail(message: str, code: int = EXIT_INPUT) -> None:
-    typer.echo("error: " + " ".join(str(message).split()), err=True)
-    raise typer.Exit(code)
-
-
-#: Exceptions that mean bad user input (matched by name: importing their modules loads torch).
-_USER_ERRORS = ("ConfigError", "EvalError", "ExportError")
-
-
-def _guard(fn: Callable[[], Any]) -> Any:
-    """Run ``fn``; user errors -> one line and :data:`EXIT_INPUT`, others -> one line and 1."""
-    if os.environ.get("ASGPOSE_DEBUG"):
-        return fn()
-    try:
-        return fn()
-    except typer.Exit:
-        raise
-    except KeyboardInterrupt:
-        typer.echo("error: interrupted", err=True)
-        raise typer.Exit(130) from None
-    except (FileNotFoundError, NotADirectoryError, PermissionError) as e:
-        _fail(str(e))
-    except Exception as e:  # noqa: BLE001 - the contract is one line, never a traceback
-        if type(e).__name__ == "TrainingInterrupted":
-            _fail(str(e), 128 + int(getattr(e, "signum", 2)))
-        if type(e).__name__ in _USER_ERRORS:
-            _fail(str(e))
-        _fail(f"{type(e).__name__}: {e}", EXIT_INTERNAL)
+#: Exceptions that mean bad user input. Matched by name where importing their modules would
+#: load torch.
+_USER_ERRORS = (FileNotFoundError, NotADirectoryError, PermissionError,
+                "ConfigError", "EvalError", "ExportError")
 
 
 @app.command()
@@ -73,8 +44,8 @@ def train(
 
         if resume:
             if config is not None:
-                _fail("--resume continues the run's own config; drop --config (--set epochs=N "
-                      "may extend it)")
+                fail("--resume continues the run's own config; drop --config (--set epochs=N "
+                     "may extend it)")
             state = tr.train({}, out, resume=True, progress=progress,
                              resume_overrides=set_ or [])
         else:
@@ -87,7 +58,7 @@ def train(
                 msg += f"; best {best['metric']} {best['value']:.3f} (epoch {best['epoch']})"
             typer.echo(msg)
 
-    _guard(run)
+    guard(run, _USER_ERRORS)
 
 
 @app.command("eval")
@@ -119,7 +90,7 @@ def eval_(
         typer.echo(json.dumps({k: (round(res[k], 3) if isinstance(res.get(k), float)
                                    else res.get(k)) for k in keys}))
 
-    _guard(run)
+    guard(run, _USER_ERRORS)
 
 
 @app.command()
@@ -146,9 +117,9 @@ def export(
         from asgexport.onnx_export import _load_model, export_onnx
 
         if int8 and calib is None:
-            _fail("--int8 needs --calib DIR")
+            fail("--int8 needs --calib DIR")
         if calib is not None and not calib.is_dir():
-            _fail(f"calibration folder not found: {calib}")
+            fail(f"calibration folder not found: {calib}")
         model = _load_model(checkpoint)
         path = export_onnx(model, out, opset=opset, with_probs=probs, data_license=data_license)
         typer.echo(f"wrote {path}")
@@ -180,7 +151,7 @@ def export(
         if failed:
             raise typer.Exit(EXIT_CHECK_FAILED)
 
-    _guard(run)
+    guard(run, _USER_ERRORS)
 
 
 def _add_synth_commands() -> None:

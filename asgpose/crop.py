@@ -30,6 +30,14 @@ def landmark_box(points: np.ndarray) -> np.ndarray:
     return np.array([p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()])
 
 
+def box_or_image(box: np.ndarray | None, image: np.ndarray) -> np.ndarray:
+    """``box`` as float64 ``(4,)``, or the whole ``image`` ``(0, 0, W, H)`` when None (a record
+    without a protocol box: the image is already the crop)."""
+    if box is None:
+        return np.array([0.0, 0.0, float(image.shape[1]), float(image.shape[0])])
+    return np.asarray(box, dtype=np.float64)
+
+
 def expand_box(box: np.ndarray, margin: float,
                image_wh: tuple[int, int] | None = None) -> np.ndarray:
     """Grow a box by ``margin`` of its width/height on each side, optionally clipped."""

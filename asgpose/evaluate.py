@@ -12,10 +12,7 @@ Torch is imported only for checkpoints.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +21,7 @@ import numpy as np
 
 from asgpose import crop as crop_mod
 from asgpose import geometry, preprocess
+from asgpose.atomic import csv_text, write_text_atomic
 
 FORMATS = ("aflw2000", "biwi", "biwi-npz", "300wlp", "csv", "aflw-yaw", "opal23")
 CROPS = ("landmarks", "detector")
@@ -186,10 +184,7 @@ class DetectorCropper:
 def _box_for(record, image: np.ndarray, cropper: DetectorCropper | None) -> np.ndarray | None:
     if cropper is not None:
         return cropper(image, record.box)
-    if record.box is not None:
-        return np.asarray(record.box, np.float64)
-    h, w = image.shape[:2]
-    return np.array([0.0, 0.0, float(w), float(h)])
+    return crop_mod.box_or_image(record.box, image)
 
 
 def predict_records(predictor, records: Sequence, size: int, crop: str = "landmarks",
@@ -339,15 +334,8 @@ def evaluate_with_rows(predictor, records: Sequence, size: int | None = None,
 # ----------------------------------------------------------------------------- outputs
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_json(path: str | Path, result: dict[str, Any]) -> None:
-    _write_atomic(Path(path), json.dumps(result, indent=2) + "\n")
+    write_text_atomic(path, json.dumps(result, indent=2) + "\n")
 
 
 def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> None:
@@ -355,13 +343,9 @@ def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> None:
     cols: list[str] = []
     for r in rows:
         cols.extend(k for k in r if k not in cols)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (f"{v:.4f}" if isinstance(v, float | np.floating) else v)
-                    for k, v in r.items()})
-    _write_atomic(Path(path), buf.getvalue())
+    text = csv_text(({k: (f"{v:.4f}" if isinstance(v, float | np.floating) else v)
+                      for k, v in r.items()} for r in rows), cols)
+    write_text_atomic(path, text)
 
 
 def run_eval(data: str | Path, fmt: str, model: str | Path | None, crop: str = "landmarks",

@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from asgpose.atomic import atomic_path
+
 OPSET = 17
 OUTPUTS_DOC = {
     "matrix": "(B,3,3) columns = raw expected left, down, front vectors; "
@@ -170,10 +172,8 @@ def save_model_atomic(proto, out_path: str | Path) -> Path:
     import onnx
 
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    onnx.save(proto, str(tmp))
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        onnx.save(proto, str(tmp))
     return out
 
 

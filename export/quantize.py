@@ -8,10 +8,11 @@ a plain folder of face crops (each whole image is the crop).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
+
+from asgpose.atomic import atomic_path
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 
@@ -33,17 +34,14 @@ def calibration_inputs(folder: str | Path, size: int, limit: int = 128) -> np.nd
 
         for rec in read_csv_dataset(folder)[:limit]:
             img = load_image(rec)
-            h, w = img.shape[:2]
-            box = rec.box if rec.box is not None else np.array([0.0, 0.0, w, h])
-            crops.append(crop_mod.crop(img, np.asarray(box, np.float64), size))
+            crops.append(crop_mod.crop(img, crop_mod.box_or_image(rec.box, img), size))
     else:
         files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
         for p in files[:limit]:
             img = cv2.imread(str(p), cv2.IMREAD_COLOR)
             if img is None:
                 continue
-            h, w = img.shape[:2]
-            crops.append(crop_mod.crop(img, np.array([0.0, 0.0, w, h]), size))
+            crops.append(crop_mod.crop(img, crop_mod.box_or_image(None, img), size))
     if not crops:
         raise ValueError(f"no calibration image in {folder}")
     return preprocess.to_input(np.stack(crops))
@@ -69,17 +67,16 @@ def quantize_int8(float_path: str | Path, out_path: str | Path, calib: np.ndarra
             return None if x is None else {"input": np.ascontiguousarray(x, np.float32)}
 
     out = Path(out_path)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    quantize_static(str(float_path), str(tmp), _Reader(), quant_format=QuantFormat.QDQ,
-                    per_channel=True, weight_type=QuantType.QInt8,
-                    activation_type=QuantType.QUInt8)
-    src = onnx.load(str(float_path))
-    q = onnx.load(str(tmp))
-    have = {p.key for p in q.metadata_props}
-    for p in src.metadata_props:
-        if p.key not in have:
-            q.metadata_props.add(key=p.key, value=p.value)
-    q.metadata_props.add(key="asgpose.quantization", value="int8 QDQ (onnxruntime)")
-    onnx.save(q, str(tmp))
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        quantize_static(str(float_path), str(tmp), _Reader(), quant_format=QuantFormat.QDQ,
+                        per_channel=True, weight_type=QuantType.QInt8,
+                        activation_type=QuantType.QUInt8)
+        src = onnx.load(str(float_path))
+        q = onnx.load(str(tmp))
+        have = {p.key for p in q.metadata_props}
+        for p in src.metadata_props:
+            if p.key not in have:
+                q.metadata_props.add(key=p.key, value=p.value)
+        q.metadata_props.add(key="asgpose.quantization", value="int8 QDQ (onnxruntime)")
+        onnx.save(q, str(tmp))
     return out

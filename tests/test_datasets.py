@@ -372,3 +372,10 @@ def test_csv_short_row_is_a_clear_error(tmp_path):
     (tmp_path / "labels.csv").write_text("pitch,yaw,roll,image\n1,2,3\n")
     with pytest.raises(ValueError, match=r"labels.csv:2: empty 'image'"):
         read_dataset(tmp_path, "csv")
+
+
+def test_box_or_image_is_the_whole_image_without_a_box():
+    img = np.zeros((40, 50, 3), np.uint8)
+    assert crop.box_or_image(None, img).tolist() == [0.0, 0.0, 50.0, 40.0]
+    b = crop.box_or_image(np.array([1, 2, 3, 4], np.int32), img)
+    assert b.dtype == np.float64 and b.tolist() == [1.0, 2.0, 3.0, 4.0]

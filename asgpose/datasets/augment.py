@@ -120,9 +120,7 @@ def augment_sample(
     ``box`` None: the whole image. The flip mirrors the crop about the box centre, which is
     exactly the crop of the mirrored image with the mirrored box.
     """
-    if box is None:
-        box = np.array([0.0, 0.0, image.shape[1], image.shape[0]])
-    box = jitter_box(box, rng, cfg.shift, cfg.zoom)
+    box = jitter_box(cropping.box_or_image(box, image), rng, cfg.shift, cfg.zoom)
     out = cropping.crop(image, box, size)
     R = np.asarray(R, dtype=np.float64)
     if cfg.flip and rng.random() < 0.5:

@@ -51,8 +51,8 @@ class PoseDataset(Dataset):
         if self.augment is not None:
             rng = np.random.default_rng([self.seed, self.epoch, index])
             return augment_sample(img, rec.box, R, self.size, rng, self.augment)
-        box = rec.box if rec.box is not None else np.array([0.0, 0.0, img.shape[1], img.shape[0]])
-        return crop.crop(img, box, self.size), np.asarray(R, dtype=np.float64)
+        return (crop.crop(img, crop.box_or_image(rec.box, img), self.size),
+                np.asarray(R, dtype=np.float64))
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         c, R = self.crop_and_label(index)

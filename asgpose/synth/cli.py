@@ -12,40 +12,15 @@ from typing import Annotated
 
 import typer
 
+from asgpose.cli_errors import fail, guard
+
 ASSETS_ENV = "ASGPOSE_ASSETS"
 ASSETS_HELP = f"MakeHuman assets folder (default ${ASSETS_ENV})"
 PROCEDURAL_HELP = "procedural test head instead of MakeHuman (smoke tests only, not for training)"
 
 
-def _fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(2)
-
-
-def _guard(fn, user_errors: tuple[type[BaseException], ...], bar=None):
-    """Run ``fn``: user errors and OS errors -> one line, exit 2; anything else -> one line, 1.
-
-    ``bar``: a progress bar to close first, so that the message gets a line of its own.
-    ``ASGPOSE_DEBUG=1`` lets the traceback through.
-    """
-    if os.environ.get("ASGPOSE_DEBUG"):
-        return fn()
-    try:
-        return fn()
-    except typer.Exit:
-        raise
-    except BaseException as e:  # the contract is one line, never a traceback
-        if bar is not None:
-            bar.close()
-        if isinstance(e, KeyboardInterrupt):
-            typer.echo("error: interrupted (complete shards are kept: run again to resume)",
-                       err=True)
-            raise typer.Exit(130) from None
-        msg = " ".join(str(e).split())
-        if isinstance(e, (*user_errors, OSError)):
-            _fail(msg)
-        typer.echo(f"error: {type(e).__name__}: {msg}", err=True)
-        raise typer.Exit(1) from None
+#: Ctrl-C during rendering: finished shards are on disk and the next run skips them.
+_INTERRUPTED = "interrupted (complete shards are kept: run again to resume)"
 
 
 def resolve_assets(assets: Path | None, procedural: bool) -> str | None:
@@ -55,26 +30,26 @@ def resolve_assets(assets: Path | None, procedural: bool) -> str | None:
     if assets is None:
         env = os.environ.get(ASSETS_ENV)
         if not env:
-            _fail(f"no MakeHuman assets: pass --assets DIR or set {ASSETS_ENV}")
+            fail(f"no MakeHuman assets: pass --assets DIR or set {ASSETS_ENV}")
         assets = Path(env)
     if not assets.is_dir():
-        _fail(f"assets folder not found: {assets}")
+        fail(f"assets folder not found: {assets}")
     try:
         from asgpose.synth.makehuman import load_assets
 
         load_assets(assets)  # validates, and forked workers inherit the loaded assets
     except (FileNotFoundError, ValueError) as e:
-        _fail(f"bad assets folder {assets}: {str(e).splitlines()[0] if str(e) else e}")
+        fail(f"bad assets folder {assets}: {str(e).splitlines()[0] if str(e) else e}")
     return str(assets)
 
 
 def parse_size(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not m:
-        _fail(f"--size must look like 640x480, not {text!r}")
+        fail(f"--size must look like 640x480, not {text!r}")
     w, h = int(m.group(1)), int(m.group(2))
     if not (32 <= w <= 4096 and 32 <= h <= 4096):
-        _fail(f"--size {w}x{h} is out of range (32..4096)")
+        fail(f"--size {w}x{h} is out of range (32..4096)")
     return w, h
 
 
@@ -95,25 +70,25 @@ def synth(
     from asgpose.synth.engine import SPLIT_TAGS, DatasetSpec, ManifestMismatch, write_dataset
 
     if n < 1:
-        _fail("--n must be >= 1")
+        fail("--n must be >= 1")
     if not 16 <= size <= 1024:
-        _fail("--size must be in 16..1024")
+        fail("--size must be in 16..1024")
     if workers < 1:
-        _fail("--workers must be >= 1")
+        fail("--workers must be >= 1")
     if split not in SPLIT_TAGS:
-        _fail(f"--split must be one of {', '.join(SPLIT_TAGS)}")
+        fail(f"--split must be one of {', '.join(SPLIT_TAGS)}")
     if shard_size < 1:
-        _fail("--shard-size must be >= 1")
+        fail("--shard-size must be >= 1")
     if out.exists() and not out.is_dir():
-        _fail(f"--out {out} exists and is not a folder")
+        fail(f"--out {out} exists and is not a folder")
     assets_dir = resolve_assets(assets, procedural)
     spec = DatasetSpec(n=n, seed=seed, size=size, split=split, shard_size=shard_size,
                        assets=assets_dir)
     from tqdm import tqdm
 
     with tqdm(total=n, unit="img", desc="synth") as bar:
-        _guard(lambda: write_dataset(out, spec, workers=workers, progress=bar.update),
-               (ManifestMismatch,), bar)
+        guard(lambda: write_dataset(out, spec, workers=workers, progress=bar.update),
+              (ManifestMismatch, OSError), bar, _INTERRUPTED)
     typer.echo(f"wrote {n} images to {out}")
 
 
@@ -134,20 +109,21 @@ def synth_video(
 
     wh = parse_size(size)
     if people not in (1, 2):
-        _fail("--people must be 1 or 2")
+        fail("--people must be 1 or 2")
     if not 0 < seconds <= 600:
-        _fail("--seconds must be in (0, 600]")
+        fail("--seconds must be in (0, 600]")
     if not 1 <= fps <= 120:
-        _fail("--fps must be in 1..120")
+        fail("--fps must be in 1..120")
     if out.suffix.lower() != ".mp4":
-        _fail("--out must end in .mp4")
+        fail("--out must end in .mp4")
     assets_dir = resolve_assets(assets, procedural)
     from tqdm import tqdm
 
     total = max(int(round(seconds * fps)), 1)
     with tqdm(total=total, unit="frame", desc="synth-video") as bar:
-        csv_path = _guard(lambda: make_video(out, seconds, fps, wh, people, seed, assets_dir, gt,
-                                             progress=bar.update), (RuntimeError, ValueError), bar)
+        csv_path = guard(lambda: make_video(out, seconds, fps, wh, people, seed, assets_dir, gt,
+                                            progress=bar.update),
+                         (RuntimeError, ValueError, OSError), bar)
     typer.echo(f"wrote {out} and {csv_path}")
 
 

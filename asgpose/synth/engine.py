@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import json
 import os
 import shutil
@@ -35,6 +34,7 @@ import cv2
 import numpy as np
 
 from asgpose import crop, geometry
+from asgpose.atomic import csv_text, write_text_atomic
 from asgpose.synth import backgrounds, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
@@ -268,20 +268,8 @@ def label_row(sample: Sample) -> dict:
     return row
 
 
-def write_csv_atomic(path: Path, rows: list[dict], fields: list[str] | tuple[str, ...]) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
-
-
-def write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+def _json_text(obj: dict) -> str:
+    return json.dumps(obj, indent=2, sort_keys=True) + "\n"
 
 
 # Per-process state of the pool workers.
@@ -353,7 +341,7 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
             diff = sorted(k for k in set(man) | set(old) if man.get(k) != old.get(k))
             raise ManifestMismatch(f"{out} holds a different synthetic dataset "
                                    f"(differs in: {', '.join(diff)}); use another --out")
-    write_json_atomic(mpath, {**man, "complete": False})
+    write_text_atomic(mpath, _json_text({**man, "complete": False}))
 
     todo: dict[int, list[tuple]] = {}
     for k in range(len(man["shards"])):
@@ -384,7 +372,7 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
             shard_rows = sorted(rows.pop(k), key=lambda x: int(x["index"]))
             # labels.csv appears last, after the folder got its final name: a shard folder
             # with labels.csv is complete, whatever moment a crash happened at.
-            write_csv_atomic(tmp / "labels.csv.part", shard_rows, CSV_FIELDS)
+            write_text_atomic(tmp / "labels.csv.part", csv_text(shard_rows, CSV_FIELDS))
             final = out / shard_name(k)
             os.replace(tmp, final)
             os.replace(final / "labels.csv.part", final / "labels.csv")
@@ -405,7 +393,7 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
             for k, r in it:
                 finish(k, r)
     man["complete"] = True
-    write_json_atomic(mpath, man)
+    write_text_atomic(mpath, _json_text(man))
     return man
 
 

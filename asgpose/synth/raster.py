@@ -209,6 +209,65 @@ def _top_left(a, b):
     return a > 0.0 or (a == 0.0 and b > 0.0)
 
 
+@njit(cache=True, inline="always")
+def _edges(scr, i0, i1, i2, area):
+    """Coverage constants of a set-up triangle (passes 1 and 3 must agree on coverage).
+
+    -> (vertex xy ``(x0, y0, x1, y1, x2, y2)``, orientation sign ``sg``, ``sg / area``, the
+    fill-rule flags of the three edges, the barycentric planes ``(A0, B0, C0, A1, B1, C1)``
+    with ``b_k = A_k px + B_k py + C_k``).
+    """
+    x0, y0 = scr[i0, 0], scr[i0, 1]
+    x1, y1 = scr[i1, 0], scr[i1, 1]
+    x2, y2 = scr[i2, 0], scr[i2, 1]
+    sg = 1.0 if area > 0.0 else -1.0
+    tl = (_top_left(sg * (y1 - y2), sg * (x2 - x1)), _top_left(sg * (y2 - y0), sg * (x0 - x2)),
+          _top_left(sg * (y0 - y1), sg * (x1 - x0)))
+    planes = ((y1 - y2) / area, (x2 - x1) / area, (x1 * y2 - x2 * y1) / area,
+              (y2 - y0) / area, (x0 - x2) / area, (x2 * y0 - x0 * y2) / area)
+    return (x0, y0, x1, y1, x2, y2), sg, sg / area, tl, planes
+
+
+@njit(cache=True, inline="always")
+def _cover(b0, b1, px, py, xy, sg, inv, tl):
+    """Is pixel centre (px, py) outside the triangle? -> (out, b0, b1, b2).
+
+    ``b0``, ``b1``: the barycentrics stepped along the row. Within rounding of an edge they are
+    re-decided with the exact edge functions and returned exact, so the caller steps on from
+    the exact values.
+    """
+    b2 = 1.0 - b0 - b1
+    out = b0 < -_TOL or b1 < -_TOL or b2 < -_TOL
+    if not out and (b0 < _TOL or b1 < _TOL or b2 < _TOL):
+        x0, y0, x1, y1, x2, y2 = xy
+        e0 = sg * ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py))
+        e1 = sg * ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py))
+        e2 = sg * ((x0 - px) * (y1 - py) - (x1 - px) * (y0 - py))
+        out = (e0 < 0.0 or e1 < 0.0 or e2 < 0.0 or (e0 == 0.0 and not tl[0])
+               or (e1 == 0.0 and not tl[1]) or (e2 == 0.0 and not tl[2]))
+        b0 = e0 * inv
+        b1 = e1 * inv
+        b2 = 1.0 - b0 - b1
+    return out, b0, b1, b2
+
+
+@njit(cache=True, inline="always")
+def _face_uv(uvs, f, w0, w1, w2):
+    """Texture coordinates (u, v) at barycentrics w of face f (uvs are per face corner)."""
+    u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
+    v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
+    return u, v
+
+
+@njit(cache=True, inline="always")
+def _lerp3(a, i0, i1, i2, w0, w1, w2):
+    """The 3-vector rows i0, i1, i2 of ``a`` blended by barycentrics w -> (x, y, z)."""
+    x = w0 * a[i0, 0] + w1 * a[i1, 0] + w2 * a[i2, 0]
+    y = w0 * a[i0, 1] + w1 * a[i1, 1] + w2 * a[i2, 1]
+    z = w0 * a[i0, 2] + w1 * a[i1, 2] + w2 * a[i2, 2]
+    return x, y, z
+
+
 @njit(cache=True)
 def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, K, ortho, W, H,
                    ldir, lcol, amb):
@@ -235,17 +294,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         i2 = faces[f, 2]
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        x0, y0 = scr[i0, 0], scr[i0, 1]
-        x1, y1 = scr[i1, 0], scr[i1, 1]
-        x2, y2 = scr[i2, 0], scr[i2, 1]
-        sg = 1.0 if area > 0.0 else -1.0
-        inv = sg / area
-        tl0 = _top_left(sg * (y1 - y2), sg * (x2 - x1))
-        tl1 = _top_left(sg * (y2 - y0), sg * (x0 - x2))
-        tl2 = _top_left(sg * (y0 - y1), sg * (x1 - x0))
-        # Barycentric planes b_k = A_k px + B_k py + C_k, stepped along the row.
-        A0, B0, C0 = (y1 - y2) / area, (x2 - x1) / area, (x1 * y2 - x2 * y1) / area
-        A1, B1, C1 = (y2 - y0) / area, (x0 - x2) / area, (x2 * y0 - x0 * y2) / area
+        xy, sg, inv, tl, (A0, B0, C0, A1, B1, C1) = _edges(scr, i0, i1, i2, area)
         atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
             b0 = A0 * xmin + B0 * py + C0
@@ -255,18 +304,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                 if px > xmin:
                     b0 += A0
                     b1 += A1
-                b2 = 1.0 - b0 - b1
-                out = b0 < -_TOL or b1 < -_TOL or b2 < -_TOL
-                if not out and (b0 < _TOL or b1 < _TOL or b2 < _TOL):
-                    # On an edge within rounding: decide with the exact edge functions.
-                    e0 = sg * ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py))
-                    e1 = sg * ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py))
-                    e2 = sg * ((x0 - px) * (y1 - py) - (x1 - px) * (y0 - py))
-                    out = (e0 < 0.0 or e1 < 0.0 or e2 < 0.0 or (e0 == 0.0 and not tl0)
-                           or (e1 == 0.0 and not tl1) or (e2 == 0.0 and not tl2))
-                    b0 = e0 * inv
-                    b1 = e1 * inv
-                    b2 = 1.0 - b0 - b1
+                out, b0, b1, b2 = _cover(b0, b1, px, py, xy, sg, inv, tl)
                 if out:
                     if inside:
                         break  # convex: the span is over
@@ -283,8 +321,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                 w2 /= ws
                 w0 = 1.0 - w1 - w2
                 if atest > 0.0:
-                    u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
-                    v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
+                    u, v = _face_uv(uvs, f, w0, w1, w2)
                     if _alpha_at(tex, m, u, v) < atest:
                         continue
                 depth[py, px] = dk
@@ -315,11 +352,8 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
             i0 = faces[f, 0]
             i1 = faces[f, 1]
             i2 = faces[f, 2]
-            u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
-            v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
-            nx = w0 * normals[i0, 0] + w1 * normals[i1, 0] + w2 * normals[i2, 0]
-            ny = w0 * normals[i0, 1] + w1 * normals[i1, 1] + w2 * normals[i2, 1]
-            nz = w0 * normals[i0, 2] + w1 * normals[i1, 2] + w2 * normals[i2, 2]
+            u, v = _face_uv(uvs, f, w0, w1, w2)
+            nx, ny, nz = _lerp3(normals, i0, i1, i2, w0, w1, w2)
             # View ray of the pixel (any point on it gives the same view vector).
             X = (px - cx) / fx
             Y = (py - cy) / fy
@@ -352,17 +386,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         i2 = faces[f, 2]
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        x0, y0 = scr[i0, 0], scr[i0, 1]
-        x1, y1 = scr[i1, 0], scr[i1, 1]
-        x2, y2 = scr[i2, 0], scr[i2, 1]
-        sg = 1.0 if area > 0.0 else -1.0
-        inv = sg / area
-        tl0 = _top_left(sg * (y1 - y2), sg * (x2 - x1))
-        tl1 = _top_left(sg * (y2 - y0), sg * (x0 - x2))
-        tl2 = _top_left(sg * (y0 - y1), sg * (x1 - x0))
-        # Barycentric planes b_k = A_k px + B_k py + C_k, stepped along the row.
-        A0, B0, C0 = (y1 - y2) / area, (x2 - x1) / area, (x1 * y2 - x2 * y1) / area
-        A1, B1, C1 = (y2 - y0) / area, (x0 - x2) / area, (x2 * y0 - x0 * y2) / area
+        xy, sg, inv, tl, (A0, B0, C0, A1, B1, C1) = _edges(scr, i0, i1, i2, area)
         atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
             b0 = A0 * xmin + B0 * py + C0
@@ -372,18 +396,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                 if px > xmin:
                     b0 += A0
                     b1 += A1
-                b2 = 1.0 - b0 - b1
-                out = b0 < -_TOL or b1 < -_TOL or b2 < -_TOL
-                if not out and (b0 < _TOL or b1 < _TOL or b2 < _TOL):
-                    # On an edge within rounding: decide with the exact edge functions.
-                    e0 = sg * ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py))
-                    e1 = sg * ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py))
-                    e2 = sg * ((x0 - px) * (y1 - py) - (x1 - px) * (y0 - py))
-                    out = (e0 < 0.0 or e1 < 0.0 or e2 < 0.0 or (e0 == 0.0 and not tl0)
-                           or (e1 == 0.0 and not tl1) or (e2 == 0.0 and not tl2))
-                    b0 = e0 * inv
-                    b1 = e1 * inv
-                    b2 = 1.0 - b0 - b1
+                out, b0, b1, b2 = _cover(b0, b1, px, py, xy, sg, inv, tl)
                 if out:
                     if inside:
                         break  # convex: the span is over
@@ -399,17 +412,12 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                 w0 /= ws
                 w1 /= ws
                 w2 /= ws
-                u = w0 * uvs[f, 0, 0] + w1 * uvs[f, 1, 0] + w2 * uvs[f, 2, 0]
-                v = w0 * uvs[f, 0, 1] + w1 * uvs[f, 1, 1] + w2 * uvs[f, 2, 1]
+                u, v = _face_uv(uvs, f, w0, w1, w2)
                 ta = _alpha_at(tex, m, u, v)
                 if ta < BLEND_MIN or (atest > 0.0 and ta >= atest):
                     continue
-                nx = w0 * normals[i0, 0] + w1 * normals[i1, 0] + w2 * normals[i2, 0]
-                ny = w0 * normals[i0, 1] + w1 * normals[i1, 1] + w2 * normals[i2, 1]
-                nz = w0 * normals[i0, 2] + w1 * normals[i1, 2] + w2 * normals[i2, 2]
-                X = w0 * verts[i0, 0] + w1 * verts[i1, 0] + w2 * verts[i2, 0]
-                Y = w0 * verts[i0, 1] + w1 * verts[i1, 1] + w2 * verts[i2, 1]
-                Z = w0 * verts[i0, 2] + w1 * verts[i1, 2] + w2 * verts[i2, 2]
+                nx, ny, nz = _lerp3(normals, i0, i1, i2, w0, w1, w2)
+                X, Y, Z = _lerp3(verts, i0, i1, i2, w0, w1, w2)
                 for c in range(4):
                     mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
                 _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol,

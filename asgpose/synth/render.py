@@ -16,7 +16,7 @@ from asgpose import geometry
 from asgpose.crop import LANDMARK_MARGIN, expand_box, landmark_box, landmark_crop_box
 from asgpose.synth.camera import Camera, apparent_pose, ray_rotation
 from asgpose.synth.mesh import HeadInstance
-from asgpose.synth.raster import rasterize
+from asgpose.synth.raster import P_SPEC, rasterize
 
 #: A face point counts as visible when its smoothed normal makes at least this cosine with the
 #: direction toward the camera (slightly negative: points on the silhouette still count).
@@ -204,7 +204,7 @@ def _lit_params(params: np.ndarray, lighting: Lighting) -> np.ndarray:
     if lighting.specular == 1.0:
         return params
     p = params.copy()
-    p[:, 0] *= lighting.specular
+    p[:, P_SPEC] *= lighting.specular
     return p
 
 

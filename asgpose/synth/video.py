@@ -16,7 +16,6 @@ then ``face_id``:
 from __future__ import annotations
 
 import csv
-import io
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import cv2
 import numpy as np
 
 from asgpose import geometry
+from asgpose.atomic import csv_text, write_text_atomic
 from asgpose.crop import clip_box
 from asgpose.synth import backgrounds, poses, scene
 
@@ -169,13 +169,7 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
         raise
     writer.release()
     os.replace(tmp_video, out)
-    buf = io.StringIO()
-    wr = csv.DictWriter(buf, fieldnames=GT_FIELDS, lineterminator="\n")
-    wr.writeheader()
-    wr.writerows(rows)
-    tmp_csv = gt.with_name(gt.name + ".tmp")
-    tmp_csv.write_text(buf.getvalue())
-    os.replace(tmp_csv, gt)
+    write_text_atomic(gt, csv_text(rows, GT_FIELDS))
     return gt
 
 

@@ -36,23 +36,49 @@ bool read_varint(const std::string& s, size_t& pos, uint64_t& v) {
   return false;
 }
 
-// StringStringEntryProto -> (key, value); false on a malformed entry.
-bool parse_entry(const std::string& msg, std::string& key, std::string& value) {
+// Walks the fields of a serialized message in order, calling
+// on_field(field, wire, value, at) -> bool (false: stop). `value` is the varint (wire 0) or the
+// payload length (wire 2, payload at msg[at, at + value)); fixed64/32 come with value 0 and are
+// skipped. Returns false on a malformed message (bad varint, length past the end, unknown wire
+// type); a fixed field that runs past the end just ends the walk, as protobuf readers tolerate.
+template <typename OnField>
+bool for_each_field(const std::string& msg, OnField&& on_field) {
   size_t pos = 0;
   while (pos < msg.size()) {
-    uint64_t tag = 0, len = 0;
+    uint64_t tag = 0, v = 0;
     if (!read_varint(msg, pos, tag)) return false;
     const int wire = static_cast<int>(tag & 7), field = static_cast<int>(tag >> 3);
     if (wire == 0) {
-      if (!read_varint(msg, pos, len)) return false;
-      continue;
+      if (!read_varint(msg, pos, v)) return false;
+      if (!on_field(field, wire, v, pos)) return true;
+    } else if (wire == 2) {
+      if (!read_varint(msg, pos, v) || v > msg.size() - pos) return false;
+      if (!on_field(field, wire, v, pos)) return true;
+      pos += v;
+    } else if (wire == 1 || wire == 5) {
+      if (!on_field(field, wire, uint64_t{0}, pos)) return true;
+      pos += wire == 1 ? 8 : 4;
+    } else {
+      return false;
     }
-    if (wire != 2 || !read_varint(msg, pos, len) || len > msg.size() - pos) return false;
-    if (field == 1) key.assign(msg, pos, len);
-    if (field == 2) value.assign(msg, pos, len);
-    pos += len;
   }
   return true;
+}
+
+// StringStringEntryProto -> (key, value); false on a malformed entry.
+bool parse_entry(const std::string& msg, std::string& key, std::string& value) {
+  bool ok = true;
+  const bool well_formed = for_each_field(msg, [&](int field, int wire, uint64_t len, size_t at) {
+    if (wire == 0) return true;
+    if (wire != 2) {
+      ok = false;
+      return false;
+    }
+    if (field == 1) key.assign(msg, at, len);
+    if (field == 2) value.assign(msg, at, len);
+    return true;
+  });
+  return well_formed && ok;
 }
 
 [[noreturn]] void bad(const std::string& path, const std::string& why) {
@@ -122,53 +148,26 @@ TopLevel scan_model(const std::string& path) {
   return top;
 }
 
-// Length-delimited sub-messages of `msg` with field number `field`, in order.
+// Length-delimited sub-messages of `msg` with field number `field`, in order (a malformed tail
+// is ignored: what was read before it is kept).
 std::vector<std::string> submessages(const std::string& msg, int field) {
   std::vector<std::string> out;
-  size_t pos = 0;
-  while (pos < msg.size()) {
-    uint64_t tag = 0, v = 0;
-    if (!read_varint(msg, pos, tag)) break;
-    const int wire = static_cast<int>(tag & 7);
-    if (wire == 0) {
-      if (!read_varint(msg, pos, v)) break;
-    } else if (wire == 1) {
-      pos += 8;
-    } else if (wire == 5) {
-      pos += 4;
-    } else if (wire == 2) {
-      if (!read_varint(msg, pos, v) || v > msg.size() - pos) break;
-      if (static_cast<int>(tag >> 3) == field) out.emplace_back(msg, pos, v);
-      pos += v;
-    } else {
-      break;
-    }
-  }
+  for_each_field(msg, [&](int f, int wire, uint64_t len, size_t at) {
+    if (wire == 2 && f == field) out.emplace_back(msg, at, len);
+    return true;
+  });
   return out;
 }
 
 // First varint field `field` of `msg`, or -1.
 int64_t varint_field(const std::string& msg, int field) {
-  size_t pos = 0;
-  while (pos < msg.size()) {
-    uint64_t tag = 0, v = 0;
-    if (!read_varint(msg, pos, tag)) break;
-    const int wire = static_cast<int>(tag & 7);
-    if (wire == 0) {
-      if (!read_varint(msg, pos, v)) break;
-      if (static_cast<int>(tag >> 3) == field) return static_cast<int64_t>(v);
-    } else if (wire == 2) {
-      if (!read_varint(msg, pos, v) || v > msg.size() - pos) break;
-      pos += v;
-    } else if (wire == 1) {
-      pos += 8;
-    } else if (wire == 5) {
-      pos += 4;
-    } else {
-      break;
-    }
-  }
-  return -1;
+  int64_t found = -1;
+  for_each_field(msg, [&](int f, int wire, uint64_t v, size_t) {
+    if (wire != 0 || f != field) return true;
+    found = static_cast<int64_t>(v);
+    return false;
+  });
+  return found;
 }
 }  // namespace
 

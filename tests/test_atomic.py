@@ -1,0 +1,46 @@
+"""asgpose.atomic: whole file or the old one, no temporary left behind."""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import pytest
+
+from asgpose.atomic import atomic_path, csv_text, write_text_atomic
+
+
+def test_write_creates_parents_and_replaces(tmp_path):
+    p = tmp_path / "a" / "b.json"
+    write_text_atomic(p, "one\n")
+    write_text_atomic(p, "two\n")
+    assert p.read_text() == "two\n"
+    assert sorted(x.name for x in p.parent.iterdir()) == ["b.json"]
+
+
+def test_failure_keeps_the_old_file_and_removes_the_temporary(tmp_path):
+    p = tmp_path / "out.txt"
+    p.write_text("old")
+    with pytest.raises(RuntimeError), atomic_path(p) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("disk full")
+    assert p.read_text() == "old"
+    assert [x.name for x in tmp_path.iterdir()] == ["out.txt"]
+
+
+def test_permissions_follow_the_umask(tmp_path):
+    old = os.umask(0o022)
+    try:
+        write_text_atomic(tmp_path / "x", "x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "x").stat().st_mode & 0o777 == 0o644
+
+
+def test_csv_text_round_trips(tmp_path):
+    rows = [{"a": 1, "b": "x,y"}, {"a": 2, "b": 'q"'}]
+    text = csv_text(rows, ["a", "b"])
+    assert text.splitlines()[0] == "a,b" and "\r" not in text
+    write_text_atomic(tmp_path / "t.csv", text)
+    with open(tmp_path / "t.csv", newline="") as f:
+        assert list(csv.DictReader(f)) == [{"a": "1", "b": "x,y"}, {"a": "2", "b": 'q"'}]
