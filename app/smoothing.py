@@ -21,39 +21,11 @@ import math
 
 import numpy as np
 
+from asgpose.geometry import so3_exp, so3_log
+
 MIN_CUTOFF = 1.0
 BETA = 0.5
 D_CUTOFF = 1.0
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation ``(3, 3)`` -> rotation vector ``(3,)`` (axis * angle, angle in [0, pi])."""
-    R = np.asarray(R, np.float64)
-    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    angle = math.acos(cos)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if angle < 1e-7:
-        return 0.5 * v
-    if angle > math.pi - 1e-4:
-        # Near pi the antisymmetric part vanishes: take the axis from R + I.
-        M = (R + np.eye(3)) / 2.0
-        k = int(np.argmax(np.diag(M)))
-        axis = M[:, k] / math.sqrt(max(M[k, k], 1e-12))
-        if np.dot(axis, v) < 0:
-            axis = -axis
-        return axis * angle
-    return v * (angle / (2.0 * math.sin(angle)))
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation vector ``(3,)`` -> rotation ``(3, 3)`` (Rodrigues)."""
-    w = np.asarray(w, np.float64)
-    angle = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if angle < 1e-9:
-        return np.eye(3) + K
-    K /= angle
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
 def alpha(cutoff_hz: float, dt: float) -> float:

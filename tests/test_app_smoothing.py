@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from asgapp.smoothing import RotationOneEuro, TrackSmoother, so3_exp, so3_log
+from asgapp.smoothing import RotationOneEuro, TrackSmoother
 
 from asgpose import geometry as g
+from asgpose.geometry import so3_exp, so3_log
 
 
 def test_log_exp_roundtrip():
