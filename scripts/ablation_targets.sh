@@ -41,7 +41,7 @@ for v in $VARIANTS; do
     ${extra[@]+"${extra[@]}"} --no-progress
   echo "$(( $(date +%s) - start ))" > "$run/train_seconds"
   nice -n "$NICE" "$BIN/asgpose" eval --data "$VAL" --format csv --model "$run/last.pt" \
-    --json "$run/eval.json.tmp" --threads 1 --no-progress
+    --json "$run/eval.json.tmp" --per-image "$run/per_image.csv" --threads 1 --no-progress
   nice -n "$NICE" "$BIN/python" "$REPO/scripts/ablation_targets_report.py" params \
     "$run/last.pt" --data "$VAL" --out "$run/params.json"
   mv "$run/eval.json.tmp" "$run/eval.json"
