@@ -1,6 +1,6 @@
 """``render_head``: one head, one pose, one camera -> image, coverage and labels.
 
-See ``asgpose/synth/api_notes.md`` for the frames. The head is placed as
+See ``docs/SYNTH_API.md`` for the frames. The head is placed as
 ``X_cam = Q @ X_head + t`` with ``Q = geometry.to_camera_orientation(R)``; the label is the
 apparent pose (:func:`asgpose.synth.camera.apparent_pose`).
 """
