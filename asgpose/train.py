@@ -701,16 +701,17 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                 save_last()
                 with open(log_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
-                if progress:
-                    v = record.get("val", {})
-                    shown = {k: round(v[k], 3) for k in ("mae", "yaw", "maev")
-                             if isinstance(v.get(k), float)}
-                    for n in evals:
-                        if n != "val":
-                            shown[n] = {k: round(record[n][k], 3) for k in ("mae", "yaw")
-                                        if isinstance(record[n].get(k), float)}
-                    print(f"epoch {epoch + 1}: loss {record['loss']:.4f}"
-                          + (f" val {shown}" if shown else ""), flush=True)
+                # The one-line epoch summary is printed with or without the bar: headless
+                # runs read it from their log.
+                v = record.get("val", {})
+                shown = {k: round(v[k], 3) for k in ("mae", "yaw", "maev")
+                         if isinstance(v.get(k), float)}
+                for n in evals:
+                    if n != "val":
+                        shown[n] = {k: round(record[n][k], 3) for k in ("mae", "yaw")
+                                    if isinstance(record[n].get(k), float)}
+                print(f"epoch {epoch + 1}: loss {record['loss']:.4f}"
+                      + (f" val {shown}" if shown else ""), flush=True)
             if dist.is_initialized():
                 dist.barrier()
     finally:
