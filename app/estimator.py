@@ -50,15 +50,6 @@ def postprocess(matrix: np.ndarray) -> Poses:
     return Poses(R, geometry.matrix_to_euler_deg(R), conf)
 
 
-def _floats(text: str | None, default: tuple[float, float, float]) -> tuple[float, float, float]:
-    if not text:
-        return default
-    vals = tuple(float(v) for v in text.split(","))
-    if len(vals) != 3:
-        raise ValueError(f"expected 3 comma-separated numbers, got {text!r}")
-    return vals  # type: ignore[return-value]
-
-
 class PoseEstimator:
     """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame."""
 
@@ -91,14 +82,11 @@ class PoseEstimator:
         try:
             size = meta.get("asgpose.input_size")
             self.input_size = int(size) if size else int(shape[2])
-            self.mean = _floats(meta.get("asgpose.mean"), preprocess.MEAN)
-            self.std = _floats(meta.get("asgpose.std"), preprocess.STD)
+            self.spec = preprocess.spec_from_metadata(meta)
         except (TypeError, ValueError) as e:
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
-        self.color_order = meta.get("asgpose.color_order", preprocess.COLOR_ORDER).lower()
-        if self.color_order not in ("rgb", "bgr"):
-            raise AppError(ExitCode.MODEL_INVALID,
-                           f"{path}: unknown color order {self.color_order}")
+        self.color_order, self.mean, self.std = self.spec.color_order, self.spec.mean, \
+            self.spec.std
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
         # A model exported with a fixed batch of 1 still works, one face per run.
@@ -131,9 +119,7 @@ class PoseEstimator:
         """``(K, S, S, 3)`` BGR crops -> raw ``(K, 3, 3)`` matrix output."""
         if len(crops_bgr) == 0:
             return np.zeros((0, 3, 3))
-        # to_input always swaps BGR -> RGB; for a BGR model, pre-swap (a view) to undo it.
-        c = crops_bgr if self.color_order == "rgb" else crops_bgr[..., ::-1]
-        x = preprocess.to_input(c, self.mean, self.std)
+        x = preprocess.to_network_input(crops_bgr, self.spec)
         if self.max_batch == 1:
             return np.concatenate([self.session.run(["matrix"], {"input": x[i:i + 1]})[0]
                                    for i in range(len(x))])

@@ -85,9 +85,17 @@ class OnnxPredictor:
         if "matrix" not in outs or ins != ["input"]:
             raise EvalError(f"{path}: not an asgpose model (inputs {ins}, outputs {outs})")
         meta = self.session.get_modelmeta().custom_metadata_map
-        self.input_size = int(meta["asgpose.input_size"]) if "asgpose.input_size" in meta \
-            else None
+        try:
+            self.input_size = int(meta["asgpose.input_size"]) if "asgpose.input_size" in meta \
+                else None
+            # The model's own colour order and statistics, as asgapp's estimator reads them.
+            self.spec = preprocess.spec_from_metadata(meta)
+        except ValueError as e:
+            raise EvalError(f"{path}: bad asgpose metadata ({e})") from e
         self.description = f"onnx:{path.name}"
+
+    def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
+        return preprocess.to_network_input(crops_bgr, self.spec)
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         return self.session.run(["matrix"], {"input": np.ascontiguousarray(x, np.float32)})[0]
@@ -104,6 +112,9 @@ class TorchPredictor:
         self.model, self.device = model, torch.device(device)
         self.input_size = int(model.config.get("input_size", 0)) or None
         self.description = f"torch:{model.config.get('name', '?')}"
+
+    def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
+        return preprocess.to_input(crops_bgr)  # what training fed the model
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         import torch
@@ -202,7 +213,7 @@ def predict_records(predictor, records: Sequence, size: int, crop: str = "landma
 
     def flush() -> None:
         if pending:
-            x = preprocess.to_input(np.stack([c for _, c in pending]))
+            x = predictor.to_input(np.stack([c for _, c in pending]))
             m = np.asarray(predictor.predict(x), np.float64).reshape(-1, 3, 3)
             for (i, _), mi in zip(pending, m, strict=True):
                 out[i] = mi

@@ -5,6 +5,9 @@ The C++ client reads the same constants from the ONNX metadata (``asgpose.*`` ke
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+
 import numpy as np
 
 #: Network colour order. Crops are BGR (OpenCV) everywhere else.
@@ -23,6 +26,43 @@ def to_input(crops_bgr: np.ndarray, mean: tuple[float, float, float] = MEAN,
     x = x[..., ::-1].astype(np.float32) * (1.0 / 255.0)
     x = (x - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
     return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """How a model wants its crops: colour order and per-channel statistics (in that order)."""
+
+    color_order: str = COLOR_ORDER
+    mean: tuple[float, float, float] = MEAN
+    std: tuple[float, float, float] = STD
+
+
+def _floats(text: str | None, default: tuple[float, float, float]) -> tuple[float, float, float]:
+    if not text:
+        return default
+    vals = tuple(float(v) for v in text.split(","))
+    if len(vals) != 3:
+        raise ValueError(f"expected 3 comma-separated numbers, got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def spec_from_metadata(meta: Mapping[str, str]) -> InputSpec:
+    """ONNX ``metadata_props`` -> :class:`InputSpec` (absent keys: this project's defaults).
+    Raises ``ValueError`` on malformed values."""
+    color = meta.get("asgpose.color_order", COLOR_ORDER).lower()
+    if color not in ("rgb", "bgr"):
+        raise ValueError(f"unknown color order {color!r}")
+    return InputSpec(color, _floats(meta.get("asgpose.mean"), MEAN),
+                     _floats(meta.get("asgpose.std"), STD))
+
+
+def to_network_input(crops_bgr: np.ndarray, spec: InputSpec = InputSpec()) -> np.ndarray:
+    """:func:`to_input` in the colour order and statistics of ``spec``."""
+    c = np.asarray(crops_bgr)
+    # to_input always swaps BGR -> RGB; for a BGR model, pre-swap (a view) to undo it.
+    if spec.color_order == "bgr":
+        c = c[..., ::-1]
+    return to_input(c, spec.mean, spec.std)
 
 
 def metadata(input_size: int) -> dict[str, str]:

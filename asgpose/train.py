@@ -61,6 +61,14 @@ DEFAULTS: dict[str, Any] = {
         "lr": 1.0e-4,
         "weight_decay": 0.0,
         "lr_gamma": 0.95,
+        # "adam" (the paper) or "adamw" (decoupled weight decay).
+        "optimizer": "adam",
+        # "exponential": lr x lr_gamma after every epoch (the paper). "cosine": per optimizer
+        # step, linear warm-up over warmup_steps, then a cosine from lr to lr * lr_min_ratio at
+        # the last step of the last epoch (for training from scratch with a fixed budget).
+        "schedule": "exponential",
+        "warmup_steps": 0,
+        "lr_min_ratio": 0.0,
         # "auto": bf16 autocast and channels_last on CUDA only; true/false force them.
         "amp": "auto",
         "channels_last": "auto",
@@ -80,6 +88,19 @@ DEFAULTS: dict[str, Any] = {
 }
 
 CHECKPOINT_VERSION = 1
+
+OPTIMIZERS = ("adam", "adamw")
+SCHEDULES = ("exponential", "cosine")
+
+
+def cosine_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
+    """lr multiplier at optimizer step ``step`` (0-based) of ``total``: linear warm-up to 1 over
+    ``warmup`` steps, then a half cosine down to ``min_ratio`` at the last step."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    span = max(total - warmup - 1, 1)
+    u = min(max(step - warmup, 0) / span, 1.0)
+    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * u))
 
 
 class ConfigError(ValueError):
@@ -195,6 +216,16 @@ def validate_config(cfg: dict[str, Any]) -> None:
     for k in ("lr", "lr_gamma"):
         if not isinstance(t[k], int | float) or t[k] <= 0:
             raise ConfigError(f"train.{k} must be a positive number, got {t[k]!r}")
+    if t.get("optimizer", "adam") not in OPTIMIZERS:
+        raise ConfigError(f"train.optimizer must be one of {OPTIMIZERS}, got {t['optimizer']!r}")
+    if t.get("schedule", "exponential") not in SCHEDULES:
+        raise ConfigError(f"train.schedule must be one of {SCHEDULES}, got {t['schedule']!r}")
+    if not isinstance(t.get("warmup_steps", 0), int) or t.get("warmup_steps", 0) < 0:
+        raise ConfigError(f"train.warmup_steps must be an integer >= 0, "
+                          f"got {t.get('warmup_steps')!r}")
+    r = t.get("lr_min_ratio", 0.0)
+    if not isinstance(r, int | float) or not 0 <= r <= 1:
+        raise ConfigError(f"train.lr_min_ratio must be in [0, 1], got {r!r}")
     if not isinstance(d["train"], list) or not d["train"]:
         raise ConfigError("data.train must list at least one {format, root} source")
     for src in d["train"] + ([d["val"]] if d["val"] else []):
@@ -359,7 +390,9 @@ class EpochSeeded(Dataset):
         with torch.random.fork_rng(devices=[]):
             random.seed(s)
             np.random.seed(s)
-            torch.manual_seed(s)
+            # The CPU generator only: torch.manual_seed also queues a CUDA seed, which on a
+            # CUDA build of torch records a stack trace per call (1.2 ms, half the item).
+            torch.default_generator.manual_seed(s)
             try:
                 return self.dataset[index]
             finally:
@@ -528,16 +561,15 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
     model.to(device)
     if channels_last:
         model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=float(t["lr"]),
-                                 weight_decay=float(t["weight_decay"]))
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=float(t["lr_gamma"]))
+    opt_cls = torch.optim.AdamW if t.get("optimizer", "adam") == "adamw" else torch.optim.Adam
+    optimizer = opt_cls(model.parameters(), lr=float(t["lr"]),
+                        weight_decay=float(t["weight_decay"]))
 
     state: dict[str, Any] = {"epoch": 0, "step_in_epoch": 0, "global_step": 0,
                              "loss_sum": {}, "history": [], "best": None}
     if ckpt is not None:
         model.load_state_dict(ckpt["state_dict"])
         optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
         state = {k: ckpt[k] for k in state}
         restore_rng(ckpt["rng"])
         if rank != 0:
@@ -569,6 +601,19 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
     # Epochs per pass over the data: epoch e is slice e % k of the order of pass e // k.
     epochs_per_pass = max(len(base_sampler) // (steps_per_epoch * batch), 1)
     epoch_len = steps_per_epoch * batch
+    per_step = t.get("schedule", "exponential") == "cosine"
+    if per_step:
+        total_steps = steps_per_epoch * int(t["epochs"])
+        warmup, min_ratio = int(t.get("warmup_steps", 0)), float(t.get("lr_min_ratio", 0.0))
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer, lambda i: cosine_factor(i, total_steps, warmup, min_ratio))
+    else:
+        scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=float(t["lr_gamma"]))
+    if ckpt is not None:
+        scheduler.load_state_dict(ckpt["scheduler"])
+        # Building a scheduler applies its step-0 lr; the checkpoint's lr is the one to go on.
+        for group, lr in zip(optimizer.param_groups, scheduler.get_last_lr(), strict=True):
+            group["lr"] = lr
     # Validation sources by name: "val" (data.val) and the data.monitor ones.
     evals: dict[str, list] = {}
     if cfg["data"]["val"]:
@@ -636,6 +681,8 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                 optimizer.zero_grad(set_to_none=True)
                 losses["total"].backward()
                 optimizer.step()
+                if per_step:
+                    scheduler.step()
                 # Summed on the device: no host sync per step.
                 for k, v in losses.items():
                     run_sum[k] = run_sum[k] + v.detach() if k in run_sum else v.detach().clone()
@@ -663,11 +710,16 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
 
             fold_sums()
             n = max(state["step_in_epoch"], 1)
+            # The lr of the epoch's last step (a per-step schedule has moved on already).
+            lr_now = (scheduler.base_lrs[0] * cosine_factor(state["global_step"] - 1, total_steps,
+                                                            warmup, min_ratio)
+                      if per_step else optimizer.param_groups[0]["lr"])
             record: dict[str, Any] = {"epoch": epoch + 1, "global_step": state["global_step"],
-                                      "lr": optimizer.param_groups[0]["lr"]}
+                                      "lr": lr_now}
             record.update({f"loss_{k}" if k != "total" else "loss": v / n
                            for k, v in state["loss_sum"].items()})
-            scheduler.step()
+            if not per_step:
+                scheduler.step()
             improved = False
             if evals and _is_main():
                 from asgpose.evaluate import TorchPredictor, evaluate_records

@@ -1,26 +1,33 @@
-# The default model asgapp ships: ResNet-18 at 128 px trained on CC0 synthetic data only
-# (MakeHuman heads rendered by `asgpose synth`), on a 2-core CPU. scripts/train_default.sh
-# renders the data and runs this config from the work folder: the data roots below are
-# relative to it ($ASGPOSE_WORK, default /work/asgpose-work).
+# The default model asgapp ships: ASG-LDL on a half-width ResNet-18 at 128 px, trained from
+# scratch on CC0 synthetic data only (MakeHuman heads rendered by `asgpose synth`), on a
+# 2-core CPU in about 100 minutes. scripts/train_default.sh renders the data and runs this
+# config from the work folder: the data roots below are relative to it ($ASGPOSE_WORK,
+# default /work/asgpose-work).
 #
-# Method: the paper's ASG-LDL (three lattice heads, KL + 0.2 MSE) with the project's
-# well-posed target (target: asg, adaptive lambda/eta floored at lambda_min = 1 with a weak
-# log-normal prior; see asgpose/models/asg_ldl.py). Optimiser as in the paper: Adam, lr 1e-4,
-# x0.95 per pass over the data. No ImageNet initialisation (no weights may be downloaded).
-#
-# 128 px, not 112: at batch 32 a training step on this CPU measured the same speed at both
-# sizes (about 15 img/s with other jobs loading the machine), so the larger input costs
-# nothing measurable. One "epoch" is 16,000 samples, a third of the 48,000 rendered images,
-# so that validation and best.pt come every ~15 min; lr_gamma = 0.95^(1/3) keeps the paper's
-# x0.95 per full pass. 90 epochs = 30 passes.
+# Why this recipe (measurements in docs/EXPERIMENTS.md, "default model"):
+# * resnet18_half + bf16 autocast (the CPU has AMX): a training step runs at ~250 img/s at
+#   batch 64 against ~40 img/s for fp32 ResNet-18. The first recipe (ResNet-18 fp32, Adam
+#   1e-4 as in the paper) reached only 16 deg synthetic-val MAE after 80k samples: from
+#   scratch, without ImageNet weights, that lr is far too small for the budget.
+# * AdamW lr 1.5e-3, 500 warm-up steps, cosine to 1 % over the fixed budget: the usual
+#   from-scratch recipe; the budget is fixed by the session, so the schedule is too.
+# * lambda_min 5: the adaptive lam, eta of the paper collapse onto their floor (the KL pulls
+#   the target towards the broad prediction); floored at 5 the widest target is ~18 deg
+#   instead of ~40, while lam, eta stay learned per sample as in the paper.
+# * Augmentation: flips (yaw and roll change sign), zoom 0.65-1.25 so both the runtime
+#   detector crop and the tighter real-face crops (landmark box ~0.6 of the crop on
+#   aflw-yaw-val) are in the training range; colour jitter, blur and noise.
 seed: 0
 model:
   name: asg
-  backbone: resnet18
+  backbone: resnet18_half
   input_size: 128
   pretrained: null
   target: asg
   adaptive: true
+  lam: 10.0
+  eta: 10.0
+  lambda_min: 5.0
 data:
   train:
     - {format: csv, root: synth/train_s0_128}
@@ -31,18 +38,20 @@ data:
   monitor: []
   # best.pt is chosen on the synthetic validation split only.
   select: val.mae
-  # asgpose.datasets.augment defaults: shift 0.1, zoom 0.8-1.2, colour jitter, blur, noise.
-  aug: {}
+  aug: {flip: true, zoom: [0.65, 1.25], shift: 0.1}
   num_workers: 2
 train:
-  epochs: 90
-  epoch_samples: 16000
-  batch_size: 32
-  lr: 1.0e-4
-  lr_gamma: 0.98305
-  weight_decay: 0.0
-  amp: auto
-  channels_last: auto
-  checkpoint_every_steps: 100
-  val_batch_size: 64
+  epochs: 22
+  epoch_samples: 48000
+  batch_size: 64
+  optimizer: adamw
+  lr: 1.5e-3
+  weight_decay: 0.05
+  schedule: cosine
+  warmup_steps: 500
+  lr_min_ratio: 0.01
+  amp: true
+  channels_last: true
+  checkpoint_every_steps: 200
+  val_batch_size: 128
   threads: 2

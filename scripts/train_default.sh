@@ -12,7 +12,7 @@
 # $ASGPOSE_WORK (default /work/asgpose-work):
 #   synth/val_s0_128/     2,000 validation crops (--split val: identities disjoint from train)
 #   synth/train_s0_128/   48,000 training crops
-#   runs/default_cpu/     last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
+#   runs/default_r18half/ last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
 #   logs/train_default.log, train_default.pid
 #
 # Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
@@ -30,7 +30,7 @@ N_TRAIN=${N_TRAIN:-48000}
 N_VAL=${N_VAL:-2000}
 SIZE=128
 RENDER_WORKERS=${RENDER_WORKERS:-2}
-RUN=$WORK/runs/default_cpu
+RUN=$WORK/runs/${RUN_NAME:-default_r18half}
 LOG=$WORK/logs/train_default.log
 PIDFILE=$WORK/train_default.pid
 LOCK=$WORK/train_default.lock

@@ -191,3 +191,41 @@ def test_aflw2000_fixtures_through_the_cli_with_known_answers(oracle_onnx, tmp_p
     assert res["n"] == len(recs) >= 1
     assert res["mae"] == pytest.approx(np.abs(truth - P0).mean(), abs=1e-3)
     assert sum(b["n"] for b in res["bins"].values()) == len(recs)
+
+
+class ChannelModel(PoseModel):
+    """Predicts ``diag(c0, c1, c2)`` from the mean of each input channel: shows exactly which
+    colour order and statistics the evaluation fed it."""
+
+    def __init__(self, input_size: int = 32):
+        super().__init__()
+        self.config = {"name": "channels", "input_size": input_size}
+
+    def forward(self, x):
+        m = x.mean(dim=(2, 3))  # (B, 3)
+        return {"matrix": m[:, :, None] * torch.eye(3)}
+
+
+def test_onnx_predictor_uses_the_models_colour_order_and_statistics(tmp_path):
+    import onnx
+
+    from asgexport.onnx_export import export_onnx
+
+    path = export_onnx(ChannelModel(), tmp_path / "ch.onnx")
+    proto = onnx.load(str(path))
+    meta = {p.key: p for p in proto.metadata_props}
+    meta["asgpose.color_order"].value = "bgr"
+    meta["asgpose.mean"].value = "0.1,0.2,0.3"
+    meta["asgpose.std"].value = "0.5,0.5,0.5"
+    onnx.save(proto, str(tmp_path / "bgr.onnx"))
+    crop = np.zeros((1, 32, 32, 3), np.uint8)
+    crop[..., 0], crop[..., 1], crop[..., 2] = 255, 51, 0  # B, G, R
+    for name, want in (("ch.onnx", ((0 - .485) / .229, (.2 - .456) / .224, (1 - .406) / .225)),
+                       ("bgr.onnx", ((1 - .1) / .5, (.2 - .2) / .5, (0 - .3) / .5))):
+        pred = evaluate.OnnxPredictor(tmp_path / name)
+        got = np.diag(pred.predict(pred.to_input(crop))[0])
+        np.testing.assert_allclose(got, want, atol=1e-5, err_msg=name)
+    meta["asgpose.color_order"].value = "yuv"
+    onnx.save(proto, str(tmp_path / "bad.onnx"))
+    with pytest.raises(evaluate.EvalError, match="bad asgpose metadata"):
+        evaluate.OnnxPredictor(tmp_path / "bad.onnx")

@@ -60,7 +60,8 @@ def test_every_model_builds_and_runs(name, backbone):
         assert set(parts) >= {"total", "kl", "mse"}
 
 
-@pytest.mark.parametrize("backbone", ["resnet50", "mobilenetv3", "mobilenetv3_small"])
+@pytest.mark.parametrize("backbone", ["resnet50", "resnet18_half", "mobilenetv3",
+                                      "mobilenetv3_small"])
 def test_other_backbones(backbone):
     model = create_model("asg", backbone=backbone).eval()
     with torch.no_grad():
@@ -370,3 +371,30 @@ def test_onnx_export_runs_in_onnxruntime_and_opencv(tmp_path, name, backbone):
 def test_no_torch_in_lattice_module():
     code = "import sys, asgpose.lattice; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_resnet18_half_is_resnet18_at_half_width():
+    from asgpose.models.backbones import build_backbone
+
+    half, full = build_backbone("resnet18_half"), build_backbone("resnet18")
+    assert half.out_features == 256 and full.out_features == 512
+    n_half = sum(p.numel() for p in half.parameters())
+    n_full = sum(p.numel() for p in full.parameters())
+    # Every conv has half the inputs and half the outputs: about a quarter of the weights.
+    assert 0.24 < n_half / n_full < 0.26
+    widths = [m.out_channels for m in half.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert widths[0] == 32 and max(widths) == 256 and len(widths) == 20  # as ResNet-18
+
+
+def test_heads_run_in_float32_under_bf16_autocast():
+    torch.manual_seed(0)
+    model = create_model("asg", backbone="tiny").eval()
+    x = torch.randn(2, 3, 32, 32)
+    with torch.no_grad():
+        ref = model(x)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = model(x)
+    # The expected vectors come out float32; only the backbone's rounding differs.
+    assert out["matrix"].dtype == torch.float32 and out["probs"].dtype == torch.float32
+    torch.testing.assert_close(out["probs"].sum(-1), torch.ones(2, 3), atol=1e-6, rtol=0)
+    assert (out["matrix"] - ref["matrix"]).abs().max() < 0.05

@@ -334,3 +334,41 @@ def test_epoch_samples_slices_one_pass_per_k_epochs(data, tmp_path, monkeypatch)
     assert list(tr.SkipSampler(range(10), 2, 5)) == [2, 3, 4]
     with pytest.raises(tr.ConfigError, match="epoch_samples"):
         tr.validate_config(tiny_config(data / "train", None, epoch_samples=2))
+
+
+def test_cosine_factor_warms_up_then_ends_at_the_floor():
+    f = [tr.cosine_factor(i, 10, 2, 0.1) for i in range(10)]
+    assert f[0] == pytest.approx(0.5) and f[1] == pytest.approx(1.0)
+    assert f[2] == pytest.approx(1.0) and f[-1] == pytest.approx(0.1)
+    assert all(a >= b for a, b in zip(f[1:], f[2:], strict=False))  # monotone after warm-up
+    assert tr.cosine_factor(5, 10, 0, 0.0) == pytest.approx(0.5 * (1 + np.cos(np.pi * 5 / 9)))
+
+
+def test_adamw_cosine_logs_its_lr_and_resume_is_bit_identical(data, tmp_path):
+    cfg = tiny_config(data / "train", data / "val", checkpoint_every_steps=2, epochs=2,
+                      optimizer="adamw", weight_decay=0.05, schedule="cosine", warmup_steps=2,
+                      lr_min_ratio=0.1)
+    tr.train(cfg, tmp_path / "full", progress=False)
+    lines = [json.loads(s) for s in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
+    # 3 steps per epoch, 6 in all: the lr logged at an epoch's end is that of its last step.
+    assert [r["lr"] for r in lines] == pytest.approx(
+        [1e-3 * tr.cosine_factor(i, 6, 2, 0.1) for i in (2, 5)])
+    assert lines[-1]["lr"] == pytest.approx(1e-4)
+    opt = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["optimizer"]
+    assert opt["param_groups"][0]["weight_decay"] == 0.05
+    # Killed after step 4 (checkpoint at step 4, mid-epoch 2) and resumed.
+    tr.train(cfg, tmp_path / "cut", progress=False, stop_at_step=4)
+    tr.train({}, tmp_path / "cut", resume=True, progress=False)
+    a, b = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert (tmp_path / "full" / "metrics.jsonl").read_text() == \
+        (tmp_path / "cut" / "metrics.jsonl").read_text()
+
+
+@pytest.mark.parametrize("key,value", [("optimizer", "sgd"), ("schedule", "step"),
+                                       ("warmup_steps", -1), ("lr_min_ratio", 2.0)])
+def test_bad_optimizer_and_schedule_settings_are_config_errors(data, key, value, tmp_path):
+    cfg = tiny_config(data / "train", None, **{key: value})
+    with pytest.raises(tr.ConfigError, match=f"train.{key}"):
+        tr.train(cfg, tmp_path / "run", progress=False)

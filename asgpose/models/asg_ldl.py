@@ -114,7 +114,14 @@ class ASGLDL(PoseModel):
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """``(B, 3, S, S)`` -> ``matrix`` ``(B, 3, 3)`` (raw expected vectors as columns),
         ``asg`` ``(B, 3, 2)``, ``logits`` and ``probs`` ``(B, 3, M)``."""
-        out = self.head(self.backbone(x))
+        feat = self.backbone(x)
+        # The head, softmax and expectation stay float32 under bf16 autocast: the expected
+        # vector is an average of 600 lattice points, which bf16 rounds to ~0.3 degrees.
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            return self._heads(feat.float())
+
+    def _heads(self, feat: torch.Tensor) -> dict[str, torch.Tensor]:
+        out = self.head(feat)
         m = self.m
         logits, probs, vecs, params = [], [], [], []
         for k in range(3):

@@ -20,8 +20,37 @@ from torchvision.ops.misc import SqueezeExcitation
 #: Names accepted by :func:`build_backbone`. ``mobilenetv3`` is MobileNetV3-Large: it runs in
 #: real time on a laptop CPU (about 0.22 GFLOPs at 224 px, an eighth of ResNet-18's) and is the
 #: more accurate of the two MobileNetV3 sizes; ``mobilenetv3_small`` is the lighter option.
+#: ``resnet18_half`` is ResNet-18 at half width (32-64-128-256 channels): a quarter of the
+#: parameters (2.8 M, 11 MB) and of the FLOPs. On this project's 2-core CPU it trains about 3.7x
+#: faster than ResNet-18 at 128 px with bf16 autocast (253 vs 68 img/s, batch 64; see
+#: docs/EXPERIMENTS.md), which is what makes a CPU-only training budget go far enough.
 #: ``tiny`` is a 3-layer CNN for tests and smoke runs.
-BACKBONES = ("resnet18", "resnet50", "mobilenetv3", "mobilenetv3_small", "tiny")
+BACKBONES = ("resnet18", "resnet18_half", "resnet50", "mobilenetv3", "mobilenetv3_small", "tiny")
+
+
+def resnet18_half() -> nn.Module:
+    """torchvision's ResNet-18 layout (BasicBlock x [2, 2, 2, 2]) with base width 32."""
+    from torchvision.models import resnet as tvr
+
+    net = tvr.ResNet(tvr.BasicBlock, [2, 2, 2, 2])
+    w = 32
+    # torchvision hard-codes 64 base channels; rebuild the stem and stages narrower.
+    net.inplanes = w
+    net.conv1 = nn.Conv2d(3, w, kernel_size=7, stride=2, padding=3, bias=False)
+    net.bn1 = nn.BatchNorm2d(w)
+    net.layer1 = net._make_layer(tvr.BasicBlock, w, 2)
+    net.layer2 = net._make_layer(tvr.BasicBlock, 2 * w, 2, stride=2)
+    net.layer3 = net._make_layer(tvr.BasicBlock, 4 * w, 2, stride=2)
+    net.layer4 = net._make_layer(tvr.BasicBlock, 8 * w, 2, stride=2)
+    net.fc = nn.Linear(8 * w, 1000)
+    # torchvision's init for the replaced modules (kaiming for convs, 1/0 for BN).
+    for m in net.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+    return net
 
 
 class TinyBackbone(nn.Module):
@@ -125,6 +154,11 @@ def build_backbone(name: str = "resnet18", pretrained: str | Path | None = None)
         if pretrained is not None:
             raise ValueError("the tiny backbone has no pretrained weights")
         return TinyBackbone()
+    if name == "resnet18_half":
+        net = resnet18_half()
+        if pretrained is not None:
+            _load_user_weights(net, pretrained)
+        return _ResNetFeatures(net)
     from torchvision import models as tvm
 
     builders = {
