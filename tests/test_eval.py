@@ -208,7 +208,6 @@ class ChannelModel(PoseModel):
 
 def test_onnx_predictor_uses_the_models_colour_order_and_statistics(tmp_path):
     import onnx
-
     from asgexport.onnx_export import export_onnx
 
     path = export_onnx(ChannelModel(), tmp_path / "ch.onnx")
