@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .errors import AppError, ExitCode
 
-NO_MODEL_MESSAGE = "no default model is shipped yet; pass --model PATH"
+NO_MODEL_MESSAGE = "the default model is missing from this installation; pass --model PATH"
 
 
 @dataclass

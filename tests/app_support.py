@@ -65,9 +65,10 @@ def make_standin_model(path: Path, input_size: int = INPUT_SIZE, seed: int = 0,
     return path
 
 
-def run_cli(*args: str, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
-    """``python -m asgapp.cli ARGS`` in a subprocess (text output)."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+def run_cli(*args: str, timeout: float = 120, env: dict[str, str] | None = None,
+            **kw) -> subprocess.CompletedProcess:
+    """``python -m asgapp.cli ARGS`` in a subprocess (text output); ``env`` adds variables."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
     return subprocess.run([sys.executable, "-m", "asgapp.cli", *args], capture_output=True,
                           text=True, timeout=timeout, env=env, **kw)
 

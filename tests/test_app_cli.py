@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -61,11 +62,32 @@ def check_schema(header: list[str], rows: list[list[str]]) -> None:
             assert all(v == "" for v in r[3:])
 
 
-def test_no_default_model_is_one_line(noise_video, tmp_path):
-    p = run_cli("video", str(noise_video), "--out", str(tmp_path / "p.csv"))
+def test_a_missing_default_model_is_one_line(noise_video, tmp_path):
+    # A broken installation (the packaged model file deleted), simulated with a copy of the
+    # package without it: the runtime imports asgapp from PYTHONPATH first.
+    import asgapp
+
+    pkg = tmp_path / "site" / "asgapp"
+    shutil.copytree(Path(asgapp.__file__).parent, pkg,
+                    ignore=shutil.ignore_patterns("asgpose_default.onnx", "__pycache__"))
+    env = {"PYTHONPATH": f"{tmp_path / 'site'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    p = run_cli("video", str(noise_video), "--out", str(tmp_path / "p.csv"), env=env)
     assert_one_line_error(p, ExitCode.NO_MODEL)
-    assert "no default model is shipped yet; pass --model PATH" in p.stderr
+    assert "the default model is missing from this installation; pass --model PATH" in p.stderr
     assert not (tmp_path / "p.csv").exists()
+
+
+def test_the_shipped_model_is_the_default(noise_video, tmp_path):
+    from asgapp.estimator import default_model_path
+
+    if not default_model_path().is_file():
+        pytest.fail(f"no shipped model at {default_model_path()}")
+    out = tmp_path / "p.csv"
+    p = run_cli("video", str(noise_video), "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    header, rows = read(out)
+    check_schema(header, rows)
+    assert len(rows) == 20
 
 
 def test_frames_without_faces_are_empty_rows(model, noise_video, tmp_path):

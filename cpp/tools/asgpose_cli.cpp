@@ -549,7 +549,7 @@ int run(const Args& a) {
   if (po.pose_model.empty()) {
     po.pose_model = find_data("asgpose_default.onnx", ASGPOSE_MODEL_BUILD, ASGPOSE_MODEL_INSTALL);
     if (po.pose_model.empty())
-      throw Error(ExitCode::kNoModel, "no default model is shipped yet; pass --model PATH");
+      throw Error(ExitCode::kNoModel, "the default model is missing from this installation; pass --model PATH");
   } else {
     struct stat st{};
     if (::stat(po.pose_model.c_str(), &st) != 0)

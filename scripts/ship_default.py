@@ -1,0 +1,171 @@
+"""Validate a trained checkpoint and, if it passes the gate, make it the shipped default model.
+
+    python scripts/ship_default.py [CHECKPOINT] [--work DIR] [--dry-run]
+
+Steps, each printed with its figures:
+
+1. export CHECKPOINT to ONNX (legacy exporter, opset 17) with the metadata the runtime reads
+   (input size, colour order, normalisation, lattice size, versions, training-data licence
+   CC0-1.0), and check it against torch in onnxruntime and Debian's OpenCV 4.6 DNN;
+2. evaluate it on the validation sets only: the synthetic val split (MAE, MAEV, yaw bins),
+   ``aflw-yaw-val`` (real AFLW, yaw only, the whole 120 px crop) and the 16 pose fixtures
+   (a sanity check, not a benchmark);
+3. the gate: if a model is shipped already, the candidate must not be worse on real
+   validation (``aflw-yaw-val`` yaw MAE); without ``aflw-yaw-val`` nothing is shipped;
+4. copy the ONNX file to ``app/models/asgpose_default.onnx`` (atomically) and write every
+   figure, with the commands behind it, to ``docs/validation/default_model.json``.
+
+AFLW2000 and BIWI (the benchmarks) are never evaluated here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from datetime import UTC, datetime
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("ASGPOSE_SHARED", REPO.parent / "shared"))
+SHIPPED = REPO / "app" / "models" / "asgpose_default.onnx"
+RECORD = REPO / "docs" / "validation" / "default_model.json"
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def evaluate(model: Path, data: Path, fmt: str) -> dict:
+    from asgpose.evaluate import run_eval
+
+    res = run_eval(data, fmt, model, progress=False, threads=2)
+    keep = ("n", "n_missed", "mae", "pitch", "yaw", "roll", "maev", "yaw_median", "bins")
+    return {k: res[k] for k in keep if k in res}
+
+
+def brief(res: dict) -> str:
+    keys = ("n", "mae", "pitch", "yaw", "roll", "maev", "yaw_median")
+    return " ".join(f"{k} {res[k]:.2f}" if isinstance(res.get(k), float) else f"{k} {res[k]}"
+                    for k in keys if res.get(k) is not None)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    work = Path(os.environ.get("ASGPOSE_WORK", "/work/asgpose-work"))
+    ap.add_argument("checkpoint", nargs="?", type=Path,
+                    default=work / "runs" / "default_r18half" / "best.pt")
+    ap.add_argument("--work", type=Path, default=work, help="the training work folder")
+    ap.add_argument("--version", default=None,
+                    help="model version recorded in the metadata (default: DATE-COMMIT)")
+    ap.add_argument("--dry-run", action="store_true", help="validate, but ship nothing")
+    args = ap.parse_args()
+
+    import torch
+
+    from asgexport.onnx_export import export_onnx, read_metadata
+    from asgexport.parity import check_onnxruntime, check_opencv
+    from asgpose.models import load_checkpoint
+
+    if not args.checkpoint.is_file():
+        print(f"error: checkpoint not found: {args.checkpoint}", file=sys.stderr)
+        return 2
+    aflw = SHARED / "data" / "aflw-yaw-val"
+    fixtures = SHARED / "data" / "pose-fixtures" / "aflw2000-16"
+    synth_val = args.work / "synth" / "val_s0_128"
+    if not aflw.is_dir():
+        print(f"error: {aflw} is absent: without real validation nothing is shipped",
+              file=sys.stderr)
+        return 2
+    ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+    model, _ = load_checkpoint(args.checkpoint)
+    version = args.version or f"{datetime.now(UTC):%Y.%m.%d}-{git_commit()}"
+    meta = {"asgpose.model_version": version,
+            "asgpose.training_data": "MakeHuman CC0 1.0 synthetic renders (asgpose synth)",
+            "asgpose.training_recipe": "configs/default_cpu.yaml",
+            "asgpose.checkpoint_epoch": str(ckpt.get("epoch", "?"))}
+    tmpdir = Path(tempfile.mkdtemp(prefix="asgship"))
+    try:
+        cand = export_onnx(model, tmpdir / "candidate.onnx", data_license="CC0-1.0",
+                           extra_metadata=meta)
+        ort = check_onnxruntime(model, cand)
+        cv = check_opencv(model, cand)
+        print(f"exported {cand.stat().st_size:,} bytes; onnxruntime vs torch "
+              f"{json.dumps(ort['max_abs'])} {'ok' if ort['ok'] else 'FAILED'}; opencv "
+              + (f"skipped ({cv['skipped']})" if "skipped" in cv else
+                 f"{cv.get('cv2')} {json.dumps(cv.get('max_abs'))} "
+                 f"{'ok' if cv.get('ok') else 'FAILED ' + str(cv.get('error'))}"))
+        if not ort["ok"] or not cv.get("ok", "skipped" in cv):
+            print("error: the exported model does not match torch", file=sys.stderr)
+            return 1
+
+        figures: dict[str, dict] = {}
+        sets = [("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", synth_val, "csv"),
+                ("pose_fixtures_aflw2000_16", fixtures, "aflw2000")]
+        for name, data, fmt in sets:
+            if not data.exists():
+                print(f"{name}: skipped ({data} absent)")
+                continue
+            figures[name] = evaluate(cand, data, fmt)
+            print(f"{name}: {brief(figures[name])}")
+
+        gate = "no model shipped yet"
+        if SHIPPED.is_file():
+            old = evaluate(SHIPPED, aflw, "aflw-yaw")
+            new_yaw, old_yaw = figures["aflw_yaw_val"]["yaw"], old["yaw"]
+            print(f"shipped model on aflw_yaw_val: {brief(old)}")
+            if new_yaw > old_yaw:
+                print(f"not shipped: real yaw MAE {new_yaw:.2f} is worse than the shipped "
+                      f"model's {old_yaw:.2f}")
+                return 3
+            gate = f"aflw_yaw_val yaw MAE {new_yaw:.3f} <= shipped {old_yaw:.3f}"
+        print(f"gate: {gate}")
+        if args.dry_run:
+            print("dry run: nothing shipped")
+            return 0
+
+        tmp = SHIPPED.with_name(f".{SHIPPED.name}.tmp")
+        shutil.copyfile(cand, tmp)
+        os.replace(tmp, SHIPPED)
+        record = {
+            "model": str(SHIPPED.relative_to(REPO)),
+            "bytes": SHIPPED.stat().st_size,
+            "sha256": sha256(SHIPPED),
+            "metadata": read_metadata(SHIPPED),
+            "checkpoint": {"path": str(args.checkpoint), "epoch": ckpt.get("epoch"),
+                           "selected_on": ckpt.get("best")},
+            "parity": {"onnxruntime": ort["max_abs"], "opencv": cv.get("max_abs"),
+                       "opencv_version": cv.get("cv2")},
+            "validation": figures,
+            "gate": gate,
+            "command": "python scripts/ship_default.py " + " ".join(sys.argv[1:]),
+            "equivalent_eval_commands": [
+                f"asgpose eval --data {d} --format {f}" for _, d, f in sets],
+            "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
+        }
+        RECORD.parent.mkdir(parents=True, exist_ok=True)
+        tmp = RECORD.with_name(f".{RECORD.name}.tmp")
+        tmp.write_text(json.dumps(record, indent=2) + "\n")
+        os.replace(tmp, RECORD)
+        print(f"shipped {SHIPPED} ({record['bytes']:,} bytes, sha256 {record['sha256'][:12]}); "
+              f"figures in {RECORD}")
+        return 0
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
