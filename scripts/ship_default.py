@@ -75,9 +75,9 @@ def main() -> int:
     args = ap.parse_args()
 
     import torch
-
     from asgexport.onnx_export import export_onnx, read_metadata
     from asgexport.parity import check_onnxruntime, check_opencv
+
     from asgpose.models import load_checkpoint
 
     if not args.checkpoint.is_file():
