@@ -14,9 +14,13 @@
 # * lambda_min 5: the adaptive lam, eta of the paper collapse onto their floor (the KL pulls
 #   the target towards the broad prediction); floored at 5 the widest target is ~18 deg
 #   instead of ~40, while lam, eta stay learned per sample as in the paper.
-# * Augmentation: flips (yaw and roll change sign), zoom 0.65-1.25 so both the runtime
-#   detector crop and the tighter real-face crops (landmark box ~0.6 of the crop on
-#   aflw-yaw-val) are in the training range; colour jitter, blur and noise.
+# * Augmentation: flips (yaw and roll change sign); zoom 0.6-1.15 of the protocol/detector
+#   box (2.2x the face-point box), so that both the runtime's crop (zoom 1) and the tighter
+#   real-face crops of aflw-yaw-val (face-point box 0.66 of the crop: zoom ~0.68) are well
+#   inside the training range. Measured on an early checkpoint trained at zoom 0.65-1.25:
+#   zooming the AFLW crops out to the runtime framing cut its yaw MAE from 14.3 to 11.3 deg
+#   (profiles 33 -> 21), so the framing gap is a large part of the synthetic-to-real gap.
+#   Colour jitter, blur and noise as asgpose.datasets.augment's defaults.
 seed: 0
 model:
   name: asg
@@ -38,10 +42,10 @@ data:
   monitor: []
   # best.pt is chosen on the synthetic validation split only.
   select: val.mae
-  aug: {flip: true, zoom: [0.65, 1.25], shift: 0.1}
+  aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  epochs: 22
+  epochs: 19
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw

@@ -1,0 +1,74 @@
+"""How much of a model's real-face yaw error comes from the crop framing.
+
+    python scripts/diagnose_framing.py CHECKPOINT [--data ../shared/data/aflw-yaw-val] [--n 1500]
+
+The aflw-yaw-val crops are tighter than the project's protocol/runtime crop: their face-point
+box is about 0.66 of the crop, against 1/2.2 = 0.45 for ``crop.landmark_crop_box`` (margin
+0.6). This evaluates the same images as given (the whole 120 px crop, the bar's protocol) and
+zoomed out by 1.2 and 1.47 (= 0.66 / 0.45: the runtime framing), padding black as
+``crop.crop`` does at a frame border, or replicating the border. If zooming out helps, the
+model has not learnt the tighter framing: train with smaller zooms. Validation data only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from asgpose import crop as crop_mod
+from asgpose import geometry, preprocess
+from asgpose.models import load_checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("checkpoint", type=Path)
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "aflw-yaw-val")
+    ap.add_argument("--n", type=int, default=1500, help="first N images of labels.csv")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    model, _ = load_checkpoint(args.checkpoint)
+    model.eval()
+    size = int(model.config["input_size"])
+    rows = list(csv.DictReader(open(args.data / "labels.csv", newline="")))[: args.n]
+    yaw = np.array([float(r["yaw_deg"]) for r in rows])
+    images = [cv2.imread(str(args.data / "AFLW_GT_crop" / r["name"])) for r in rows]
+
+    def run(frame) -> str:
+        preds = []
+        for i in range(0, len(images), 100):
+            x = preprocess.to_input(np.stack([frame(im) for im in images[i:i + 100]]))
+            with torch.no_grad():
+                M = model(torch.from_numpy(x))["matrix"].double().numpy()
+            preds.append(geometry.matrix_to_euler_deg(geometry.nearest_rotation(M))[:, 1])
+        p = np.concatenate(preds)
+        e = np.abs(p - yaw)
+        return (f"yaw MAE {e.mean():6.2f} | |yaw|<30: {e[np.abs(yaw) < 30].mean():6.2f} | "
+                f"|yaw|>=60: {e[np.abs(yaw) >= 60].mean():6.2f} | slope {np.polyfit(yaw, p, 1)[0]:.2f}")
+
+    print(f"{args.checkpoint}: {len(rows)} images of {args.data}")
+    print("whole crop (the bar's protocol)  ", run(lambda im: crop_mod.crop(
+        im, np.array([0, 0, im.shape[1], im.shape[0]], float), size)))
+    for z in (1.2, 1.47):
+        def black(im, z=z):
+            a = im.shape[1] * (z - 1) / 2
+            return crop_mod.crop(im, np.array([-a, -a, im.shape[1] + a, im.shape[0] + a]), size)
+
+        def replicate(im, z=z):
+            a = int(round(im.shape[1] * (z - 1) / 2))
+            big = cv2.copyMakeBorder(im, a, a, a, a, cv2.BORDER_REPLICATE)
+            return crop_mod.crop(big, np.array([0, 0, big.shape[1], big.shape[0]], float), size)
+
+        print(f"zoomed out x{z}, black border    ", run(black))
+        print(f"zoomed out x{z}, replicated      ", run(replicate))
+
+
+if __name__ == "__main__":
+    main()
