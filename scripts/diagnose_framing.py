@@ -50,8 +50,9 @@ def main() -> None:
             preds.append(geometry.matrix_to_euler_deg(geometry.nearest_rotation(M))[:, 1])
         p = np.concatenate(preds)
         e = np.abs(p - yaw)
+        slope = np.polyfit(yaw, p, 1)[0]
         return (f"yaw MAE {e.mean():6.2f} | |yaw|<30: {e[np.abs(yaw) < 30].mean():6.2f} | "
-                f"|yaw|>=60: {e[np.abs(yaw) >= 60].mean():6.2f} | slope {np.polyfit(yaw, p, 1)[0]:.2f}")
+                f"|yaw|>=60: {e[np.abs(yaw) >= 60].mean():6.2f} | slope {slope:.2f}")
 
     print(f"{args.checkpoint}: {len(rows)} images of {args.data}")
     print("whole crop (the bar's protocol)  ", run(lambda im: crop_mod.crop(
