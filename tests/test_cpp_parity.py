@@ -307,6 +307,23 @@ def test_video_parity_folder_and_image(cpp_build: Path, standin_model: Path,
     both(cpp_build, tmp_path, still, standin_model)
 
 
+def test_both_clients_default_to_the_shipped_model(cpp_build: Path, tmp_path: Path) -> None:
+    """No --model: both find the packaged default model, and track the committed sample clip
+    with the same faces, ids and angles (a trained model, not random weights)."""
+    shipped = REPO / "app" / "models" / "asgpose_default.onnx"
+    if not shipped.is_file():
+        pytest.fail(f"no shipped model at {shipped}")
+    video = REPO / "samples" / "synth_clip.mp4"
+    py_csv, cpp_csv = tmp_path / "py.csv", tmp_path / "cpp.csv"
+    rp = run_py("video", str(video), "--out", str(py_csv))
+    assert rp.returncode == 0, rp.stderr
+    rc = run_cpp(cpp_build, "video", str(video), "--out", str(cpp_csv))
+    assert rc.returncode == 0, rc.stderr
+    compare_csv(py_csv, cpp_csv, True)
+    _, rows = read_rows(cpp_csv)
+    assert len({r["face_id"] for r in rows if r["face_id"]}) >= 2  # the clip's two people
+
+
 def test_model_without_metadata(cpp_build: Path, tmp_path: Path) -> None:
     """No asgpose.* metadata: both clients take S from the input shape (here 160)."""
     import onnx
