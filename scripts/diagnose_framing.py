@@ -7,7 +7,9 @@ box is about 0.66 of the crop, against 1/2.2 = 0.45 for ``crop.landmark_crop_box
 0.6). This evaluates the same images as given (the whole 120 px crop, the bar's protocol) and
 zoomed out by 1.2 and 1.47 (= 0.66 / 0.45: the runtime framing), padding black as
 ``crop.crop`` does at a frame border, or replicating the border. If zooming out helps, the
-model has not learnt the tighter framing: train with smaller zooms. Validation data only.
+model has not learnt the tighter framing: train with smaller zooms. It also reports the whole
+crop with flip averaging (the prediction of the mirrored crop, mirrored back, averaged in), a
+test-time option the runtime does not have. Validation data only.
 """
 
 from __future__ import annotations
@@ -41,12 +43,21 @@ def main() -> None:
     yaw = np.array([float(r["yaw_deg"]) for r in rows])
     images = [cv2.imread(str(args.data / "AFLW_GT_crop" / r["name"])) for r in rows]
 
-    def run(frame) -> str:
+    flip = np.diag([-1.0, 1.0, 1.0])
+
+    def matrices(crops: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            x = torch.from_numpy(preprocess.to_input(crops))
+            return model(x)["matrix"].double().numpy()
+
+    def run(frame, flip_average: bool = False) -> str:
         preds = []
         for i in range(0, len(images), 100):
-            x = preprocess.to_input(np.stack([frame(im) for im in images[i:i + 100]]))
-            with torch.no_grad():
-                M = model(torch.from_numpy(x))["matrix"].double().numpy()
+            crops = np.stack([frame(im) for im in images[i:i + 100]])
+            M = matrices(crops)
+            if flip_average:
+                # The mirrored crop's prediction, mirrored back (F M F), averaged in.
+                M = 0.5 * (M + flip @ matrices(np.ascontiguousarray(crops[:, :, ::-1])) @ flip)
             preds.append(geometry.matrix_to_euler_deg(geometry.nearest_rotation(M))[:, 1])
         p = np.concatenate(preds)
         e = np.abs(p - yaw)
@@ -54,9 +65,12 @@ def main() -> None:
         return (f"yaw MAE {e.mean():6.2f} | |yaw|<30: {e[np.abs(yaw) < 30].mean():6.2f} | "
                 f"|yaw|>=60: {e[np.abs(yaw) >= 60].mean():6.2f} | slope {slope:.2f}")
 
+    def whole(im):
+        return crop_mod.crop(im, np.array([0, 0, im.shape[1], im.shape[0]], float), size)
+
     print(f"{args.checkpoint}: {len(rows)} images of {args.data}")
-    print("whole crop (the bar's protocol)  ", run(lambda im: crop_mod.crop(
-        im, np.array([0, 0, im.shape[1], im.shape[0]], float), size)))
+    print("whole crop (the bar's protocol)  ", run(whole))
+    print("whole crop, flip-averaged        ", run(whole, flip_average=True))
     for z in (1.2, 1.47):
         def black(im, z=z):
             a = im.shape[1] * (z - 1) / 2

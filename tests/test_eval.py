@@ -228,3 +228,20 @@ def test_onnx_predictor_uses_the_models_colour_order_and_statistics(tmp_path):
     onnx.save(proto, str(tmp_path / "bad.onnx"))
     with pytest.raises(evaluate.EvalError, match="bad asgpose metadata"):
         evaluate.OnnxPredictor(tmp_path / "bad.onnx")
+
+
+def test_eval_without_model_uses_the_shipped_model(csv_data):
+    from asgapp.estimator import default_model_path
+
+    root, _ = csv_data
+    shipped = default_model_path()
+    if not shipped.is_file():
+        pytest.fail(f"no shipped model at {shipped}")
+    by_default = evaluate.run_eval(root, "csv", None, progress=False)
+    explicit = evaluate.run_eval(root, "csv", shipped, progress=False)
+    assert by_default["n"] == 8 and by_default["mae"] == explicit["mae"]
+    meta = evaluate.OnnxPredictor(shipped).session.get_modelmeta().custom_metadata_map
+    assert meta["asgpose.data_license"] == "CC0-1.0"
+    for key in ("asgpose.input_size", "asgpose.color_order", "asgpose.mean", "asgpose.std",
+                "asgpose.lattice_size", "asgpose.version", "asgpose.model_version"):
+        assert meta.get(key), key
