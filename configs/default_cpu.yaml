@@ -5,8 +5,9 @@
 # default /work/asgpose-work).
 #
 # Why this recipe (measurements in docs/EXPERIMENTS.md, "default model"):
-# * resnet18_half + bf16 autocast (the CPU has AMX): a training step runs at ~250 img/s at
-#   batch 64 against ~40 img/s for fp32 ResNet-18. The first recipe (ResNet-18 fp32, Adam
+# * resnet18_half + bf16 autocast (the CPU has AMX): a training step ran at 114 img/s at
+#   batch 64 against 43 img/s for fp32 ResNet-18 (scripts/bench_train_step.py; the real run,
+#   data loading included, averaged ~146 img/s). The first recipe (ResNet-18 fp32, Adam
 #   1e-4 as in the paper) reached only 16 deg synthetic-val MAE after 80k samples: from
 #   scratch, without ImageNet weights, that lr is far too small for the budget.
 # * AdamW lr 1.5e-3, 500 warm-up steps, cosine to 1 % over the fixed budget: the usual

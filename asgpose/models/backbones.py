@@ -21,9 +21,9 @@ from torchvision.ops.misc import SqueezeExcitation
 #: real time on a laptop CPU (about 0.22 GFLOPs at 224 px, an eighth of ResNet-18's) and is the
 #: more accurate of the two MobileNetV3 sizes; ``mobilenetv3_small`` is the lighter option.
 #: ``resnet18_half`` is ResNet-18 at half width (32-64-128-256 channels): a quarter of the
-#: parameters (2.8 M, 11 MB) and of the FLOPs. On this project's 2-core CPU it trains about 3.7x
-#: faster than ResNet-18 at 128 px with bf16 autocast (253 vs 68 img/s, batch 64; see
-#: docs/EXPERIMENTS.md), which is what makes a CPU-only training budget go far enough.
+#: parameters (2.8 M, 11 MB) and of the FLOPs. On this project's 2-core CPU a training step at
+#: 128 px, batch 64, bf16 autocast ran at 114 img/s against 43 for fp32 ResNet-18
+#: (scripts/bench_train_step.py, docs/EXPERIMENTS.md): what makes a CPU budget go far enough.
 #: ``tiny`` is a 3-layer CNN for tests and smoke runs.
 BACKBONES = ("resnet18", "resnet18_half", "resnet50", "mobilenetv3", "mobilenetv3_small", "tiny")
 
