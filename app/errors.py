@@ -25,7 +25,7 @@ class ExitCode(IntEnum):
     UNSUPPORTED_URL = 6
     #: The pose model file is missing, not ONNX, or has the wrong inputs/outputs.
     MODEL_INVALID = 7
-    #: No ``--model`` and no default model shipped.
+    #: No ``--model`` and the packaged default model is missing (a broken installation).
     NO_MODEL = 8
     #: An output path cannot be written.
     OUTPUT_UNWRITABLE = 9

@@ -138,7 +138,8 @@ def default_model() -> Path:
                         "available") from e
     p = Path(default_model_path())
     if not p.is_file():
-        raise EvalError(f"no --model given and no default model is shipped ({p} is absent)")
+        raise EvalError(f"no --model given and the default model is missing from this "
+                        f"installation ({p}); pass --model PATH")
     return p
 
 

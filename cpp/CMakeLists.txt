@@ -23,7 +23,7 @@ endif()
 
 # The YuNet detector ships with the Python runtime (app/models); the C++ install carries a copy.
 set(ASGPOSE_YUNET_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/face_detection_yunet_2023mar.onnx")
-# The default pose model, once shipped (app/models/asgpose_default.onnx), is installed too.
+# The default pose model (app/models/asgpose_default.onnx) is installed too.
 set(ASGPOSE_MODEL_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/asgpose_default.onnx")
 set(ASGPOSE_DATADIR "${CMAKE_INSTALL_DATADIR}/asgpose")
 
