@@ -85,8 +85,6 @@ class PoseEstimator:
             self.spec = preprocess.spec_from_metadata(meta)
         except (TypeError, ValueError) as e:
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
-        self.color_order, self.mean, self.std = self.spec.color_order, self.spec.mean, \
-            self.spec.std
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
         # A model exported with a fixed batch of 1 still works, one face per run.

@@ -216,14 +216,14 @@ def validate_config(cfg: dict[str, Any]) -> None:
     for k in ("lr", "lr_gamma"):
         if not isinstance(t[k], int | float) or t[k] <= 0:
             raise ConfigError(f"train.{k} must be a positive number, got {t[k]!r}")
-    if t.get("optimizer", "adam") not in OPTIMIZERS:
+    if t["optimizer"] not in OPTIMIZERS:
         raise ConfigError(f"train.optimizer must be one of {OPTIMIZERS}, got {t['optimizer']!r}")
-    if t.get("schedule", "exponential") not in SCHEDULES:
+    if t["schedule"] not in SCHEDULES:
         raise ConfigError(f"train.schedule must be one of {SCHEDULES}, got {t['schedule']!r}")
-    if not isinstance(t.get("warmup_steps", 0), int) or t.get("warmup_steps", 0) < 0:
+    if not isinstance(t["warmup_steps"], int) or t["warmup_steps"] < 0:
         raise ConfigError(f"train.warmup_steps must be an integer >= 0, "
                           f"got {t.get('warmup_steps')!r}")
-    r = t.get("lr_min_ratio", 0.0)
+    r = t["lr_min_ratio"]
     if not isinstance(r, int | float) or not 0 <= r <= 1:
         raise ConfigError(f"train.lr_min_ratio must be in [0, 1], got {r!r}")
     if not isinstance(d["train"], list) or not d["train"]:
@@ -530,8 +530,9 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
             raise ConfigError(f"--resume: {last_path} is not readable: {e}") from e
         if not isinstance(ckpt, dict) or "train_config" not in ckpt:
             raise ConfigError(f"--resume: {last_path} is not a training checkpoint")
-        # The run goes on with the configuration it started with.
-        cfg = apply_overrides(ckpt["train_config"], resume_overrides)
+        # The run goes on with the configuration it started with; keys added to DEFAULTS since
+        # take their defaults, which keep the old behaviour (Adam, exponential schedule).
+        cfg = apply_overrides(merge_config(DEFAULTS, ckpt["train_config"]), resume_overrides)
     elif last_path.exists():
         raise ConfigError(f"{out} already holds a run (last.pt); pass --resume or another --out")
     validate_config(cfg)
@@ -561,7 +562,7 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
     model.to(device)
     if channels_last:
         model.to(memory_format=torch.channels_last)
-    opt_cls = torch.optim.AdamW if t.get("optimizer", "adam") == "adamw" else torch.optim.Adam
+    opt_cls = torch.optim.AdamW if t["optimizer"] == "adamw" else torch.optim.Adam
     optimizer = opt_cls(model.parameters(), lr=float(t["lr"]),
                         weight_decay=float(t["weight_decay"]))
 
@@ -601,10 +602,10 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
     # Epochs per pass over the data: epoch e is slice e % k of the order of pass e // k.
     epochs_per_pass = max(len(base_sampler) // (steps_per_epoch * batch), 1)
     epoch_len = steps_per_epoch * batch
-    per_step = t.get("schedule", "exponential") == "cosine"
+    per_step = t["schedule"] == "cosine"
     if per_step:
         total_steps = steps_per_epoch * int(t["epochs"])
-        warmup, min_ratio = int(t.get("warmup_steps", 0)), float(t.get("lr_min_ratio", 0.0))
+        warmup, min_ratio = int(t["warmup_steps"]), float(t["lr_min_ratio"])
         scheduler = torch.optim.lr_scheduler.LambdaLR(
             optimizer, lambda i: cosine_factor(i, total_steps, warmup, min_ratio))
     else:

@@ -27,7 +27,7 @@ def test_postprocess_confidence_is_mean_column_norm():
 
 def test_reads_metadata_and_batches(model):
     est = PoseEstimator(model, threads=1)
-    assert est.input_size == 48 and est.color_order == "rgb"
+    assert est.input_size == 48 and est.spec.color_order == "rgb"
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (200, 300, 3), dtype=np.uint8)
     boxes = np.array([[10, 10, 60, 70], [150, 40, 220, 120], [250, 150, 320, 230]], float)

@@ -372,3 +372,16 @@ def test_bad_optimizer_and_schedule_settings_are_config_errors(data, key, value,
     cfg = tiny_config(data / "train", None, **{key: value})
     with pytest.raises(tr.ConfigError, match=f"train.{key}"):
         tr.train(cfg, tmp_path / "run", progress=False)
+
+
+def test_a_checkpoint_from_before_the_schedule_keys_resumes_as_adam_exponential(data, tmp_path):
+    cfg = tiny_config(data / "train", None, epochs=1)
+    tr.train(cfg, tmp_path / "run", progress=False)
+    p = tmp_path / "run" / "last.pt"
+    ckpt = torch.load(p, weights_only=True)
+    for k in ("optimizer", "schedule", "warmup_steps", "lr_min_ratio"):
+        del ckpt["train_config"]["train"][k]
+    torch.save(ckpt, p)
+    tr.train({}, tmp_path / "run", resume=True, progress=False, resume_overrides=["epochs=2"])
+    lines = [json.loads(s) for s in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["lr"] for r in lines] == pytest.approx([1e-3, 0.95e-3])
