@@ -391,7 +391,7 @@ class EpochSeeded(Dataset):
             random.seed(s)
             np.random.seed(s)
             # The CPU generator only: torch.manual_seed also queues a CUDA seed, which on a
-            # CUDA build of torch records a stack trace per call (1.2 ms, half the item).
+            # CUDA build of torch records a stack trace per call, for every sample.
             torch.default_generator.manual_seed(s)
             try:
                 return self.dataset[index]

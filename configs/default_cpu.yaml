@@ -18,9 +18,9 @@
 # * Augmentation: flips (yaw and roll change sign); zoom 0.6-1.15 of the protocol/detector
 #   box (2.2x the face-point box), so that both the runtime's crop (zoom 1) and the tighter
 #   real-face crops of aflw-yaw-val (face-point box 0.66 of the crop: zoom ~0.68) are well
-#   inside the training range. Measured on an early checkpoint trained at zoom 0.65-1.25:
-#   zooming the AFLW crops out to the runtime framing cut its yaw MAE from 14.3 to 11.3 deg
-#   (profiles 33 -> 21), so the framing gap is a large part of the synthetic-to-real gap.
+#   inside the training range. Measured on an early checkpoint trained at zoom 0.65-1.25
+#   (scripts/diagnose_framing.py): zooming the AFLW crops out to the runtime framing cut its
+#   yaw MAE from 14.3 to 11.3 deg (profiles 33 -> 21): a large part of the real-face gap.
 #   Colour jitter, blur and noise as asgpose.datasets.augment's defaults.
 seed: 0
 model:

@@ -29,6 +29,21 @@ from asgpose.models import load_checkpoint
 REPO = Path(__file__).resolve().parents[1]
 
 
+def print_face_box_fraction(rows: list[dict[str, str]], crop_side: float = 120.0) -> None:
+    """Median longer side of the visible-landmark box over the crop side, by |yaw| bin."""
+    yaw = np.array([float(r["yaw_deg"]) for r in rows])
+    frac = np.empty(len(rows))
+    for i, r in enumerate(rows):
+        pts = np.array([(float(r[f"lm{k:02d}_x"]), float(r[f"lm{k:02d}_y"]))
+                        for k in range(1, 22) if r[f"lm{k:02d}_x"] and r[f"lm{k:02d}_y"]])
+        frac[i] = np.ptp(pts, axis=0).max() / crop_side
+    bins = [(0, 30), (30, 60), (60, 100)]
+    parts = [f"{lo}-{hi}: {np.median(frac[(abs(yaw) >= lo) & (abs(yaw) < hi)]):.2f}"
+             for lo, hi in bins]
+    print(f"face-point box / crop side (median, {len(rows)} crops): all {np.median(frac):.2f}; "
+          f"by |yaw| {', '.join(parts)}; the protocol crop has 1/2.2 = 0.45")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("checkpoint", type=Path)
@@ -39,7 +54,9 @@ def main() -> None:
     model, _ = load_checkpoint(args.checkpoint)
     model.eval()
     size = int(model.config["input_size"])
-    rows = list(csv.DictReader(open(args.data / "labels.csv", newline="")))[: args.n]
+    all_rows = list(csv.DictReader(open(args.data / "labels.csv", newline="")))
+    print_face_box_fraction(all_rows)
+    rows = all_rows[: args.n]
     yaw = np.array([float(r["yaw_deg"]) for r in rows])
     images = [cv2.imread(str(args.data / "AFLW_GT_crop" / r["name"])) for r in rows]
 
