@@ -35,8 +35,8 @@ model:
   lambda_min: 5.0
 data:
   train:
-    - {format: csv, root: synth/train_s0_128}
-  val: {format: csv, root: synth/val_s0_128}
+    - {format: csv, root: synth/train_v2_128}
+  val: {format: csv, root: synth/val_v2_128}
   val_limit: null
   # The real-face monitor (research-only AFLW, validation only) is added by the script when
   # ../shared is present: {format: aflw-yaw, root: .../aflw-yaw-val, name: aflw-yaw}.
@@ -46,7 +46,7 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  epochs: 19
+  epochs: 15
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw

@@ -230,3 +230,35 @@ def test_faded_faces_do_not_write_depth(assets, neck):
     assert blended[a < 1.0].all()
     kinds = np.array([m.kind for m in inst.materials])[inst.face_material]
     assert (a[(kinds == "skin") & ~blended] == 1.0).all()
+
+
+def test_brow_points_lie_on_the_brows(neutral):
+    """The AFLW brow points are the ends and top of the drawn brow, not the forehead.
+
+    Known answer: the frontal layout of AFLW's own labels (medians over the |yaw| < 12 faces of
+    aflw-yaw-val, in units of the brows-to-chin box height): eye centres 0.17 below the box
+    top, nose tip 0.48, mouth centre 0.70. The first landmark finder put the brow centres high
+    on the forehead (eyes at 0.45), which framed every synthetic crop on the forehead.
+    """
+    kinds = [m.kind for m in neutral.materials]
+    lm = dict(zip(AFLW21_NAMES, neutral.vertices[neutral.face_points].astype(np.float64),
+                  strict=True))
+    brow = neutral.vertices[np.unique(neutral.faces[neutral.face_material == kinds.index("brow")])]
+    names = [n for n in AFLW21_NAMES if not n.endswith("_ear")]  # hidden in a frontal view
+    y = {n: float(lm[n][1]) for n in names}  # y down
+    top, height = min(y.values()), max(y.values()) - min(y.values())
+    rel = {n: (v - top) / height for n, v in y.items()}
+    assert rel["left_eye_center"] == pytest.approx(0.17, abs=0.05)
+    assert rel["right_eye_center"] == pytest.approx(0.17, abs=0.05)
+    assert rel["nose_tip"] == pytest.approx(0.48, abs=0.05)
+    assert rel["mouth_center"] == pytest.approx(0.70, abs=0.05)
+    assert rel["chin"] == pytest.approx(1.0)
+    for side, sign in (("left", 1), ("right", -1)):
+        b = brow[np.sign(brow[:, 0]) == sign]
+        for part in ("inner", "center", "outer"):
+            p = lm[f"{side}_brow_{part}"]
+            # On the drawn brow (1.5 mm slack: the point is a skin vertex under the proxy).
+            assert b[:, 0].min() - 0.015 < p[0] < b[:, 0].max() + 0.015, (side, part)
+            assert b[:, 1].min() - 0.015 < p[1] < b[:, 1].max() + 0.015, (side, part)
+        assert lm[f"{side}_brow_inner"][1] < lm[f"{side}_eye_inner"][1]  # above the eye
+        assert abs(lm[f"{side}_brow_inner"][0]) < abs(lm[f"{side}_brow_outer"][0])

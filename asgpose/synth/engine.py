@@ -38,7 +38,7 @@ from asgpose.atomic import csv_text, write_text_atomic
 from asgpose.synth import backgrounds, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
-VERSION = "1"
+VERSION = "2"
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
@@ -202,17 +202,8 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     box, framing, _ = scene.sample_crop_box(face_points, rng, detector_p=detector_p)
     lighting = scene.sample_lighting(rng).to_lighting()
     bg = backgrounds.random_background(rng, size, size)
-    try:
-        res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                          pose_frame="apparent")
-    except ValueError:
-        # The renderer's face box drops points with x < 0 (crop.landmark_box's AFLW rule) and
-        # fails when a jittered box leaves every visible point left of the crop: use the
-        # protocol box, which contains them.
-        box = scene.sample_crop_box(face_points, rng, detector_p=0.0)[0]
-        framing = "landmark"
-        res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                          pose_frame="apparent")
+    res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
+                      pose_frame="apparent")
     img = _black_outside_frame(res.image, box, cam)
     occ = ""
     if occluder_p > 0:

@@ -307,6 +307,12 @@ class MakeHumanAssets:
         self.eyebrows = sorted(p.name for p in (root / "eyebrows").glob("*")
                                if (p / f"{p.name}.mhclo").is_file()
                                and (p / f"{p.name}.png").is_file())
+        if self.eyebrows:
+            brows = [read_mhclo(root / "eyebrows" / b / f"{b}.mhclo") for b in self.eyebrows]
+            self.base_landmarks["named"].update(_brow_landmarks(coord, fvert, group, gid, brows))
+            self.base_landmarks["vertex_ids"] = sorted(
+                set(self.base_landmarks["named"].values())
+                | set(self.base_landmarks["vertex_ids"]))
         self.hairs = sorted(p.name for p in (root / "hair").glob("*")
                             if (p / f"{p.name}.mhclo").is_file() and _hair_texture(p))
         self.skins = sorted(str(p.relative_to(root / "skins" / "textures"))
@@ -773,6 +779,37 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
         eye_c[f"eye_center_{side}"] = int(hv[np.argmin(((coord[hv] - front) ** 2).sum(1))])
     ids = set(named.values()) | set(eye_c.values())
     return {"named": named, "vertex_ids": sorted(ids), **ears, **eye_c}
+
+
+def _brow_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
+                    gid: dict[str, int], brows: list[Mhclo]) -> dict[str, int]:
+    """Brow landmark vertex ids from where the eyebrow proxies sit on the base mesh.
+
+    AFLW's brow points lie on the hair of the brow: its inner and outer ends and the top of
+    its middle. The ``eyebrows-trans-up`` target region of :func:`_find_landmarks` spans the
+    forehead, so its extremes land on the nose bridge and high on the forehead (measured:
+    brow-to-eye 0.45 of the brow-chin height against AFLW's 0.15), which made every synthetic
+    landmark box too tall and its crop centred on the forehead. Here each end is the mean over
+    all brow styles of the proxy's end, snapped to the nearest skin vertex of the head.
+    """
+    body_v = np.unique(fvert[group == gid["body"]])
+    head_v = body_v[coord[body_v, 1] > 6.0]
+    ends: dict[str, list[np.ndarray]] = {}
+    for clo in brows:
+        p = fit_proxy(clo, coord)
+        for side, s in (("left", 1), ("right", -1)):
+            q = p[np.sign(p[:, 0]) == s]
+            ax = np.abs(q[:, 0])
+            xm = 0.5 * (ax.min() + ax.max())
+            mid = q[np.abs(ax - xm) < 0.15 * (ax.max() - ax.min())]
+            ends.setdefault(f"{side}_brow_inner", []).append(q[np.argmin(ax)])
+            ends.setdefault(f"{side}_brow_outer", []).append(q[np.argmax(ax)])
+            ends.setdefault(f"{side}_brow_center", []).append(mid[np.argmax(mid[:, 1])])
+    named = {}
+    for k, pts in ends.items():
+        target = np.mean(pts, axis=0)
+        named[k] = int(head_v[np.argmin(((coord[head_v] - target) ** 2).sum(axis=1))])
+    return named
 
 
 def _mouth_center(coord: np.ndarray, head_v: np.ndarray, named: dict[str, int]) -> int:

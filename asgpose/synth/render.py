@@ -194,7 +194,9 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     P = cam.project(instance.vertices[ids].astype(np.float64) @ Q.T + t)
     lm = dict(zip(names, P, strict=True))
     vis = np.isfinite(pts).all(axis=1)
-    box = landmark_box(pts) if vis.any() else np.full(4, np.nan)
+    # Not crop.landmark_box: its "x < 0 is missing" rule is AFLW's file format, while here a
+    # negative x is a real point left of the crop or frame.
+    box = np.r_[pts[vis].min(axis=0), pts[vis].max(axis=0)] if vis.any() else np.full(4, np.nan)
     return RenderResult(image=image, alpha=alpha, landmarks_2d=lm, face_points_2d=pts,
                         head_center_2d=cam.project(t), face_box=box,
                         R=apparent_pose(Q, t, cam.ortho), Q=Q, t=t, camera=cam)
