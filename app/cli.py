@@ -81,6 +81,10 @@ EveryOpt = Annotated[int, typer.Option(
 DetSizeOpt = Annotated[int, typer.Option(
     "--det-size", min=32, help="Long side of the detector input in pixels (smaller: faster, "
                                "misses small faces).")]
+FlipOpt = Annotated[bool, typer.Option(
+    "--flip-average/--no-flip-average",
+    help="Also run each face mirrored and average the two poses: about twice the pose "
+         "model's time, a little more accurate (docs/PIPELINE.md).")]
 ThreadsOpt = Annotated[int, typer.Option(
     "--threads", min=0, help="onnxruntime threads per model (0: onnxruntime's default).")]
 ProgressOpt = Annotated[bool | None, typer.Option(
@@ -92,11 +96,12 @@ OutCsvOpt = Annotated[Path | None, typer.Option(
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
 
 
-def _options(model, det_size=640, threads=0, max_faces=0, smooth=False, every=1):
+def _options(model, det_size=640, threads=0, max_faces=0, smooth=False, every=1,
+             flip_average=False):
     from .runner import Options, resolve_model
 
     return Options(model=resolve_model(model), det_size=det_size, threads=threads,
-                   max_faces=max_faces, smooth=smooth, every=every)
+                   max_faces=max_faces, smooth=smooth, every=every, flip_average=flip_average)
 
 
 def _progress(total: int, enabled: bool | None, unit: str = "frame"):
@@ -110,13 +115,13 @@ def _progress(total: int, enabled: bool | None, unit: str = "frame"):
 
 def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max_faces: int,
                 smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
-                quiet: bool) -> None:
+                quiet: bool, flip_average: bool = False) -> None:
     from .annotate import AnnotatedVideoSink
     from .runner import build_parts, make_pipeline
     from .sinks import CsvSink, StdoutSink
     from .sources import open_source
 
-    opts = _options(model, det_size, threads, max_faces, smooth, every)
+    opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average)
     source = open_source(source_spec)
     parts = build_parts(opts)
     fps = getattr(source, "fps", 30.0)
@@ -165,12 +170,13 @@ def video(
     every: EveryOpt = 1,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
+    flip_average: FlipOpt = False,
     progress: ProgressOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Poses of every face in every frame of a video, as CSV (docs/PIPELINE.md schema)."""
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
-                progress, quiet)
+                progress, quiet, flip_average)
 
 
 @app.command()
@@ -185,11 +191,12 @@ def webcam(
     every: EveryOpt = 1,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
+    flip_average: FlipOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
     _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
-                False, quiet)
+                False, quiet, flip_average)
 
 
 @app.command()
@@ -201,13 +208,14 @@ def image(
     max_faces: MaxFacesOpt = 0,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
+    flip_average: FlipOpt = False,
 ) -> None:
     """Poses of the faces in still images: the CSV schema with a leading 'image' column."""
     from .runner import build_parts, make_pipeline
     from .sinks import CsvSink, StdoutSink
     from .sources import ImageFiles
 
-    opts = _options(model, det_size, threads, max_faces)
+    opts = _options(model, det_size, threads, max_faces, flip_average=flip_average)
     source = ImageFiles(list(images))
     parts = build_parts(opts)
     sink = CsvSink(out, prefix_column="image") if out is not None else StdoutSink("image")
@@ -231,6 +239,7 @@ def batch(
     threads: Annotated[int, typer.Option(
         "--threads", min=0, help="onnxruntime threads per model per worker (0: cores / "
                                  "workers).")] = 0,
+    flip_average: FlipOpt = False,
     progress: ProgressOpt = None,
 ) -> None:
     """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""
@@ -254,7 +263,7 @@ def batch(
     todo = [j for j in jobs if not j.out.exists()]
     skipped = len(jobs) - len(todo)
     opts = _options(model, det_size, threads or batch_mod.default_threads(workers), max_faces,
-                    smooth, every)
+                    smooth, every, flip_average)
     # Load once here: a broken model is one error, not one per file.
     from .estimator import PoseEstimator
 

@@ -51,10 +51,14 @@ def postprocess(matrix: np.ndarray) -> Poses:
 
 
 class PoseEstimator:
-    """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame."""
+    """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame.
+
+    ``flip_average``: also run each crop mirrored and average the two raw matrices
+    (:func:`asgpose.geometry.flip_average`): about twice the pose model's time per face.
+    """
 
     def __init__(self, model_path: str | Path, threads: int = 0,
-                 spinning: bool | None = None) -> None:
+                 spinning: bool | None = None, flip_average: bool = False) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
@@ -68,6 +72,7 @@ class PoseEstimator:
             raise AppError(ExitCode.MODEL_INVALID,
                            f"cannot load model {path}: not a valid ONNX file ({e})") from e
         self.path = path
+        self.flip_average = flip_average
         inputs = self.session.get_inputs()
         outputs = {o.name: o for o in self.session.get_outputs()}
         if [i.name for i in inputs] != ["input"] or len(inputs[0].shape) != 4:
@@ -118,6 +123,14 @@ class PoseEstimator:
         if len(crops_bgr) == 0:
             return np.zeros((0, 3, 3))
         x = preprocess.to_network_input(crops_bgr, self.spec)
+        if not self.flip_average:
+            return self._run(x)
+        # One batch of 2K: the mirrored crops are the width axis reversed.
+        out = self._run(np.concatenate([x, np.ascontiguousarray(x[..., ::-1])]))
+        k = len(x)
+        return geometry.flip_average(out[:k], out[k:])
+
+    def _run(self, x: np.ndarray) -> np.ndarray:
         if self.max_batch == 1:
             return np.concatenate([self.session.run(["matrix"], {"input": x[i:i + 1]})[0]
                                    for i in range(len(x))])

@@ -19,6 +19,8 @@ class Options:
     max_faces: int = 0
     smooth: bool = False
     every: int = 1
+    #: Average each face's pose with its mirrored crop's (PoseEstimator.flip_average).
+    flip_average: bool = False
     min_face: float = 16.0
     score_threshold: float = 0.6
     #: Detector in its own thread, one frame ahead (same results, better use of 2+ cores).
@@ -47,7 +49,7 @@ def build_parts(opts: Options):
     from .detector import YuNet
     from .estimator import PoseEstimator
 
-    estimator = PoseEstimator(opts.model, threads=opts.threads)
+    estimator = PoseEstimator(opts.model, threads=opts.threads, flip_average=opts.flip_average)
     detector = YuNet(det_size=opts.det_size, threads=opts.threads, min_face=opts.min_face,
                      score_threshold=opts.score_threshold)
     return detector, estimator

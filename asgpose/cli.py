@@ -77,6 +77,9 @@ def eval_(
     size: Annotated[int | None, typer.Option(help="input size (default: the model's)")] = None,
     batch_size: Annotated[int, typer.Option(help="images per forward pass")] = 32,
     threads: Annotated[int, typer.Option(help="CPU threads (0: library default)")] = 0,
+    flip_average: Annotated[bool, typer.Option(
+        "--flip-average", help="average each image's pose with its mirror's, as asgapp "
+        "--flip-average does")] = False,
     progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
 ) -> None:
     """Evaluate a checkpoint or an ONNX model on a labelled dataset."""
@@ -85,7 +88,7 @@ def eval_(
         from asgpose.evaluate import run_eval
 
         res = run_eval(data, format, model, crop, json_out, per_image, size, batch_size,
-                       progress, threads)
+                       progress, threads, flip_average)
         keys = ("n", "mae", "pitch", "yaw", "roll", "maev", "yaw_median")
         typer.echo(json.dumps({k: (round(res[k], 3) if isinstance(res.get(k), float)
                                    else res.get(k)) for k in keys}))

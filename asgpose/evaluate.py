@@ -129,6 +129,23 @@ class TorchPredictor:
             self.model.train(was_training)
 
 
+class FlipAveraged:
+    """Any predictor, run on the batch and its mirror, raw matrices averaged
+    (:func:`asgpose.geometry.flip_average`, as ``asgapp --flip-average`` does)."""
+
+    def __init__(self, inner: OnnxPredictor | TorchPredictor):
+        self.inner = inner
+        self.input_size = inner.input_size
+        self.description = f"{inner.description}+flip"
+
+    def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
+        return self.inner.to_input(crops_bgr)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return geometry.flip_average(self.inner.predict(x),
+                                     self.inner.predict(np.ascontiguousarray(x[..., ::-1])))
+
+
 def default_model() -> Path:
     """The model ``asgapp`` ships, or :class:`EvalError` when none is packaged yet."""
     try:
@@ -363,12 +380,14 @@ def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> None:
 def run_eval(data: str | Path, fmt: str, model: str | Path | None, crop: str = "landmarks",
              json_out: str | Path | None = None, per_image: str | Path | None = None,
              size: int | None = None, batch_size: int = 32, progress: bool = True,
-             threads: int = 0) -> dict[str, Any]:
+             threads: int = 0, flip_average: bool = False) -> dict[str, Any]:
     """What ``asgpose eval`` does."""
     if crop not in CROPS:
         raise EvalError(f"unknown crop {crop!r}; expected one of {', '.join(CROPS)}")
     records = read_dataset(fmt, data)
     predictor = load_predictor(model, threads)
+    if flip_average:
+        predictor = FlipAveraged(predictor)
     result, rows = evaluate_with_rows(predictor, records, size, crop, batch_size, progress)
     result["format"] = fmt
     result["data"] = str(data)

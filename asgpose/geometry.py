@@ -104,6 +104,30 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
+#: The horizontal mirror ``x -> -x`` of the image, acting on pose matrices (see ``mirror_x``).
+MIRROR_X = np.diag([-1.0, 1.0, 1.0])
+
+
+def mirror_x(M: np.ndarray) -> np.ndarray:
+    """The pose seen in the horizontally mirrored image: ``F M F``, ``F = diag(-1, 1, 1)``.
+
+    Yaw and roll change sign, pitch is kept; its own inverse. Holds for rotations and for the
+    network's raw expected-vector matrices alike (both are linear in the image frame).
+    ``(..., 3, 3)``.
+    """
+    return MIRROR_X @ np.asarray(M, dtype=np.float64) @ MIRROR_X
+
+
+def flip_average(M: np.ndarray, M_mirrored: np.ndarray) -> np.ndarray:
+    """Test-time flip averaging: the raw matrix of a crop and the mirrored crop's raw matrix,
+    mapped back and averaged *before* the nearest rotation: ``(M + F M' F) / 2``.
+
+    The mean of the two raw matrices, not of two rotations: it needs no rotation averaging,
+    and a confident head outweighs an unsure one as the vector norms say. ``(..., 3, 3)``.
+    """
+    return 0.5 * (np.asarray(M, dtype=np.float64) + mirror_x(M_mirrored))
+
+
 def to_camera_orientation(R: np.ndarray) -> np.ndarray:
     """Pose matrix R -> head orientation Q in the OpenCV camera frame: ``Q = D R^T D``.
 

@@ -63,3 +63,19 @@ def test_wrong_models_are_rejected(tmp_path):
     with pytest.raises(AppError) as e:
         PoseEstimator(default_yunet_path())
     assert e.value.code == ExitCode.MODEL_INVALID
+
+
+def test_flip_average_runs_the_mirrored_crop(model):
+    """--flip-average: the raw output is (M + F M' F) / 2 of the crop and its mirror; on a
+    mirror-symmetric crop the averaged yaw and roll are exactly 0 whatever the model says."""
+    plain = PoseEstimator(model, threads=1)
+    flip = PoseEstimator(model, threads=1, flip_average=True)
+    rng = np.random.default_rng(1)
+    crops = rng.integers(0, 255, (3, 48, 48, 3), dtype=np.uint8)
+    want = geometry.flip_average(plain.infer(crops), plain.infer(crops[:, :, ::-1]))
+    np.testing.assert_allclose(flip.infer(crops), want, atol=1e-6)
+    sym = crops.copy()
+    sym[:, :, 24:] = crops[:, :, :24][:, :, ::-1]
+    p = postprocess(flip.infer(sym))
+    assert np.abs(p.euler_deg[:, 1:]).max() < 1e-4
+    assert np.abs(postprocess(plain.infer(sym)).euler_deg[:, 1:]).max() > 1e-2

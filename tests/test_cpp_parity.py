@@ -163,14 +163,17 @@ def test_geometry_matches_python(cpp_build: Path, tmp_path: Path) -> None:
     ])
     eul = np.concatenate([rng.uniform(-np.pi, np.pi, (30, 3)),
                           np.deg2rad([[10, 90, 20], [0, -90, 0], [179.9, 0, -179.9]])])
+    pairs = list(zip(mats[:30], mats[30:60], strict=True))
     f = tmp_path / "geom.txt"
     lines = ["M " + " ".join(repr(float(v)) for v in m.reshape(9)) for m in mats]
     lines += ["E " + " ".join(repr(float(v)) for v in e) for e in eul]
+    lines += ["F " + " ".join(repr(float(v)) for v in np.r_[a.reshape(9), b.reshape(9)])
+              for a, b in pairs]
     f.write_text("\n".join(lines) + "\n")
     r = subprocess.run([str(cpp_build / "tests" / "asgpose_geometry_io"), str(f)],
                        capture_output=True, text=True, check=True)
     out = r.stdout.strip().splitlines()
-    assert len(out) == len(mats) + len(eul)
+    assert len(out) == len(mats) + len(eul) + len(pairs)
     for m, line in zip(mats, out[: len(mats)], strict=True):
         t = line.split()
         got_R = np.array(t[1:10], float).reshape(3, 3)
@@ -182,9 +185,15 @@ def test_geometry_matches_python(cpp_build: Path, tmp_path: Path) -> None:
         np.testing.assert_allclose(got_E, geometry.matrix_to_euler(m), atol=1e-6)
         np.testing.assert_allclose(got_Q, geometry.to_camera_orientation(m), atol=1e-12)
         assert got_C == pytest.approx(np.linalg.norm(m, axis=0).mean(), abs=1e-12)
-    for e, line in zip(eul, out[len(mats):], strict=True):
+    for e, line in zip(eul, out[len(mats):len(mats) + len(eul)], strict=True):
         got = np.array(line.split()[1:10], float).reshape(3, 3)
         np.testing.assert_allclose(got, geometry.euler_to_matrix(e), atol=1e-12)
+    for (a, b), line in zip(pairs, out[len(mats) + len(eul):], strict=True):
+        t = line.split()
+        np.testing.assert_allclose(np.array(t[1:10], float).reshape(3, 3), geometry.mirror_x(a),
+                                   atol=1e-15)
+        np.testing.assert_allclose(np.array(t[11:20], float).reshape(3, 3),
+                                   geometry.flip_average(a, b), atol=1e-15)
 
 
 def test_constants_match_python(cpp_build: Path) -> None:
@@ -427,3 +436,19 @@ def test_steady_state_allocates_only_inside_cv_dnn(cpp_build: Path, standin_mode
     assert float(parts["crop+input"]) == 0.0, line
     assert float(parts["tracker"]) == 0.0, line
     assert float(parts["smoother"]) == 0.0, line
+
+
+def test_flip_average_parity(cpp_build: Path, tmp_path: Path) -> None:
+    """--flip-average: both clients run the mirrored crop too and agree; it moves the angles."""
+    video = REPO / "samples" / "synth_clip.mp4"
+    shipped = REPO / "app" / "models" / "asgpose_default.onnx"
+    d = both(cpp_build, tmp_path, video, shipped, "--flip-average")
+    assert max(d["yaw"], d["pitch"], d["roll"]) < ANGLE_TOL
+    plain = tmp_path / "plain.csv"
+    rp = run_py("video", str(video), "--out", str(plain), "--model", str(shipped))
+    assert rp.returncode == 0, rp.stderr
+    _, a = read_rows(plain)
+    _, b = read_rows(tmp_path / "py.csv")
+    moved = [abs(float(x["yaw"]) - float(y["yaw"])) for x, y in zip(a, b, strict=True)
+             if x["yaw"] != ""]
+    assert 0.05 < max(moved) < 15.0

@@ -89,6 +89,23 @@ def test_oracle_figures_json_and_per_image(csv_data, oracle_onnx, tmp_path):
     assert float(rows[0]["confidence"]) == pytest.approx(SCALE, abs=1e-4)
 
 
+def test_flip_average_mirrors_the_prediction(csv_data, oracle_onnx, tmp_path):
+    """--flip-average on a model that ignores its input: (R(P0) + F R(P0) F) / 2 has only
+    the pitch of P0 left, so every image gets yaw = roll = 0 and pitch P0's."""
+    root, _ = csv_data
+    r = CliRunner().invoke(app, ["eval", "--data", str(root), "--format", "csv", "--model",
+                                 str(oracle_onnx), "--flip-average", "--per-image",
+                                 str(tmp_path / "f.csv"), "--no-progress"])
+    assert r.exit_code == 0, r.output
+    want = geometry.matrix_to_euler_deg(geometry.nearest_rotation(geometry.flip_average(
+        geometry.euler_deg_to_matrix(P0), geometry.euler_deg_to_matrix(P0))))
+    assert abs(want[1]) < 1e-9 and abs(want[2]) < 1e-9
+    for row in csv.DictReader(open(tmp_path / "f.csv")):
+        assert float(row["pred_yaw"]) == pytest.approx(0.0, abs=1e-3)
+        assert float(row["pred_roll"]) == pytest.approx(0.0, abs=1e-3)
+        assert float(row["pred_pitch"]) == pytest.approx(want[0], abs=1e-3)
+
+
 def test_yaw_only_format_reports_yaw(tmp_path, oracle_onnx):
     yaws = [10.0, -40.0, 70.0, 95.0, 120.0]  # 120 is outside the protocol's 99 and dropped
     write_yaw_dataset(tmp_path / "yaw", yaws)

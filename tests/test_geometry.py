@@ -221,3 +221,22 @@ def test_quaternion_and_random_rotations():
     R = g.random_rotations(20000, np.random.default_rng(10))
     assert _is_rotation(R)
     assert np.abs(R.mean(axis=0)).max() < 0.02  # Haar measure has zero mean
+
+
+def test_mirror_x_negates_yaw_and_roll_and_is_an_involution():
+    rng = np.random.default_rng(3)
+    a = np.c_[rng.uniform(-80, 80, 40), rng.uniform(-85, 85, 40), rng.uniform(-80, 80, 40)]
+    R = g.euler_deg_to_matrix(a)
+    np.testing.assert_allclose(g.matrix_to_euler_deg(g.mirror_x(R)), a * [1, -1, -1], atol=1e-9)
+    np.testing.assert_allclose(g.mirror_x(g.mirror_x(R)), R, atol=1e-15)
+    assert np.allclose(np.linalg.det(g.mirror_x(R)), 1.0)
+
+
+def test_flip_average_of_consistent_views_is_the_pose():
+    """A mirrored crop that sees exactly the mirrored pose changes nothing; a symmetric
+    crop (the mirror sees the same thing) averages to yaw = roll = 0."""
+    R = g.euler_deg_to_matrix([12.0, -35.0, 8.0]) * 0.8  # raw vectors: shorter than 1
+    np.testing.assert_allclose(g.flip_average(R, g.mirror_x(R)), R, atol=1e-15)
+    sym = g.nearest_rotation(g.flip_average(R, R))
+    p, y, r = g.matrix_to_euler_deg(sym)
+    assert abs(y) < 1e-9 and abs(r) < 1e-9 and abs(p) > 1.0

@@ -19,9 +19,7 @@ import cv2
 import numpy as np
 
 from asgpose import crop as cropping
-
-#: Horizontal mirror of the camera frame.
-FLIP = np.diag([-1.0, 1.0, 1.0])
+from asgpose import geometry
 
 
 @dataclass(frozen=True)
@@ -45,7 +43,7 @@ class AugmentConfig:
 
 def flip_pose(R: np.ndarray) -> np.ndarray:
     """Label of the mirrored image: ``F R F``, ``F = diag(-1, 1, 1)``. ``(..., 3, 3)``."""
-    return FLIP @ np.asarray(R, dtype=np.float64) @ FLIP
+    return geometry.mirror_x(R)
 
 
 def jitter_box(

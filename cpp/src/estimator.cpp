@@ -1,4 +1,5 @@
 // Pose network through cv::dnn: crop -> input blob -> "matrix" -> nearest rotation -> Euler.
+#include <opencv2/core.hpp>
 #include <opencv2/dnn.hpp>
 
 #include <fstream>
@@ -9,10 +10,25 @@ namespace asgpose {
 
 struct Estimator::Impl {
   Preprocessing pp;
+  bool flip_average = false;
   cv::dnn::Net net;
   std::vector<std::string> out_names{"matrix"};
-  cv::Mat crop, blob;
+  cv::Mat crop, mirrored, blob;
   std::vector<cv::Mat> outs;
+
+  // One forward pass of a crop: the raw "matrix" output.
+  cv::Matx33d infer(const cv::Mat& crop_bgr) {
+    to_input(crop_bgr, pp, blob);
+    net.setInput(blob);
+    net.forward(outs, out_names);
+    const cv::Mat& m = outs[0];
+    if (m.total() != 9 || m.depth() != CV_32F)
+      throw Error(ExitCode::kModelInvalid, "pose model output 'matrix' is not (1, 3, 3) float32");
+    const float* p = m.ptr<float>();
+    cv::Matx33d raw;
+    for (int i = 0; i < 9; ++i) raw.val[i] = p[i];
+    return raw;
+  }
 };
 
 Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
@@ -33,6 +49,7 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     impl_->pp.input_size = static_cast<int>(shape[2]);
   }
   if (opt.input_size_override > 0) impl_->pp.input_size = opt.input_size_override;
+  impl_->flip_average = opt.flip_average;
   try {
     impl_->net = cv::dnn::readNetFromONNX(onnx_path);
   } catch (const cv::Exception&) {
@@ -73,14 +90,13 @@ void Estimator::estimate(const cv::Mat& frame, const cv::Vec4d& crop_box, PoseOu
 
 void Estimator::estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out) {
   Impl& d = *impl_;
-  to_input(crop_bgr, d.pp, d.blob);
-  d.net.setInput(d.blob);
-  d.net.forward(d.outs, d.out_names);
-  const cv::Mat& m = d.outs[0];
-  if (m.total() != 9 || m.depth() != CV_32F)
-    throw Error(ExitCode::kModelInvalid, "pose model output 'matrix' is not (1, 3, 3) float32");
-  const float* p = m.ptr<float>();
-  for (int i = 0; i < 9; ++i) out.raw.val[i] = p[i];
+  out.raw = d.infer(crop_bgr);
+  if (d.flip_average) {
+    // Batch 1 twice, not one batch of 2: OpenCV 4.6 DNN's batched runs are not trusted here
+    // (see docs/PIPELINE.md); the mirrored crop is the same pixels, columns reversed.
+    cv::flip(crop_bgr, d.mirrored, 1);
+    out.raw = geometry::flip_average(out.raw, d.infer(d.mirrored));
+  }
   out.R = geometry::nearest_rotation(out.raw);
   out.pyr_deg = geometry::matrix_to_euler_deg(out.R);
   out.confidence = geometry::confidence(out.raw);

@@ -70,4 +70,13 @@ double confidence(const cv::Matx33d& M) {
   return s / 3.0;
 }
 
+cv::Matx33d mirror_x(const cv::Matx33d& M) {
+  const cv::Matx33d F(-1, 0, 0, 0, 1, 0, 0, 0, 1);
+  return F * M * F;
+}
+
+cv::Matx33d flip_average(const cv::Matx33d& M, const cv::Matx33d& M_mirrored) {
+  return (M + mirror_x(M_mirrored)) * 0.5;
+}
+
 }  // namespace asgpose::geometry

@@ -2,6 +2,7 @@
 // precision for tests/test_cpp_parity.py to compare with asgpose.geometry.
 //   "M m00 ... m22"  -> "R <nearest_rotation 9> E <matrix_to_euler 3> Q <to_camera 9> C <conf>"
 //   "E pitch yaw roll" (radians) -> "R <euler_to_matrix 9>"
+//   "F m00 ... m22 n00 ... n22"   -> "X <mirror_x(M) 9> A <flip_average(M, N) 9>"
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -48,6 +49,14 @@ int main(int argc, char** argv) {
       ss >> a[0] >> a[1] >> a[2];
       const cv::Matx33d R = g::euler_to_matrix(a);
       put("R", R.val, 9);
+    } else if (kind == "F") {
+      cv::Matx33d M, N;
+      for (double& v : M.val) ss >> v;
+      for (double& v : N.val) ss >> v;
+      const cv::Matx33d X = g::mirror_x(M);
+      const cv::Matx33d A = g::flip_average(M, N);
+      put("X", X.val, 9);
+      put("A", A.val, 9);
     } else {
       continue;
     }

@@ -62,6 +62,10 @@ cv::Matx33d nearest_rotation(const cv::Matx33d& M);
 cv::Matx33d to_camera_orientation(const cv::Matx33d& R);
 // Mean column norm of the raw expected-vector matrix: the model's confidence.
 double confidence(const cv::Matx33d& M);
+// The pose seen in the horizontally mirrored image: F M F, F = diag(-1, 1, 1).
+cv::Matx33d mirror_x(const cv::Matx33d& M);
+// Test-time flip averaging of raw matrices: (M + F M_mirrored F) / 2, before nearest_rotation.
+cv::Matx33d flip_average(const cv::Matx33d& M, const cv::Matx33d& M_mirrored);
 }  // namespace geometry
 
 // ---------------------------------------------------------------- crop / preprocessing
@@ -141,6 +145,8 @@ struct EstimatorOptions {
   int backend = -1;  // cv::dnn::Backend; -1: library default (OpenCV's own CPU backend)
   int target = -1;   // cv::dnn::Target; -1: CPU
   int input_size_override = 0;  // > 0: ignore asgpose.input_size
+  // Also run the mirrored crop and average (geometry::flip_average): ~2x the pose time.
+  bool flip_average = false;
 };
 
 struct PoseOutput {
