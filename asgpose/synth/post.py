@@ -128,7 +128,10 @@ def random_effects(img: np.ndarray, rng: np.random.Generator, mask: np.ndarray |
                    nir_p: float = 0.15, gray_p: float = 0.1) -> tuple[np.ndarray, dict]:
     """A random chain: colour -> (NIR | grey) -> resolution -> blur -> noise -> JPEG.
 
-    Returns the image and a dict of what was applied (for the sample's metadata).
+    Returns the image and a dict of what was applied (for the sample's metadata). The blur and
+    resolution losses were made rarer in engine VERSION 3: with training's own blur on top,
+    the renders' 10th-percentile sharpness (variance of the Laplacian) was 32 against 280 on
+    real AFLW crops.
     """
     info: dict = {}
     u = rng.random()
@@ -144,16 +147,16 @@ def random_effects(img: np.ndarray, rng: np.random.Generator, mask: np.ndarray |
             info["look"] = "gray"
         else:
             info["look"] = "color"
-    if rng.random() < 0.3:
-        f = float(rng.uniform(0.25, 0.8))
+    if rng.random() < 0.2:
+        f = float(rng.uniform(0.3, 0.85))
         img = low_resolution(img, f)
         info["lowres"] = round(f, 3)
     b = rng.random()
-    if b < 0.15:
+    if b < 0.1:
         length = float(rng.uniform(2, 9))
         img = motion_blur(img, length, float(rng.uniform(0, 180)))
         info["motion_blur"] = round(length, 2)
-    elif b < 0.3:
+    elif b < 0.2:
         r = float(rng.uniform(0.7, 2.5))
         img = defocus(img, r)
         info["defocus"] = round(r, 2)

@@ -59,14 +59,18 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def sample_lighting(rng: np.random.Generator) -> LightingParams:
-    """Ambient + 1 to 3 directional lights (key, fill, sometimes a rim light) with specular."""
-    ambient = rng.uniform(0.08, 0.55) * _tint(rng, 0.5)
+    """Ambient + 1 to 3 directional lights (key, fill, sometimes a rim light) with specular.
+
+    Ranges raised in engine VERSION 3: the face centre of the renders had a median grey level
+    of 94 (10th percentile 42) against 130 (78) on real AFLW photos.
+    """
+    ambient = rng.uniform(0.15, 0.6) * _tint(rng, 0.5)
     n = int(rng.choice([1, 2, 3], p=[0.35, 0.45, 0.2]))
     dirs, cols = [], []
     # Key light: in front of the face (z < 0 points back toward the camera), anywhere around.
     key = _unit(np.array([rng.uniform(-1.6, 1.6), rng.uniform(-1.4, 1.0), -1.0]))
     dirs.append(key)
-    cols.append(rng.uniform(0.45, 1.1) * _tint(rng, 1.0))
+    cols.append(rng.uniform(0.6, 1.2) * _tint(rng, 1.0))
     for i in range(1, n):
         if i == 2 or rng.random() < 0.25:  # rim light from behind the head, to one side
             d = _unit(np.array([rng.choice([-1, 1]) * rng.uniform(0.8, 2), rng.uniform(-1, 0.3),
