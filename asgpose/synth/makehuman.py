@@ -724,6 +724,13 @@ def _target_peak(tz, name: str, coord: np.ndarray, side: int | None = None) -> i
     return int(idx[np.argmax(d)])
 
 
+def _body_and_head_vertices(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
+                            gid: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Skin vertex ids of the base mesh, and those above the neck (y > 6 dm)."""
+    body_v = np.unique(fvert[group == gid["body"]])
+    return body_v, body_v[coord[body_v, 1] > 6.0]
+
+
 def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
                     gid: dict[str, int], tz) -> dict:
     """Landmark vertex ids of the base mesh, from geometry and the targets that move them.
@@ -734,13 +741,13 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
       (the head centre is their midpoint);
     - nose tip: most forward vertex of the head;
     - chin: the midline point touched by a 45-degree down-forward tangent (gnathion);
-    - brows: the region moved by ``eyebrows-trans-up``: inner / outer ends and the top middle;
+    - brows: the region moved by ``eyebrows-trans-up``: inner / outer ends and the top middle
+      (too high: only a fallback; with eyebrow proxies :func:`_brow_landmarks` replaces them);
     - eye centres: the eye-helper vertex nearest the front centre of the eyeball.
     """
     named: dict[str, int] = {}
     x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
-    body_v = np.unique(fvert[group == gid["body"]])
-    head_v = body_v[y[body_v] > 6.0]
+    body_v, head_v = _body_and_head_vertices(coord, fvert, group, gid)
     for side, s in (("left", 1), ("right", -1)):
         p = side[0]
         named[f"{side}_eye_outer"] = _target_peak(tz, f"eyes/{p}-eye-corner1-up", coord, s)
@@ -792,8 +799,7 @@ def _brow_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
     landmark box too tall and its crop centred on the forehead. Here each end is the mean over
     all brow styles of the proxy's end, snapped to the nearest skin vertex of the head.
     """
-    body_v = np.unique(fvert[group == gid["body"]])
-    head_v = body_v[coord[body_v, 1] > 6.0]
+    _, head_v = _body_and_head_vertices(coord, fvert, group, gid)
     ends: dict[str, list[np.ndarray]] = {}
     for clo in brows:
         p = fit_proxy(clo, coord)
