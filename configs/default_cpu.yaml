@@ -46,7 +46,7 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  epochs: 15
+  epochs: 17
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw
