@@ -49,10 +49,10 @@ def git_commit() -> str:
         return "unknown"
 
 
-def evaluate(model: Path, data: Path, fmt: str) -> dict:
+def evaluate(model: Path, data: Path, fmt: str, flip_average: bool = False) -> dict:
     from asgpose.evaluate import run_eval
 
-    res = run_eval(data, fmt, model, progress=False, threads=2)
+    res = run_eval(data, fmt, model, progress=False, threads=2, flip_average=flip_average)
     keep = ("n", "n_missed", "mae", "pitch", "yaw", "roll", "maev", "yaw_median", "bins")
     return {k: res[k] for k in keep if k in res}
 
@@ -121,10 +121,17 @@ def main() -> int:
                 continue
             figures[name] = evaluate(cand, data, fmt)
             print(f"{name}: {brief(figures[name])}")
+        # What asgapp --flip-average would give on real faces (not used by the gate).
+        figures["aflw_yaw_val_flip_average"] = evaluate(cand, aflw, "aflw-yaw", flip_average=True)
+        print(f"aflw_yaw_val_flip_average: {brief(figures['aflw_yaw_val_flip_average'])}")
 
         gate = "no model shipped yet"
+        before: dict[str, dict] = {}
         if SHIPPED.is_file():
-            old = evaluate(SHIPPED, aflw, "aflw-yaw")
+            old = before["aflw_yaw_val"] = evaluate(SHIPPED, aflw, "aflw-yaw")
+            if synth_val.exists():
+                before["synthetic_val"] = evaluate(SHIPPED, synth_val, "csv")
+                print(f"shipped model on synthetic_val: {brief(before['synthetic_val'])}")
             new_yaw, old_yaw = figures["aflw_yaw_val"]["yaw"], old["yaw"]
             print(f"shipped model on aflw_yaw_val: {brief(old)}")
             if new_yaw > old_yaw:
@@ -150,6 +157,7 @@ def main() -> int:
             "parity": {"onnxruntime": ort["max_abs"], "opencv": cv.get("max_abs"),
                        "opencv_version": cv.get("cv2")},
             "validation": figures,
+            "previous_model_on_the_same_sets": before,
             "gate": gate,
             "command": "python scripts/ship_default.py " + " ".join(sys.argv[1:]),
             "equivalent_eval_commands": [
