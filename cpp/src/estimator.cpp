@@ -93,7 +93,7 @@ void Estimator::estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out) {
   out.raw = d.infer(crop_bgr);
   if (d.flip_average) {
     // Batch 1 twice, not one batch of 2: OpenCV 4.6 DNN's batched runs are not trusted here
-    // (see docs/PIPELINE.md); the mirrored crop is the same pixels, columns reversed.
+    // (cpp/README.md); the mirrored crop is the same pixels, columns reversed.
     cv::flip(crop_bgr, d.mirrored, 1);
     out.raw = geometry::flip_average(out.raw, d.infer(d.mirrored));
   }
