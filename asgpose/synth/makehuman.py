@@ -294,11 +294,6 @@ class MakeHumanAssets:
                                              np.where(lashes)[0]])]
         extra_groups = np.concatenate([extra_groups, extra_groups])[ok]
 
-        # Landmarks on the base mesh (MakeHuman ids), found from geometry and targets.
-        self._targets_file = root / "targets.npz"
-        tz = np.load(self._targets_file, allow_pickle=False)
-        self.base_landmarks = _find_landmarks(coord, fvert, group, gid, tz)
-
         # Proxies.
         eye_dir = root / "eyes" / eyes
         self.eye_proxy = _load_proxy(eye_dir / f"{eyes}.mhclo", None) \
@@ -307,19 +302,19 @@ class MakeHumanAssets:
         self.eyebrows = sorted(p.name for p in (root / "eyebrows").glob("*")
                                if (p / f"{p.name}.mhclo").is_file()
                                and (p / f"{p.name}.png").is_file())
-        if self.eyebrows:
-            brows = [read_mhclo(root / "eyebrows" / b / f"{b}.mhclo") for b in self.eyebrows]
-            self.base_landmarks["named"].update(_brow_landmarks(coord, fvert, group, gid, brows))
-            self.base_landmarks["vertex_ids"] = sorted(
-                set(self.base_landmarks["named"].values())
-                | set(self.base_landmarks["vertex_ids"]))
+        self._proxy_cache: dict[str, _Proxy] = {}
+
+        # Landmarks on the base mesh (MakeHuman ids), found from geometry, targets and brows.
+        self._targets_file = root / "targets.npz"
+        tz = np.load(self._targets_file, allow_pickle=False)
+        self.base_landmarks = _find_landmarks(
+            coord, fvert, group, gid, tz, [self._proxy("eyebrows", b).clo for b in self.eyebrows])
         self.hairs = sorted(p.name for p in (root / "hair").glob("*")
                             if (p / f"{p.name}.mhclo").is_file() and _hair_texture(p))
         self.skins = sorted(str(p.relative_to(root / "skins" / "textures"))
                             for p in (root / "skins" / "textures").glob("*.png"))
         if not self.skins:
             raise FileNotFoundError(f"{root}/skins/textures has no skin texture")
-        self._proxy_cache: dict[str, _Proxy] = {}
 
         # Vertex set in use: kept faces, proxy references, landmark and scale vertices.
         used = [tri.ravel(), np.array(list(self.base_landmarks["vertex_ids"]), np.int64)]
@@ -724,15 +719,8 @@ def _target_peak(tz, name: str, coord: np.ndarray, side: int | None = None) -> i
     return int(idx[np.argmax(d)])
 
 
-def _body_and_head_vertices(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
-                            gid: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Skin vertex ids of the base mesh, and those above the neck (y > 6 dm)."""
-    body_v = np.unique(fvert[group == gid["body"]])
-    return body_v, body_v[coord[body_v, 1] > 6.0]
-
-
 def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
-                    gid: dict[str, int], tz) -> dict:
+                    gid: dict[str, int], tz, brows: list[Mhclo]) -> dict:
     """Landmark vertex ids of the base mesh, from geometry and the targets that move them.
 
     - eye corners: peaks of the eye-corner targets (corner1 = outer, corner2 = inner);
@@ -741,13 +729,13 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
       (the head centre is their midpoint);
     - nose tip: most forward vertex of the head;
     - chin: the midline point touched by a 45-degree down-forward tangent (gnathion);
-    - brows: the region moved by ``eyebrows-trans-up``: inner / outer ends and the top middle
-      (too high: only a fallback; with eyebrow proxies :func:`_brow_landmarks` replaces them);
+    - brows: from where the eyebrow proxies ``brows`` sit (:func:`_brow_landmarks`);
     - eye centres: the eye-helper vertex nearest the front centre of the eyeball.
     """
     named: dict[str, int] = {}
     x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
-    body_v, head_v = _body_and_head_vertices(coord, fvert, group, gid)
+    body_v = np.unique(fvert[group == gid["body"]])
+    head_v = body_v[y[body_v] > 6.0]
     for side, s in (("left", 1), ("right", -1)):
         p = side[0]
         named[f"{side}_eye_outer"] = _target_peak(tz, f"eyes/{p}-eye-corner1-up", coord, s)
@@ -760,20 +748,7 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
                  & (z[head_v] > 0.9)]
     named["chin"] = int(mid[np.argmax(z[mid] - y[mid])])
     named["mouth_center"] = _mouth_center(coord, head_v, named)
-    # Brows.
-    bidx = tz["targets/eyebrows/eyebrows-trans-up.index"].astype(np.int64)
-    bd = np.linalg.norm(tz["targets/eyebrows/eyebrows-trans-up.vector"].astype(np.float64), 1)
-    strong = bidx[bd >= 0.8 * bd.max()]
-    strong = strong[np.isin(strong, body_v)]
-    for side, s in (("left", 1), ("right", -1)):
-        v = strong[np.sign(x[strong]) == s]
-        ax = np.abs(x[v])
-        inner, outer = v[np.argmin(ax)], v[np.argmax(ax)]
-        xm = 0.5 * (ax.min() + ax.max())
-        near = v[np.abs(ax - xm) < 0.25 * (ax.max() - ax.min())]
-        named[f"{side}_brow_inner"] = int(inner)
-        named[f"{side}_brow_outer"] = int(outer)
-        named[f"{side}_brow_center"] = int(near[np.argmax(y[near])])
+    named.update(_brow_landmarks(coord, head_v, brows))
     ears = {}
     for side, p in (("l", "l"), ("r", "r")):
         ears[f"ear_{side}"] = tz[f"targets/ears/{p}-ear-scale-incr.index"].astype(np.int64)
@@ -788,18 +763,21 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
     return {"named": named, "vertex_ids": sorted(ids), **ears, **eye_c}
 
 
-def _brow_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
-                    gid: dict[str, int], brows: list[Mhclo]) -> dict[str, int]:
-    """Brow landmark vertex ids from where the eyebrow proxies sit on the base mesh.
+def _brow_landmarks(coord: np.ndarray, head_v: np.ndarray,
+                    brows: list[Mhclo]) -> dict[str, int]:
+    """Brow landmark vertex ids (of ``head_v``) from where the eyebrow proxies sit.
 
     AFLW's brow points lie on the hair of the brow: its inner and outer ends and the top of
-    its middle. The ``eyebrows-trans-up`` target region of :func:`_find_landmarks` spans the
-    forehead, so its extremes land on the nose bridge and high on the forehead (measured:
-    brow-to-eye 0.45 of the brow-chin height against AFLW's 0.15), which made every synthetic
-    landmark box too tall and its crop centred on the forehead. Here each end is the mean over
-    all brow styles of the proxy's end, snapped to the nearest skin vertex of the head.
+    its middle. Each is the mean over all brow styles of the proxy's point, snapped to the
+    nearest skin vertex of the head. (The first finder took the extremes of the region that
+    the ``eyebrows-trans-up`` target moves; it spans the forehead, so the points landed on the
+    nose bridge and high on the forehead: frontal eye centres 0.43 of the landmark box below
+    its top against AFLW's 0.17, ``scripts/compare_domains.py``; every crop was centred on the
+    forehead.)
     """
-    _, head_v = _body_and_head_vertices(coord, fvert, group, gid)
+    if not brows:
+        raise FileNotFoundError("no eyebrow proxy (eyebrows/NAME/NAME.mhclo + .png): the brow "
+                                "landmarks are placed from them")
     ends: dict[str, list[np.ndarray]] = {}
     for clo in brows:
         p = fit_proxy(clo, coord)

@@ -61,8 +61,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def sample_lighting(rng: np.random.Generator) -> LightingParams:
     """Ambient + 1 to 3 directional lights (key, fill, sometimes a rim light) with specular.
 
-    Ranges raised in engine VERSION 3: the face centre of the renders had a median grey level
-    of 94 (10th percentile 42) against 130 (78) on real AFLW photos.
+    Ranges raised in engine VERSION 3: the centre of the renders' crops had a median grey level
+    of 90 (10th percentile 42) against 130 (78) on real AFLW photos
+    (``scripts/compare_domains.py``).
     """
     ambient = rng.uniform(0.15, 0.6) * _tint(rng, 0.5)
     n = int(rng.choice([1, 2, 3], p=[0.35, 0.45, 0.2]))
