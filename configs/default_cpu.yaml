@@ -35,8 +35,8 @@ model:
   lambda_min: 5.0
 data:
   train:
-    - {format: csv, root: synth/train_v3_128}
-  val: {format: csv, root: synth/val_v3_128}
+    - {format: csv, root: synth/train_v4_128}
+  val: {format: csv, root: synth/val_v4_128}
   val_limit: null
   # The real-face monitor (research-only AFLW, validation only) is added by the script when
   # ../shared is present: {format: aflw-yaw, root: .../aflw-yaw-val, name: aflw-yaw}.

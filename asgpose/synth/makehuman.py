@@ -25,7 +25,6 @@ from asgpose.synth.mesh import (
     LANDMARK_NAMES,
     HeadInstance,
     Material,
-    smooth_vertex_field,
     vertex_normals,
 )
 
@@ -340,11 +339,6 @@ class MakeHumanAssets:
         self.neck_dist = _distance_to_boundary(self.coord, self.faces[kind == 0],
                                                self.n_render_verts)
         self.cap_edges, self.cap_uvs = _boundary_edges(self.faces[kind == 0], self.uvs[kind == 0])
-        # Visibility normals from the whole base mesh, smoothed (morphs barely change them).
-        body_tri = np.concatenate([fvert[body][:, [0, 1, 2]], fvert[body][:, [0, 2, 3]]])
-        nb = smooth_vertex_field(vertex_normals(coord, body_tri), body_tri, 4)
-        nb /= np.maximum(np.linalg.norm(nb, axis=1, keepdims=True), 1e-12)
-        self.base_normals = nb[self.used]
 
         # Target tables restricted to the vertices in use.
         self.targets: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -570,10 +564,6 @@ class MakeHumanAssets:
         first_extra = V - len(extra)
         for k, name in enumerate(extra_names):
             ids[name] = first_extra + k
-        vis_n = normals.copy()
-        vis_n[: self.n_render_verts] = (self.base_normals * np.array([1.0, -1.0, -1.0])) \
-            @ self._Q0.T
-        vis_n[first_extra + 1:] = self._Q0 @ np.array([0.0, 0.0, -1.0])  # eye centres: front
 
         # Neck fade / collar (base-mesh heights, so morphs do not move the band).
         alpha = np.ones(V, np.float32)
@@ -606,7 +596,7 @@ class MakeHumanAssets:
             landmarks={k: ids[k] for k in LANDMARK_NAMES},
             face_points=np.array([ids[k] for k in AFLW21_NAMES], np.int32),
             name=f"mh:{meta.get('skin')}:{meta.get('hair')}:{meta.get('eyebrows')}",
-            meta=meta, visibility_normals=vis_n,
+            meta=meta,
         )
 
     def face_kind_vertex_mask(self) -> np.ndarray:

@@ -62,8 +62,6 @@ class HeadInstance:
     face_points: np.ndarray  #: (21,) int32 vertex ids in AFLW21_NAMES order
     name: str = ""
     meta: dict = field(default_factory=dict)
-    #: (V, 3) float32 smoothed normals used for landmark visibility (default: ``normals``)
-    visibility_normals: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def landmarks_head(self) -> dict[str, np.ndarray]:
@@ -123,20 +121,6 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.where(ln > 1e-20, n / np.maximum(ln, 1e-20), np.array([0.0, 0.0, -1.0]))
     return n.astype(np.float32)
-
-
-def smooth_vertex_field(values: np.ndarray, faces: np.ndarray, iterations: int) -> np.ndarray:
-    """Average a per-vertex field over mesh neighbours ``iterations`` times. ``(V, C)``."""
-    vals = np.asarray(values, dtype=np.float64).copy()
-    V = len(vals)
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.concatenate([e, e[:, ::-1]])
-    deg = np.bincount(e[:, 0], minlength=V).astype(np.float64)[:, None]
-    for _ in range(iterations):
-        acc = np.stack([np.bincount(e[:, 0], weights=vals[e[:, 1], c], minlength=V)
-                        for c in range(vals.shape[1])], axis=1)
-        vals = np.where(deg > 0, 0.5 * vals + 0.5 * acc / np.maximum(deg, 1), vals)
-    return vals
 
 
 # ---------------------------------------------------------------------------------------------

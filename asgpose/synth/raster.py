@@ -460,3 +460,107 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
         np.ascontiguousarray(light_dirs, f32).reshape(-1, 3),
         np.ascontiguousarray(light_cols, f32).reshape(-1, 3), np.ascontiguousarray(ambient, f32),
     )
+
+
+@njit(cache=True)
+def _occlusion_kernel(points, dirs, s_max, skip, verts, faces, uvs, fmat, tex, params, occludes,
+                      s_min, ortho):
+    P = points.shape[0]
+    F = faces.shape[0]
+    hit = np.zeros(P, np.bool_)
+    # Screen-space bounds of each face (x/z, y/z; orthographic: x, y): a ray toward the camera
+    # can only cross faces whose bounds contain its point's projection.
+    box = np.empty((F, 4), np.float64)
+    for f in range(F):
+        lo_x = lo_y = np.inf
+        hi_x = hi_y = -np.inf
+        for c in range(3):
+            i = faces[f, c]
+            w = 1.0 if ortho else 1.0 / max(verts[i, 2], 1e-6)
+            x, y = verts[i, 0] * w, verts[i, 1] * w
+            lo_x, hi_x = min(lo_x, x), max(hi_x, x)
+            lo_y, hi_y = min(lo_y, y), max(hi_y, y)
+        box[f, 0], box[f, 1], box[f, 2], box[f, 3] = lo_x, lo_y, hi_x, hi_y
+    for p in range(P):
+        ox, oy, oz = points[p, 0], points[p, 1], points[p, 2]
+        dx, dy, dz = dirs[p, 0], dirs[p, 1], dirs[p, 2]
+        w = 1.0 if ortho else 1.0 / max(oz, 1e-6)
+        sx, sy = ox * w, oy * w
+        for f in range(F):
+            if sx < box[f, 0] or sx > box[f, 2] or sy < box[f, 1] or sy > box[f, 3]:
+                continue
+            m = fmat[f]
+            if not occludes[m]:
+                continue
+            i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+            if i0 == skip[p] or i1 == skip[p] or i2 == skip[p]:
+                continue
+            # Moller-Trumbore: origin o, direction d, s in (s_min, s_max).
+            e1x = verts[i1, 0] - verts[i0, 0]
+            e1y = verts[i1, 1] - verts[i0, 1]
+            e1z = verts[i1, 2] - verts[i0, 2]
+            e2x = verts[i2, 0] - verts[i0, 0]
+            e2y = verts[i2, 1] - verts[i0, 1]
+            e2z = verts[i2, 2] - verts[i0, 2]
+            px = dy * e2z - dz * e2y
+            py = dz * e2x - dx * e2z
+            pz = dx * e2y - dy * e2x
+            det = e1x * px + e1y * py + e1z * pz
+            if abs(det) < 1e-14:
+                continue
+            inv = 1.0 / det
+            tx = ox - verts[i0, 0]
+            ty = oy - verts[i0, 1]
+            tz = oz - verts[i0, 2]
+            u = (tx * px + ty * py + tz * pz) * inv
+            if u < 0.0 or u > 1.0:
+                continue
+            qx = ty * e1z - tz * e1y
+            qy = tz * e1x - tx * e1z
+            qz = tx * e1y - ty * e1x
+            v = (dx * qx + dy * qy + dz * qz) * inv
+            if v < 0.0 or u + v > 1.0:
+                continue
+            s = (e2x * qx + e2y * qy + e2z * qz) * inv
+            if s <= s_min or s >= s_max[p]:
+                continue
+            a_test = params[m, P_ATEST]
+            if a_test > 0.0 or params[m, P_BLEND] > 0.0:
+                w0 = 1.0 - u - v
+                tu = w0 * uvs[f, 0, 0] + u * uvs[f, 1, 0] + v * uvs[f, 2, 0]
+                tv = w0 * uvs[f, 0, 1] + u * uvs[f, 1, 1] + v * uvs[f, 2, 1]
+                if _alpha_at(tex, m, tu, tv) < (a_test if a_test > 0.0 else 0.5):
+                    continue
+            hit[p] = True
+            break
+    return hit
+
+
+def occluded(points_cam: np.ndarray, skip_vertex: np.ndarray, verts_cam: np.ndarray,
+             faces: np.ndarray, uvs: np.ndarray, face_mat: np.ndarray, textures: np.ndarray,
+             mat_params: np.ndarray, occluding_materials: np.ndarray, ortho: bool,
+             tolerance: float) -> np.ndarray:
+    """Which surface points are hidden from the camera by the mesh itself.
+
+    A point is hidden when the segment from it to the camera (orthographic: along -z) crosses a
+    triangle of an occluding material more than ``tolerance`` away from it, where the texture
+    is opaque (alpha-tested and blended materials: their alpha cut, else 0.5). Faces that use
+    the point's own vertex (``skip_vertex``; -1 for none) are ignored.
+
+    Shapes: ``points_cam`` ``(P, 3)``, ``skip_vertex`` ``(P,)``; mesh arrays as
+    :func:`rasterize`; ``occluding_materials`` ``(T,)`` bool. Returns ``(P,)`` bool.
+    """
+    pts = np.ascontiguousarray(points_cam, np.float64)
+    if ortho:
+        dirs = np.broadcast_to([0.0, 0.0, -1.0], pts.shape).copy()
+        s_max = np.full(len(pts), np.inf)
+    else:
+        dist = np.linalg.norm(pts, axis=1)
+        dirs = -pts / np.maximum(dist, 1e-12)[:, None]
+        s_max = dist
+    return _occlusion_kernel(
+        pts, dirs, s_max, np.ascontiguousarray(skip_vertex, np.int64),
+        np.ascontiguousarray(verts_cam, np.float64), np.ascontiguousarray(faces, np.int32),
+        np.ascontiguousarray(uvs, np.float32), np.ascontiguousarray(face_mat, np.int32),
+        np.ascontiguousarray(textures, np.uint8), np.ascontiguousarray(mat_params, np.float32),
+        np.ascontiguousarray(occluding_materials, np.bool_), float(tolerance), bool(ortho))

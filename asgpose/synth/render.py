@@ -16,11 +16,7 @@ from asgpose import geometry
 from asgpose.crop import LANDMARK_MARGIN, expand_box, landmark_box, landmark_crop_box
 from asgpose.synth.camera import Camera, apparent_pose, ray_rotation
 from asgpose.synth.mesh import HeadInstance
-from asgpose.synth.raster import P_SPEC, rasterize
-
-#: A face point counts as visible when its smoothed normal makes at least this cosine with the
-#: direction toward the camera (slightly negative: points on the silhouette still count).
-VISIBILITY_COS = -0.05
+from asgpose.synth.raster import P_SPEC, occluded, rasterize
 
 
 @dataclass
@@ -87,22 +83,46 @@ def place_head(instance: HeadInstance, R: np.ndarray, camera: Camera, t: np.ndar
 
 def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
                    camera: Camera) -> np.ndarray:
-    """Projected AFLW21-like points, NaN where the surface faces away. ``(21, 2)``.
+    """Projected AFLW21-like points, NaN where an annotator would mark them hidden. ``(21, 2)``.
 
-    Visibility by the smoothed normal (like an annotator skipping self-occluded points), not
-    by the z-buffer, so a crop box can be framed before rendering.
+    Hidden means behind skin or opaque hair (:func:`~asgpose.synth.raster.occluded`) by more
+    than :data:`OCCLUSION_TOLERANCE`: the far eye behind the nose bridge, the far mouth corner
+    behind the cheek, an ear under hair. No normal test: AFLW marks outline points (the nose
+    tip and chin at profile, an ear lobe seen edge-on) that a normal test drops, and the box
+    of the marked points frames every crop (``scripts/compare_domains.py``, "visibility").
+    Needs no render, so a crop box can be framed before rendering.
     """
     ids = instance.face_points
     X = instance.vertices[ids].astype(np.float64) @ Q.T + t
-    n_src = instance.visibility_normals if instance.visibility_normals is not None \
-        else instance.normals
-    n = n_src[ids].astype(np.float64) @ Q.T
-    view = np.broadcast_to([0.0, 0.0, -1.0], X.shape) if camera.ortho else -X
-    view = view / np.linalg.norm(view, axis=1, keepdims=True)
-    vis = np.sum(n * view, axis=1) >= VISIBILITY_COS
     p = camera.project(X)
-    p[~vis] = np.nan
+    p[_occluded_points(instance, Q, t, camera)] = np.nan
     return p
+
+
+#: Material kinds that hide a face point behind them.
+OCCLUDING_KINDS = ("skin", "hair")
+#: A surface crossed closer than this fraction of the head width to the point does not hide it
+#: (the point's own neighbourhood at grazing angles).
+OCCLUSION_TOLERANCE = 0.1
+
+
+def _occluded_points(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
+                     camera: Camera) -> np.ndarray:
+    """``(21,)`` bool: which face points the head hides from ``camera``."""
+    ids = instance.face_points
+    verts = instance.vertices.astype(np.float64) @ Q.T + t
+    if "occlusion" not in instance._cache:
+        used = np.zeros(len(instance.vertices), bool)
+        used[instance.faces.ravel()] = True
+        kinds = np.array([m.kind in OCCLUDING_KINDS for m in instance.materials])
+        instance._cache["occlusion"] = (np.where(used[ids], ids, -1), kinds)
+    skip, kinds = instance._cache["occlusion"]
+    packed = instance.packed(MAX_MIP)
+    head = instance.vertices[ids].astype(np.float64)
+    tol = OCCLUSION_TOLERANCE * float(np.ptp(head[:, 0]))
+    return occluded(verts[ids], skip, verts, instance.faces,
+                    instance.uvs, instance.face_material, packed["textures"], packed["params"],
+                    kinds, camera.ortho, tol)
 
 
 #: Mip levels available below the full texture (512 -> 256 -> 128).
