@@ -262,3 +262,38 @@ def test_brow_points_lie_on_the_brows(neutral):
             assert b[:, 1].min() - 0.015 < p[1] < b[:, 1].max() + 0.015, (side, part)
         assert lm[f"{side}_brow_inner"][1] < lm[f"{side}_eye_inner"][1]  # above the eye
         assert abs(lm[f"{side}_brow_inner"][0]) < abs(lm[f"{side}_brow_outer"][0])
+
+
+def _visible_names(inst, yaw: float) -> tuple[set[str], np.ndarray]:
+    from asgpose import geometry
+    from asgpose.synth.camera import perspective_camera
+    from asgpose.synth.render import face_points_2d, place_head
+
+    cam = perspective_camera(640, 480, 60.0)
+    Q, t = place_head(inst, geometry.euler_deg_to_matrix(np.array([0.0, yaw, 0.0])), cam)
+    pts = face_points_2d(inst, Q, t, cam)
+    ok = np.isfinite(pts).all(axis=1)
+    return {n for n, v in zip(AFLW21_NAMES, ok, strict=True) if v}, pts[ok]
+
+
+def test_face_point_visibility_follows_aflw_annotation(assets):
+    """Known answers from AFLW's own visibility marks (aflw-yaw-val, ``compare_domains.py``):
+    frontal faces have both eyes, nose and mouth marked; at |yaw| 60-75 the near ear, nose tip,
+    chin and mouth centre are marked (>= 95 %), the far eye corners and far ear are not (<= 5 %),
+    and the box of the marked points is about as tall as wide (median h/w 1.04). The normal-based
+    test this replaced dropped the ear and framed profiles in a box twice as tall as wide."""
+    inst = assets.build({}, {"skin": assets.skins[0], "hair": "none",
+                             "eyebrows": assets.eyebrows[0], "eye_color": "brown_eye",
+                             "neck": "fade"})
+    front, _ = _visible_names(inst, 0.0)
+    assert {f"{s}_eye_{p}" for s in ("left", "right") for p in ("inner", "center", "outer")} \
+        <= front
+    assert {"nose_tip", "mouth_left", "mouth_center", "mouth_right", "chin"} <= front
+    for yaw, near, far in ((70.0, "left", "right"), (-70.0, "right", "left")):
+        vis, pts = _visible_names(inst, yaw)
+        assert {f"{near}_ear", "nose_tip", "chin", "mouth_center", f"{near}_eye_center",
+                f"{near}_eye_outer", f"mouth_{near}"} <= vis, yaw
+        assert not ({f"{far}_ear", f"{far}_eye_outer", f"{far}_brow_outer", f"mouth_{far}"}
+                    & vis), yaw
+        w, h = np.ptp(pts, axis=0)
+        assert 0.75 < h / w < 1.35, (yaw, h / w)

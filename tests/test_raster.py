@@ -203,3 +203,49 @@ def test_shared_edges_are_drawn_once():
     assert (opaque.alpha[diag, diag] == 1.0).all()
     assert glass.alpha[diag, diag] == pytest.approx(np.full(20, 128 / 255), abs=1e-6)
     assert glass.alpha[45, 52] == pytest.approx(128 / 255, abs=1e-6)
+
+
+def _occluder(z: float, alpha: np.ndarray | None = None, atest: float = 0.0, x0: float = 0.0):
+    """A 0.2-wide square at depth z, centred at x0, as the packed arrays ``occluded`` wants."""
+    inst = _quad(_square(0.1, z) + [x0, 0.0, 0.0], _uv_texture(8, alpha), alpha_test=atest)
+    packed = inst.packed(0)
+    return inst, packed
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+def test_occluded_by_a_surface_between_point_and_camera(ortho):
+    """Known answers: a point behind an opaque square is hidden, one beside it is not, and one
+    just behind it (within the tolerance) is not."""
+    from asgpose.synth.raster import occluded
+
+    inst, packed = _occluder(z=1.0)
+    pts = np.array([[0.0, 0.0, 1.5],  # behind the square's centre
+                    [0.3, 0.0, 1.5],  # beside it
+                    [0.0, 0.0, 1.01],  # 1 cm behind it: within the 2 cm tolerance
+                    [0.0, 0.0, 0.8]])  # in front of it
+    if not ortho:  # keep the first point on the ray through the square's centre
+        pts[1] = [0.3 * 1.5, 0.0, 1.5]
+    hidden = occluded(pts, np.full(4, -1), inst.vertices, inst.faces, inst.uvs,
+                      inst.face_material, packed["textures"], packed["params"],
+                      np.array([True]), ortho, 0.02)
+    assert hidden.tolist() == [True, False, False, False]
+
+
+def test_occluded_ignores_transparent_texels_non_occluding_materials_and_own_faces():
+    from asgpose.synth.raster import occluded
+
+    alpha = np.zeros((8, 8), np.uint8)
+    alpha[:, :4] = 255  # opaque left half (u < 0.5), transparent right half
+    inst, packed = _occluder(z=1.0, alpha=alpha, atest=0.5)
+    pts = np.array([[-0.075, 0.0, 2.0], [0.075, 0.0, 2.0]])  # behind the left / right half
+    args = (inst.vertices, inst.faces, inst.uvs, inst.face_material, packed["textures"],
+            packed["params"])
+    assert occluded(pts, np.full(2, -1), *args, np.array([True]), False, 0.02).tolist() \
+        == [True, False]
+    assert not occluded(pts, np.full(2, -1), *args, np.array([False]), False, 0.02).any()
+    # A point 5 mm behind a corner sees the camera through its own faces unless they are
+    # skipped (its own vertex: the surface it sits on does not hide it).
+    corner = inst.vertices[:1].astype(np.float64) + [0.0, 0.0, 0.005]
+    opaque = np.array([True])
+    assert occluded(corner, np.array([-1]), *args, opaque, False, 0.0).all()
+    assert not occluded(corner, np.array([0]), *args, opaque, False, 0.0).any()
