@@ -46,7 +46,9 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  epochs: 17
+  # 12 epochs (v3: 17): on the 2-core machine of session 4 a step ran at ~1.6/s instead of
+  # 2.2-2.6, and the run has to end inside the session with time to ship.
+  epochs: 12
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw

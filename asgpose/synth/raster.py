@@ -9,6 +9,9 @@ Three passes over one packed triangle list (see :func:`rasterize`):
 3. blending of the fractional alpha left below the alpha test (hair, brow edges) over pass 2,
    without depth writes.
 
+:func:`occluded` ray-tests surface points against the same packed arrays (which face points an
+annotator would mark), without rendering.
+
 Depth key per pixel: ``1/z`` for perspective (linear in screen space), ``-z`` for orthographic;
 larger is nearer. Pixel centres are at integer coordinates.
 """
