@@ -85,21 +85,29 @@ def sample_lighting(rng: np.random.Generator) -> LightingParams:
                           specular=float(rng.uniform(0.2, 1.6)))
 
 
+#: Camera-to-head distance range (m), sampled log-uniform. Perspective is a cue a crop barely
+#: shows, so a model reads it as the training prior's typical distance: the v3 model turned
+#: renders seen from 0.4 m 3.9 deg too far at |yaw| 30-60 and from 3 m 2.3 deg too little
+#: (EXPERIMENTS.md, "Recipe v5"). 0.35-2.5 m (median 0.94) made the typical photo (1-3 m)
+#: look less turned than it is; 0.5-4 m (median 1.41) still covers driver-monitoring cameras.
+HEAD_DISTANCE_M = (0.5, 4.0)
+
+
 def sample_camera(rng: np.random.Generator, sensor_wh: tuple[int, int] = SENSOR_WH
                   ) -> tuple[Camera, np.ndarray]:
     """A pinhole camera (focal length, i.e. field of view, varies) and the head centre in it.
 
     Field of view 25-95 deg horizontal (tele to wide driver-monitoring lenses); head distance
-    0.35-2.5 m, log-uniform; the head centre anywhere in the central 85 % of the frame, so
-    off-centre heads are seen obliquely (the renderer's apparent-pose label accounts for it).
-    Returns ``(camera, t)`` with ``t`` ``(3,)`` metres.
+    :data:`HEAD_DISTANCE_M`, log-uniform; the head centre anywhere in the central 85 % of the
+    frame, so off-centre heads are seen obliquely (the renderer's apparent-pose label accounts
+    for it). Returns ``(camera, t)`` with ``t`` ``(3,)`` metres.
     """
     from asgpose.synth.camera import perspective_camera
 
     w, h = sensor_wh
     fov = float(rng.uniform(25.0, 95.0))
     cam = perspective_camera(w, h, fov)
-    dist = float(np.exp(rng.uniform(np.log(0.35), np.log(2.5))))
+    dist = float(np.exp(rng.uniform(*np.log(HEAD_DISTANCE_M))))
     # Keep the whole head (radius ~0.12 m) in the frame at close range.
     half_w = np.tan(np.deg2rad(fov) / 2) * dist
     room = max(0.0, 1.0 - 0.15 / max(half_w, 1e-6))
