@@ -35,8 +35,8 @@ model:
   lambda_min: 5.0
 data:
   train:
-    - {format: csv, root: synth/train_v5_128}
-  val: {format: csv, root: synth/val_v5_128}
+    - {format: csv, root: synth/train_v4_128}
+  val: {format: csv, root: synth/val_v4_128}
   val_limit: null
   # The real-face monitor (research-only AFLW, validation only) is added by the script when
   # ../shared is present: {format: aflw-yaw, root: .../aflw-yaw-val, name: aflw-yaw}.
@@ -46,9 +46,9 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  # 10 epochs (v3: 17): the run has to end inside session 4 with time to ship (a step ran
-  # at 1.6-2.2/s there instead of 2.2-2.6).
-  epochs: 10
+  # 12 epochs (v3: 17), to end inside a session (a step ran at 1.6-2.4/s in session 4
+  # instead of 2.2-2.6). runs/default_v4 stopped after epoch 6: `train_default.sh` resumes it.
+  epochs: 12
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw

@@ -67,7 +67,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     work = Path(os.environ.get("ASGPOSE_WORK", "/work/asgpose-work"))
     ap.add_argument("checkpoint", nargs="?", type=Path,
-                    default=work / "runs" / "default_v5" / "best.pt")
+                    default=work / "runs" / "default_v4" / "best.pt")
     ap.add_argument("--work", type=Path, default=work, help="the training work folder")
     ap.add_argument("--version", default=None,
                     help="model version recorded in the metadata (default: DATE-COMMIT)")
@@ -85,7 +85,7 @@ def main() -> int:
         return 2
     aflw = SHARED / "data" / "aflw-yaw-val"
     fixtures = SHARED / "data" / "pose-fixtures" / "aflw2000-16"
-    synth_val = args.work / "synth" / "val_v5_128"
+    synth_val = args.work / "synth" / "val_v4_128"
     if not aflw.is_dir():
         print(f"error: {aflw} is absent: without real validation nothing is shipped",
               file=sys.stderr)

@@ -10,9 +10,9 @@
 # `asgpose synth` skips complete shards and redoes the partial one; training continues from
 # last.pt (written atomically) with --resume. Everything lives OUTSIDE the repository in
 # $ASGPOSE_WORK (default /work/asgpose-work):
-#   synth/val_v5_128/     2,000 validation crops (--split val: identities disjoint from train)
-#   synth/train_v5_128/   48,000 training crops
-#   runs/default_v5/ last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
+#   synth/val_v4_128/     2,000 validation crops (--split val: identities disjoint from train)
+#   synth/train_v4_128/   48,000 training crops
+#   runs/default_v4/ last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
 #   logs/train_default.log, train_default.pid
 #
 # Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
@@ -30,7 +30,7 @@ N_TRAIN=${N_TRAIN:-48000}
 N_VAL=${N_VAL:-2000}
 SIZE=128
 RENDER_WORKERS=${RENDER_WORKERS:-2}
-RUN=$WORK/runs/${RUN_NAME:-default_v5}
+RUN=$WORK/runs/${RUN_NAME:-default_v4}
 LOG=$WORK/logs/train_default.log
 PIDFILE=$WORK/train_default.pid
 LOCK=$WORK/train_default.lock
@@ -103,10 +103,10 @@ cmd_run() {
         2>/dev/null || echo '?')"
 
     log "render val: $N_VAL images at $SIZE px"
-    "$PY" -m asgpose.cli synth --n "$N_VAL" --out synth/val_v5_128 --size "$SIZE" \
+    "$PY" -m asgpose.cli synth --n "$N_VAL" --out synth/val_v4_128 --size "$SIZE" \
         --workers "$RENDER_WORKERS" --seed 0 --split val & child=$!; wait $child
     log "render train: $N_TRAIN images at $SIZE px"
-    "$PY" -m asgpose.cli synth --n "$N_TRAIN" --out synth/train_v5_128 --size "$SIZE" \
+    "$PY" -m asgpose.cli synth --n "$N_TRAIN" --out synth/train_v4_128 --size "$SIZE" \
         --workers "$RENDER_WORKERS" --seed 0 --split train & child=$!; wait $child
 
     # Temporary files of a checkpoint write that a kill -9 interrupted.

@@ -38,7 +38,7 @@ from asgpose.atomic import csv_text, write_text_atomic
 from asgpose.synth import backgrounds, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
-VERSION = "5"
+VERSION = "4"
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a

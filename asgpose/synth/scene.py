@@ -85,12 +85,12 @@ def sample_lighting(rng: np.random.Generator) -> LightingParams:
                           specular=float(rng.uniform(0.2, 1.6)))
 
 
-#: Camera-to-head distance range (m), sampled log-uniform. Perspective is a cue a crop barely
-#: shows, so a model reads it as the training prior's typical distance: the v3 model turned
-#: renders seen from 0.4 m 3.9 deg too far at |yaw| 30-60 and from 3 m 2.3 deg too little
-#: (EXPERIMENTS.md, "Recipe v5"). 0.35-2.5 m (median 0.94) made the typical photo (1-3 m)
-#: look less turned than it is; 0.5-4 m (median 1.41) still covers driver-monitoring cameras.
-HEAD_DISTANCE_M = (0.5, 4.0)
+#: Camera-to-head distance range (m), sampled log-uniform. The yaw error depends on it: the v3
+#: model turned renders seen from 0.4 m 4.0 deg too far at |yaw| 30-60 and from 3 m 2.3 deg too
+#: little (scripts/bias_by_distance.py). Training on 0.5-4 m instead (engine VERSION 5, session
+#: 4) left that curve where it was and real yaw no better (EXPERIMENTS.md, "Recipe v5"), so the
+#: range stays, covering driver-monitoring cameras as well as photos.
+HEAD_DISTANCE_M = (0.35, 2.5)
 
 
 def sample_camera(rng: np.random.Generator, sensor_wh: tuple[int, int] = SENSOR_WH
