@@ -198,12 +198,13 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     R = geometry.euler_deg_to_matrix(angles)
     cam, t = scene.sample_camera(rng)
     Q, t = place_head(inst, R, cam, t, pose_frame="apparent")
-    face_points = _framing_points(face_points_2d(inst, Q, t, cam), inst, cam, t)
-    box, framing, _ = scene.sample_crop_box(face_points, rng, detector_p=detector_p)
+    marked = face_points_2d(inst, Q, t, cam)
+    box, framing, _ = scene.sample_crop_box(_framing_points(marked, inst, cam, t), rng,
+                                            detector_p=detector_p)
     lighting = scene.sample_lighting(rng).to_lighting()
     bg = backgrounds.random_background(rng, size, size)
     res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                      pose_frame="apparent")
+                      pose_frame="apparent", face_points=marked)
     img = _black_outside_frame(res.image, box, cam)
     occ = ""
     if occluder_p > 0:

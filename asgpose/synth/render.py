@@ -170,18 +170,21 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
                 lighting: Lighting | None = None, size: int | None = None,
                 background: np.ndarray | None = None, ssaa: int = 1, *,
                 t: np.ndarray | None = None, crop_box: np.ndarray | None = None,
-                margin: float = LANDMARK_MARGIN, pose_frame: str = "camera") -> RenderResult:
+                margin: float = LANDMARK_MARGIN, pose_frame: str = "camera",
+                face_points: np.ndarray | None = None) -> RenderResult:
     """Render ``instance`` with pose ``R`` seen by ``camera``.
 
     ``size=None`` renders the camera's full frame; ``size=S`` renders the S x S crop of
     ``crop_box`` (full-frame pixels; default: the protocol box of the visible face points with
     ``margin``), exactly what ``crop.crop(full_render, box, S)`` would show. ``background``:
     ``(H, W, 3)`` uint8 of the output size, or None for black. ``ssaa``: supersampling factor.
-    Deterministic: no randomness inside.
+    ``face_points``: this view's :func:`face_points_2d` (full frame) when the caller already has
+    them (the occlusion test costs a few ms). Deterministic: no randomness inside.
     """
     lighting = default_lighting() if lighting is None else lighting
     Q, t = place_head(instance, R, camera, t, pose_frame)
-    pts = face_points_2d(instance, Q, t, camera)
+    pts = face_points_2d(instance, Q, t, camera) if face_points is None \
+        else np.array(face_points, dtype=np.float64)
     cam = camera
     if size is not None:
         if crop_box is None:
