@@ -46,9 +46,10 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  # 12 epochs (v3: 17), to end inside a session (a step ran at 1.6-2.4/s in session 4
-  # instead of 2.2-2.6). runs/default_v4 stopped after epoch 6: `train_default.sh` resumes it.
-  epochs: 12
+  # 17 epochs, as v3 (about 2 h at 2.2 steps/s): a run spans sessions and resumes from
+  # last.pt. runs/default_v4 started as 12 epochs and was lengthened to 17 during epoch 8
+  # (TRAIN_SET=epochs=17), where the two cosine schedules are furthest apart (EXPERIMENTS.md).
+  epochs: 17
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw

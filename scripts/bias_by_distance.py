@@ -1,7 +1,7 @@
 """How a model's yaw error depends on the camera distance (perspective), on renders.
 
     python scripts/bias_by_distance.py [--model M.onnx] [--distances 0.4 0.7 1 2 3]
-                                       [--identities 25] [--per-identity 10]
+                                       [--neck-follow 1] [--identities 25] [--per-identity 10]
 
 For each distance, the same validation identities and poses (|yaw| < 80, pitch N(0, 8), roll
 N(0, 5)) are rendered with the head on the optical axis at that distance, the field of view
@@ -9,7 +9,13 @@ set so the head spans the same share of the frame, and cropped like aflw-yaw-val
 points' box at 0.62 of the crop). Prints the signed yaw error (positive: turned too far) and
 the MAE per |yaw| bin. A crop barely shows the perspective, so a model trained on one
 distance range reads every face as seen from its typical distance: faces seen from farther
-away than that look less turned to it. Needs the MakeHuman assets (``--assets`` or
+away than that look less turned to it. (The crop is rendered at the model's input size
+whatever the distance, so a far face is not a blurred one: only the perspective changes.)
+
+``--neck-follow F [F ...]``: also render each pose with the neck's base turned by only F of
+the head's rotation (``render.body_orientation``; 1 = the neck turns with the head, as in the
+training renders; 0 = a still torso facing the camera). A model that reads the neck as a
+pose cue turns the twisted-neck renders less. Needs the MakeHuman assets (``--assets`` or
 ``$ASGPOSE_ASSETS``); renders only, no real data.
 """
 
@@ -24,7 +30,7 @@ import numpy as np
 from asgpose import crop, evaluate, geometry
 from asgpose.synth import engine
 from asgpose.synth.camera import perspective_camera
-from asgpose.synth.render import face_points_2d, place_head, render_head
+from asgpose.synth.render import body_orientation, face_points_2d, place_head, render_head
 
 REPO = Path(__file__).resolve().parents[1]
 BINS = [(0, 30), (30, 60), (60, 80)]
@@ -38,6 +44,7 @@ def main() -> int:
     ap.add_argument("--assets", type=Path, default=Path(os.environ.get(
         "ASGPOSE_ASSETS", REPO.parent / "shared" / "assets" / "makehuman")))
     ap.add_argument("--distances", type=float, nargs="+", default=[0.4, 0.7, 1.0, 2.0, 3.0])
+    ap.add_argument("--neck-follow", type=float, nargs="+", default=[1.0])
     ap.add_argument("--identities", type=int, default=25)
     ap.add_argument("--per-identity", type=int, default=10)
     a = ap.parse_args()
@@ -48,8 +55,8 @@ def main() -> int:
     heads = engine.HeadSource(str(a.assets))
     size = int(pred.input_size)
     print(f"model {pred.description}; signed yaw error (+: turned too far) / MAE by |yaw|")
-    print("distance  " + "  ".join(f"{f'{lo}-{hi}':>15s}" for lo, hi in BINS))
-    for dist in a.distances:
+    print("distance  neck  " + "  ".join(f"{f'{lo}-{hi}':>15s}" for lo, hi in BINS))
+    for dist, follow in ((d, f) for d in a.distances for f in a.neck_follow):
         rng = np.random.default_rng(1)  # the same poses at every distance
         true, got = [], []
         for ident in range(a.identities):
@@ -61,12 +68,13 @@ def main() -> int:
                 cam = perspective_camera(640, 480, fov)
                 R = geometry.euler_deg_to_matrix(ang)
                 Q, t = place_head(inst, R, cam, np.array([0.0, 0.0, dist]), "apparent")
-                pts = face_points_2d(inst, Q, t, cam)
+                body = None if follow == 1.0 else body_orientation(Q, R, follow)
+                pts = face_points_2d(inst, Q, t, cam, body)
                 pts = pts[np.isfinite(pts).all(axis=1)]
                 box = crop.expand_box(np.r_[pts.min(0), pts.max(0)], crop.LANDMARK_MARGIN)
                 c, half = 0.5 * (box[:2] + box[2:]), 0.5 * (box[2:] - box[:2]) * AFLW_ZOOM
                 r = render_head(inst, R, cam, size=size, t=t, crop_box=np.r_[c - half, c + half],
-                                pose_frame="apparent")
+                                pose_frame="apparent", body=body)
                 M = pred.predict(pred.to_input(r.image[None]))
                 got.append(geometry.matrix_to_euler_deg(geometry.nearest_rotation(M))[0, 1])
                 true.append(geometry.matrix_to_euler_deg(r.R)[1])
@@ -76,7 +84,7 @@ def main() -> int:
         for lo, hi in BINS:
             m = (np.abs(t_) >= lo) & (np.abs(t_) < hi)
             cells.append(f"{signed[m].mean():+6.2f} / {err[m].mean():5.2f}")
-        print(f"{dist:6.2f} m  " + "  ".join(f"{c:>15s}" for c in cells))
+        print(f"{dist:6.2f} m  {follow:4.2f}  " + "  ".join(f"{c:>15s}" for c in cells))
     return 0
 
 

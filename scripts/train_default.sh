@@ -17,8 +17,9 @@
 #
 # Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
 # ASGPOSE_AFLW_YAW (real yaw-only validation set, research-only, monitored never trained on;
-# default ../shared/data/aflw-yaw-val, skipped when absent), N_TRAIN, RENDER_WORKERS.
-# A finished run is extended with:  asgpose train --out RUN --resume --set epochs=N
+# default ../shared/data/aflw-yaw-val, skipped when absent), N_TRAIN, RENDER_WORKERS,
+# TRAIN_SET (space-separated trainer overrides, e.g. TRAIN_SET="epochs=20": on a resume they
+# change the run's own config, so a run is lengthened with it).
 set -euo pipefail
 
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -128,6 +129,8 @@ name: aflw-yaw}]")
         fi
         log "start training into $RUN"
     fi
+    local kv
+    for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done
     # A crash (not a stop) is retried from last.pt a few times.
     local tries=0 rc=0
     while :; do
@@ -141,7 +144,7 @@ name: aflw-yaw}]")
         [[ $tries -ge 3 || $rc -eq 2 || $rc -eq 130 || $rc -eq 143 ]] && {
             log "not retrying"; exit "$rc"; }
         sleep 30
-        args=(--resume)
+        args=(--resume)  # the overrides are in last.pt's config now
     done
 }
 

@@ -8,7 +8,13 @@ import pytest
 from asgpose import geometry
 from asgpose.synth.camera import apparent_pose, perspective_camera, ray_rotation
 from asgpose.synth.mesh import procedural_head
-from asgpose.synth.render import render_head
+from asgpose.synth.render import (
+    body_orientation,
+    neck_weights,
+    place_head,
+    posed_vertices,
+    render_head,
+)
 from tests.conftest import shared_path
 
 CAM = perspective_camera(256, 256, fov_deg=40.0)
@@ -176,3 +182,36 @@ def test_back_view_falls_back_to_the_head_box(head):
     hb = head_box(head, full.t, CAM)
     side = (hb[2] - hb[0]) * (1 + 2 * LANDMARK_MARGIN)
     assert r.camera.fx == pytest.approx(CAM.fx * 64 / side)
+
+
+def test_neck_that_follows_the_head_is_the_rigid_head(head):
+    R = geometry.euler_deg_to_matrix([10.0, 50.0, -5.0])
+    Q, t = place_head(head, R, CAM, None, "camera")
+    rigid, rigid_n = posed_vertices(head, Q, t)
+    twisted, twisted_n = posed_vertices(head, Q, t, body_orientation(Q, R, 1.0))
+    np.testing.assert_allclose(twisted, rigid, atol=1e-9)
+    np.testing.assert_allclose(twisted_n, rigid_n, atol=1e-9)
+    # follow = 0 leaves the pose-free orientation: facing the camera.
+    np.testing.assert_allclose(body_orientation(Q, R, 0.0), np.eye(3), atol=1e-9)
+
+
+def test_twisted_neck_spreads_the_turn_from_chin_to_cut(head):
+    """A yaw of 60 deg on a still torso: each vertex turns by its weight x 60 deg about the
+    vertical axis; the face above the chin turns with the head, the cut not at all."""
+    R = geometry.euler_deg_to_matrix([0.0, 60.0, 0.0])
+    Q, t = place_head(head, R, CAM, None, "camera")
+    body = body_orientation(Q, R, 0.0)
+    X, _ = posed_vertices(head, Q, t, body)
+    w = neck_weights(head)
+    assert w.min() == 0.0 and w.max() == 1.0
+    assert np.all(w[head.vertices[:, 1] <= head.vertices[head.landmarks["chin"], 1]] == 1.0)
+    rigid, _ = posed_vertices(head, Q, t)
+    np.testing.assert_allclose(X[w == 1.0], rigid[w == 1.0], atol=1e-9)
+    rest = head.vertices.astype(np.float64) @ body.T + t
+    # Yaw is a turn about the camera's vertical (y) axis through the head centre.
+    far = np.linalg.norm((rest - t)[:, [0, 2]], axis=1) > 0.01
+    a, b = (rest - t)[far][:, [0, 2]], (X - t)[far][:, [0, 2]]
+    cos = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    turned = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    np.testing.assert_allclose(turned, 60.0 * w[far], atol=1e-6)
+    np.testing.assert_allclose(X[:, 1], rest[:, 1], atol=1e-9)

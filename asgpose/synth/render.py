@@ -81,8 +81,66 @@ def place_head(instance: HeadInstance, R: np.ndarray, camera: Camera, t: np.ndar
     return Q, t
 
 
+def neck_weights(instance: HeadInstance) -> np.ndarray:
+    """``(V,)`` float64 in [0, 1]: how much of the head's rotation each vertex follows.
+
+    1 at and above the chin's height, falling smoothly (smoothstep in height) to 0 at the
+    lowest vertex, the neck cut: the twist is spread over the visible neck, which stays one
+    continuous surface.
+    """
+    if "neck_weights" not in instance._cache:
+        y = instance.vertices[:, 1].astype(np.float64)  # head frame: y down
+        y_chin = float(y[instance.landmarks["chin"]])
+        y_cut = float(y.max())
+        u = np.clip((y_cut - y) / max(y_cut - y_chin, 1e-6), 0.0, 1.0)
+        instance._cache["neck_weights"] = u * u * (3.0 - 2.0 * u)
+    return instance._cache["neck_weights"]
+
+
+def posed_vertices(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
+                   body: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and normals in the camera frame, ``(V, 3)`` float64 each.
+
+    ``body``: ``None`` moves the whole mesh with ``Q`` (the neck turns with the head).
+    Otherwise the orientation ``(3, 3)`` of the neck's base in the camera frame: each vertex
+    follows the rotation from ``body`` to ``Q`` by its :func:`neck_weights`, as a real neck
+    twists when the head turns on a still torso.
+    """
+    V = instance.vertices.astype(np.float64)
+    N = instance.normals.astype(np.float64)
+    if body is None:
+        return V @ Q.T + t, N @ Q.T
+    body = np.asarray(body, np.float64)
+    rvec, _ = cv2.Rodrigues(body.T @ Q)
+    theta = float(np.linalg.norm(rvec))
+    if theta < 1e-9:
+        return V @ Q.T + t, N @ Q.T
+    k = rvec.ravel() / theta
+    phi = (neck_weights(instance) * theta)[:, None]
+    c, s = np.cos(phi), np.sin(phi)
+
+    def turn(X: np.ndarray) -> np.ndarray:  # Rodrigues per vertex: X about k by phi
+        return X * c + np.cross(k, X) * s + np.outer(X @ k, k) * (1.0 - c)
+
+    return turn(V) @ body.T + t, turn(N) @ body.T
+
+
+def body_orientation(Q: np.ndarray, R: np.ndarray, follow: float) -> np.ndarray:
+    """Orientation of the neck's base when the body took ``follow`` of the head's pose ``R``.
+
+    ``Q`` is the head's camera-frame orientation from :func:`place_head` for ``R``;
+    ``follow = 1`` is the head's own orientation, ``0`` the pose-free one (``R = I``: facing
+    the camera for an apparent pose). The turn is a fraction of ``R``'s rotation angle about
+    its axis.
+    """
+    C = geometry.to_camera_orientation(np.asarray(R, np.float64))
+    rvec, _ = cv2.Rodrigues(C)
+    part, _ = cv2.Rodrigues(rvec * float(follow))
+    return Q @ C.T @ part
+
+
 def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
-                   camera: Camera) -> np.ndarray:
+                   camera: Camera, body: np.ndarray | None = None) -> np.ndarray:
     """Projected AFLW21-like points, NaN where an annotator would mark them hidden. ``(21, 2)``.
 
     Hidden means behind skin or opaque hair (:func:`~asgpose.synth.raster.occluded`) by more
@@ -90,12 +148,12 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     behind the cheek, an ear under hair. No normal test: AFLW marks outline points (the nose
     tip and chin at profile, an ear lobe seen edge-on) that a normal test drops, and the box
     of the marked points frames every crop (``scripts/compare_domains.py``, "visibility").
-    Needs no render, so a crop box can be framed before rendering.
+    Needs no render, so a crop box can be framed before rendering. ``body``: as in
+    :func:`posed_vertices` (a twisted neck can hide an ear lobe).
     """
-    ids = instance.face_points
-    X = instance.vertices[ids].astype(np.float64) @ Q.T + t
-    p = camera.project(X)
-    p[_occluded_points(instance, Q, t, camera)] = np.nan
+    verts, _ = posed_vertices(instance, Q, t, body)
+    p = camera.project(verts[instance.face_points])
+    p[_occluded_points(instance, verts, camera)] = np.nan
     return p
 
 
@@ -106,11 +164,9 @@ OCCLUDING_KINDS = ("skin", "hair")
 OCCLUSION_TOLERANCE = 0.1
 
 
-def _occluded_points(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
-                     camera: Camera) -> np.ndarray:
-    """``(21,)`` bool: which face points the head hides from ``camera``."""
+def _occluded_points(instance: HeadInstance, verts: np.ndarray, camera: Camera) -> np.ndarray:
+    """``(21,)`` bool: which face points the head (``verts``, camera frame) hides."""
     ids = instance.face_points
-    verts = instance.vertices.astype(np.float64) @ Q.T + t
     if "occlusion" not in instance._cache:
         used = np.zeros(len(instance.vertices), bool)
         used[instance.faces.ravel()] = True
@@ -171,7 +227,8 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
                 background: np.ndarray | None = None, ssaa: int = 1, *,
                 t: np.ndarray | None = None, crop_box: np.ndarray | None = None,
                 margin: float = LANDMARK_MARGIN, pose_frame: str = "camera",
-                face_points: np.ndarray | None = None) -> RenderResult:
+                face_points: np.ndarray | None = None,
+                body: np.ndarray | None = None) -> RenderResult:
     """Render ``instance`` with pose ``R`` seen by ``camera``.
 
     ``size=None`` renders the camera's full frame; ``size=S`` renders the S x S crop of
@@ -179,11 +236,13 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     ``margin``), exactly what ``crop.crop(full_render, box, S)`` would show. ``background``:
     ``(H, W, 3)`` uint8 of the output size, or None for black. ``ssaa``: supersampling factor.
     ``face_points``: this view's :func:`face_points_2d` (full frame) when the caller already has
-    them (the occlusion test costs a few ms). Deterministic: no randomness inside.
+    them (the occlusion test costs a few ms). ``body``: the neck base's camera-frame
+    orientation (:func:`posed_vertices`, :func:`body_orientation`); None turns the neck with the
+    head. Deterministic: no randomness inside.
     """
     lighting = default_lighting() if lighting is None else lighting
     Q, t = place_head(instance, R, camera, t, pose_frame)
-    pts = face_points_2d(instance, Q, t, camera) if face_points is None \
+    pts = face_points_2d(instance, Q, t, camera, body) if face_points is None \
         else np.array(face_points, dtype=np.float64)
     cam = camera
     if size is not None:
@@ -198,9 +257,12 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     rcam = cam.scaled(s) if s > 1 else cam
 
     packed = instance.packed(mip_level(instance, t, rcam))
-    Qf = Q.astype(np.float32)
-    verts = instance.vertices @ Qf.T + t.astype(np.float32)
-    normals = instance.normals @ Qf.T
+    if body is None:  # float32 as before: renders stay byte-identical
+        Qf = Q.astype(np.float32)
+        verts = instance.vertices @ Qf.T + t.astype(np.float32)
+        normals = instance.normals @ Qf.T
+    else:
+        verts, normals = (a.astype(np.float32) for a in posed_vertices(instance, Q, t, body))
     color, alpha, _, _ = rasterize(
         verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces,
         instance.uvs, instance.face_material, packed["textures"],
