@@ -84,6 +84,10 @@ DEFAULTS: dict[str, Any] = {
         "threads": None,
         # True: deterministic kernels (bit-exact resume on GPU too, slower); False: cuDNN autotune.
         "deterministic": False,
+        # Exponential moving average of the weights (and BatchNorm statistics), updated after
+        # every optimizer step; 0 = off. When on, validation, monitors and best.pt use the
+        # average (the raw weights stay in last.pt to train on). 0.999 averages ~1000 steps.
+        "ema_decay": 0.0,
     },
 }
 
@@ -226,6 +230,9 @@ def validate_config(cfg: dict[str, Any]) -> None:
     r = t["lr_min_ratio"]
     if not isinstance(r, int | float) or not 0 <= r <= 1:
         raise ConfigError(f"train.lr_min_ratio must be in [0, 1], got {r!r}")
+    e = t.get("ema_decay")
+    if not isinstance(e, int | float) or isinstance(e, bool) or not 0 <= e < 1:
+        raise ConfigError(f"train.ema_decay must be in [0, 1), got {e!r}")
     if not isinstance(d["train"], list) or not d["train"]:
         raise ConfigError("data.train must list at least one {format, root} source")
     for src in d["train"] + ([d["val"]] if d["val"] else []):
@@ -492,8 +499,47 @@ def select_metric(cfg: dict[str, Any], metrics: dict[str, Any]) -> str:
     return "mae" if metrics.get("mae") is not None else "yaw"
 
 
-def _checkpoint(model: nn.Module, optimizer, scheduler, cfg, state: dict[str, Any]) -> dict:
-    return {
+class WeightEma:
+    """Exponential moving average of a model's state (parameters and buffers).
+
+    ``update`` after each optimizer step: ``avg = d * avg + (1 - d) * current`` for floating
+    tensors, with ``d = min(decay, (1 + n) / (10 + n))`` at update ``n`` so the first steps
+    (random weights) wash out fast; integer buffers (BatchNorm's batch counter) are copied.
+    ``module`` is a frozen copy holding the average, ready to evaluate or save.
+    """
+
+    def __init__(self, model: nn.Module, decay: float):
+        import copy
+
+        self.decay = float(decay)
+        self.updates = 0
+        self.module = copy.deepcopy(model).eval()
+        for p in self.module.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        d = min(self.decay, (1.0 + self.updates) / (10.0 + self.updates))
+        self.updates += 1
+        current = model.state_dict()
+        for k, avg in self.module.state_dict().items():
+            v = current[k].detach()
+            if avg.dtype.is_floating_point:
+                avg.mul_(d).add_(v.to(avg.dtype), alpha=1.0 - d)
+            else:
+                avg.copy_(v)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"updates": self.updates, "state_dict": self.module.state_dict()}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self.updates = int(sd["updates"])
+        self.module.load_state_dict(sd["state_dict"])
+
+
+def _checkpoint(model: nn.Module, optimizer, scheduler, cfg, state: dict[str, Any],
+                ema: WeightEma | None = None) -> dict:
+    out = {
         "version": CHECKPOINT_VERSION,
         "model_config": dict(model.config),
         "state_dict": model.state_dict(),
@@ -503,6 +549,9 @@ def _checkpoint(model: nn.Module, optimizer, scheduler, cfg, state: dict[str, An
         "train_config": cfg,
         **state,
     }
+    if ema is not None:
+        out["ema"] = ema.state_dict()
+    return out
 
 
 def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
@@ -570,6 +619,10 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                              "loss_sum": {}, "history": [], "best": None}
     if ckpt is not None:
         model.load_state_dict(ckpt["state_dict"])
+    ema = WeightEma(model, float(t["ema_decay"])) if t["ema_decay"] else None
+    if ckpt is not None:
+        if ema is not None and "ema" in ckpt:
+            ema.load_state_dict(ckpt["ema"])
         optimizer.load_state_dict(ckpt["optimizer"])
         state = {k: ckpt[k] for k in state}
         restore_rng(ckpt["rng"])
@@ -641,7 +694,7 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
 
     def save_last() -> None:
         if _is_main():
-            save_atomic(_checkpoint(model, optimizer, scheduler, cfg, state), last_path)
+            save_atomic(_checkpoint(model, optimizer, scheduler, cfg, state, ema), last_path)
 
     # A session kill (SIGTERM) or Ctrl-C finishes the step in flight and checkpoints it.
     caught: list[int] = []
@@ -682,6 +735,8 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
                 optimizer.zero_grad(set_to_none=True)
                 losses["total"].backward()
                 optimizer.step()
+                if ema is not None:
+                    ema.update(model)
                 if per_step:
                     scheduler.step()
                 # Summed on the device: no host sync per step.
@@ -725,7 +780,7 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
             if evals and _is_main():
                 from asgpose.evaluate import TorchPredictor, evaluate_records
 
-                predictor = TorchPredictor(model, device=device)
+                predictor = TorchPredictor(model if ema is None else ema.module, device=device)
                 for src_name, recs in evals.items():
                     metrics = evaluate_records(predictor, recs,
                                                batch_size=int(t["val_batch_size"]),
@@ -747,8 +802,9 @@ def train(cfg: dict[str, Any], out_dir: str | Path, resume: bool = False,
             state["loss_sum"] = {}
             if _is_main():
                 if improved:
+                    weights = model if ema is None else ema.module
                     save_atomic({"version": CHECKPOINT_VERSION, "model_config": dict(model.config),
-                                 "state_dict": model.state_dict(), "epoch": epoch + 1,
+                                 "state_dict": weights.state_dict(), "epoch": epoch + 1,
                                  "val": record.get("val"), "best": state["best"],
                                  **{n: record[n] for n in evals if n != "val"}}, best_path)
                 save_last()

@@ -1,7 +1,8 @@
 """How a model's yaw error depends on the camera distance (perspective), on renders.
 
     python scripts/bias_by_distance.py [--model M.onnx] [--distances 0.4 0.7 1 2 3]
-                                       [--neck-follow 1] [--identities 25] [--per-identity 10]
+                                       [--neck-follow 1] [--off-axis 0]
+                                       [--identities 25] [--per-identity 10]
 
 For each distance, the same validation identities and poses (|yaw| < 80, pitch N(0, 8), roll
 N(0, 5)) are rendered with the head on the optical axis at that distance, the field of view
@@ -15,7 +16,12 @@ whatever the distance, so a far face is not a blurred one: only the perspective 
 ``--neck-follow F [F ...]``: also render each pose with the neck's base turned by only F of
 the head's rotation (``render.body_orientation``; 1 = the neck turns with the head, as in the
 training renders; 0 = a still torso facing the camera). A model that reads the neck as a
-pose cue turns the twisted-neck renders less. Needs the MakeHuman assets (``--assets`` or
+pose cue turns the twisted-neck renders less.
+
+``--off-axis A [A ...]``: also place the head A degrees off the optical axis, horizontally,
+on the side the face turns to for A > 0 (away from it for A < 0). The label is the apparent
+pose either way; the crop of an off-axis head is also stretched, as the image plane is oblique
+to the ray. Needs the MakeHuman assets (``--assets`` or
 ``$ASGPOSE_ASSETS``); renders only, no real data.
 """
 
@@ -45,6 +51,7 @@ def main() -> int:
         "ASGPOSE_ASSETS", REPO.parent / "shared" / "assets" / "makehuman")))
     ap.add_argument("--distances", type=float, nargs="+", default=[0.4, 0.7, 1.0, 2.0, 3.0])
     ap.add_argument("--neck-follow", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--off-axis", type=float, nargs="+", default=[0.0])
     ap.add_argument("--identities", type=int, default=25)
     ap.add_argument("--per-identity", type=int, default=10)
     a = ap.parse_args()
@@ -55,8 +62,9 @@ def main() -> int:
     heads = engine.HeadSource(str(a.assets))
     size = int(pred.input_size)
     print(f"model {pred.description}; signed yaw error (+: turned too far) / MAE by |yaw|")
-    print("distance  neck  " + "  ".join(f"{f'{lo}-{hi}':>15s}" for lo, hi in BINS))
-    for dist, follow in ((d, f) for d in a.distances for f in a.neck_follow):
+    print("distance  neck  off-axis  " + "  ".join(f"{f'{lo}-{hi}':>15s}" for lo, hi in BINS))
+    for dist, follow, off in ((d, f, o) for d in a.distances for f in a.neck_follow
+                              for o in a.off_axis):
         rng = np.random.default_rng(1)  # the same poses at every distance
         true, got = [], []
         for ident in range(a.identities):
@@ -67,7 +75,10 @@ def main() -> int:
                 fov = 2.0 * np.rad2deg(np.arctan(0.25 / dist))  # 0.5 m of scene across
                 cam = perspective_camera(640, 480, fov)
                 R = geometry.euler_deg_to_matrix(ang)
-                Q, t = place_head(inst, R, cam, np.array([0.0, 0.0, dist]), "apparent")
+                # Positive yaw turns the face toward the image's left (-x).
+                alpha = np.deg2rad(off) * (-side)
+                t = dist * np.array([np.sin(alpha), 0.0, np.cos(alpha)])
+                Q, t = place_head(inst, R, cam, t, "apparent")
                 body = None if follow == 1.0 else body_orientation(Q, R, follow)
                 pts = face_points_2d(inst, Q, t, cam, body)
                 pts = pts[np.isfinite(pts).all(axis=1)]
@@ -84,7 +95,8 @@ def main() -> int:
         for lo, hi in BINS:
             m = (np.abs(t_) >= lo) & (np.abs(t_) < hi)
             cells.append(f"{signed[m].mean():+6.2f} / {err[m].mean():5.2f}")
-        print(f"{dist:6.2f} m  {follow:4.2f}  " + "  ".join(f"{c:>15s}" for c in cells))
+        row = "  ".join(f"{c:>15s}" for c in cells)
+        print(f"{dist:6.2f} m  {follow:4.2f}  {off:+6.1f}    {row}")
     return 0
 
 

@@ -1,7 +1,7 @@
 """Signed yaw error by yaw bin on real faces: where a model under- or over-turns.
 
     python scripts/yaw_bias.py [--model M.onnx|M.pt] [--data ../shared/data/aflw-yaw-val]
-                               [--fsanet ../shared/peers/fsanet]
+                               [--fsanet ../shared/peers/fsanet] [--edges -100 -75 ... 100]
 
 Per bin of the true yaw (negative and positive sides apart), the mean signed error
 (predicted - true yaw) and the MAE, for the model (default: the shipped one) and, when its
@@ -55,12 +55,14 @@ class FsaNetPeer:
         return geometry.euler_deg_to_matrix(np.stack([0 * yaw, yaw, 0 * yaw], axis=-1))
 
 
-def signed_table(rows: list[dict]) -> dict[tuple[int, int], tuple[int, float, float]]:
+def signed_table(rows: list[dict], edges: list[float] = EDGES
+                 ) -> dict[tuple[float, float] | tuple[str, str], tuple[int, float, float]]:
+    """``{(lo, hi): (n, mean signed error, MAE)}`` per true-yaw bin, plus ``("all", "")``."""
     t = np.array([r["true_yaw"] for r in rows if "true_yaw" in r], np.float64)
     p = np.array([r["pred_yaw"] for r in rows if "true_yaw" in r], np.float64)
     out = {}
-    for lo, hi in zip(EDGES[:-1], EDGES[1:], strict=True):
-        m = (t >= lo) & (t < hi) if hi < EDGES[-1] else (t >= lo) & (t <= hi)
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (t >= lo) & (t < hi) if hi < edges[-1] else (t >= lo) & (t <= hi)
         out[(lo, hi)] = (int(m.sum()), float((p - t)[m].mean()), float(np.abs(p - t)[m].mean()))
     out[("all", "")] = (len(t), float((p - t).mean()), float(np.abs(p - t).mean()))
     return out
@@ -71,7 +73,12 @@ def main() -> int:
     ap.add_argument("--model", type=Path, default=None, help="default: the shipped model")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared/data/aflw-yaw-val")
     ap.add_argument("--fsanet", type=Path, default=REPO.parent / "shared/peers/fsanet")
+    ap.add_argument("--edges", type=float, nargs="+", default=EDGES,
+                    help="true-yaw bin edges (deg), increasing")
     a = ap.parse_args()
+    if len(a.edges) < 2 or np.any(np.diff(a.edges) <= 0):
+        raise SystemExit("yaw_bias: --edges needs at least two increasing values")
+    a.edges = [int(e) if float(e).is_integer() else e for e in a.edges]
     try:
         records = evaluate.read_dataset("aflw-yaw", a.data)
         models = [evaluate.load_predictor(a.model)]
@@ -82,7 +89,7 @@ def main() -> int:
     tables = []
     for m in models:
         _, rows = evaluate.evaluate_with_rows(m, records, progress=False)
-        tables.append((m.description, signed_table(rows)))
+        tables.append((m.description, signed_table(rows, a.edges)))
     print("true yaw     n   " + "   ".join(f"{d[:22]:>22s}" for d, _ in tables))
     print("                 " + "   ".join(f"{'signed':>10s} {'MAE':>11s}" for _ in tables))
     for key in tables[0][1]:

@@ -385,3 +385,52 @@ def test_a_checkpoint_from_before_the_schedule_keys_resumes_as_adam_exponential(
     tr.train({}, tmp_path / "run", resume=True, progress=False, resume_overrides=["epochs=2"])
     lines = [json.loads(s) for s in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [r["lr"] for r in lines] == pytest.approx([1e-3, 0.95e-3])
+
+
+def test_weight_ema_is_the_running_average():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
+    ema = tr.WeightEma(net, decay=0.5)
+    w0 = net[0].weight.detach().clone()
+    seen = [w0]
+    for _ in range(4):
+        with torch.no_grad():
+            net[0].weight.add_(1.0)
+        net[1].num_batches_tracked += 7
+        ema.update(net)
+        seen.append(net[0].weight.detach().clone())
+    # Warm-up: d = (1 + n) / (10 + n) = 0.1, 0.18, 0.25, 0.31 for these first four updates.
+    expect = w0
+    for n, w in enumerate(seen[1:]):
+        d = min(0.5, (1.0 + n) / (10.0 + n))
+        expect = d * expect + (1 - d) * w
+    torch.testing.assert_close(ema.module[0].weight, expect)
+    assert int(ema.module[1].num_batches_tracked) == 28  # integer buffers are copied
+    assert not any(p.requires_grad for p in ema.module.parameters())
+    again = tr.WeightEma(net, decay=0.5)
+    again.load_state_dict(ema.state_dict())
+    assert again.updates == 4
+    torch.testing.assert_close(again.module[0].weight, ema.module[0].weight)
+
+
+def test_ema_run_saves_the_average_as_best_and_resumes_exactly(data, tmp_path):
+    cfg = tiny_config(data / "train", data / "val", checkpoint_every_steps=2, epochs=1,
+                      ema_decay=0.9)
+    tr.train(cfg, tmp_path / "full", progress=False)
+    last = torch.load(tmp_path / "full" / "last.pt", map_location="cpu", weights_only=True)
+    assert last["ema"]["updates"] == 3
+    avg, raw, best = last["ema"]["state_dict"], last["state_dict"], \
+        _weights(tmp_path / "full" / "best.pt")
+    # One epoch: best.pt is that epoch, and it holds the average, not the raw weights.
+    assert all(torch.equal(best[k], avg[k]) for k in avg)
+    assert not torch.equal(avg["head.weight"], raw["head.weight"])
+    # Killed after step 3 (checkpoint at step 2) and resumed: the average is the same.
+    tr.train(cfg, tmp_path / "cut", progress=False, stop_at_step=3)
+    tr.train({}, tmp_path / "cut", resume=True, progress=False)
+    cut = torch.load(tmp_path / "cut" / "last.pt", map_location="cpu", weights_only=True)
+    assert all(torch.equal(cut["ema"]["state_dict"][k], avg[k]) for k in avg)
+    assert (tmp_path / "full" / "metrics.jsonl").read_text() == \
+        (tmp_path / "cut" / "metrics.jsonl").read_text()
+    with pytest.raises(tr.ConfigError, match="train.ema_decay"):
+        tr.train(tiny_config(data / "train", None, ema_decay=1.0), tmp_path / "bad",
+                 progress=False)
