@@ -1,7 +1,8 @@
-# The default model asgapp ships: ASG-LDL on a half-width ResNet-18 at 128 px, trained from
+# The default model's recipe (v6): ASG-LDL on a half-width ResNet-18 at 128 px, trained from
 # scratch on CC0 synthetic data only (MakeHuman heads rendered by `asgpose synth`), on a
-# 2-core CPU in about 100 minutes. scripts/train_default.sh renders the data and runs this
-# config from the work folder: the data roots below are relative to it ($ASGPOSE_WORK,
+# 2-core CPU in about 3.3 hours (over two sessions, resumed from last.pt). The shipped file
+# is recipe v3's (17 epochs, no weight average; MODEL_CARD.md). scripts/train_default.sh runs
+# this config from the work folder: the data roots below are relative to it ($ASGPOSE_WORK,
 # default /work/asgpose-work).
 #
 # Why this recipe (measurements in docs/EXPERIMENTS.md, "default model"):
@@ -35,8 +36,13 @@ model:
   lambda_min: 5.0
 data:
   train:
-    - {format: csv, root: synth/train_v4_128}
-  val: {format: csv, root: synth/val_v4_128}
+    # Recipe v6 trains on the VERSION 3 renders (commit 578b328's renderer), as the shipped
+    # v3 model did: at the same 17 epochs the VERSION 4 renders (AFLW-like point visibility)
+    # gave a better synthetic val but a worse real-face model, profiles 1-4 deg worse
+    # (docs/EXPERIMENTS.md, "Session 5"). train_default.sh cannot render these with the
+    # current engine: MODEL_CARD.md, "Reproduce", says how.
+    - {format: csv, root: synth/train_v3_128}
+  val: {format: csv, root: synth/val_v3_128}
   val_limit: null
   # The real-face monitor (research-only AFLW, validation only) is added by the script when
   # ../shared is present: {format: aflw-yaw, root: .../aflw-yaw-val, name: aflw-yaw}.
@@ -46,10 +52,10 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   num_workers: 2
 train:
-  # 17 epochs, as v3 (about 2 h at 2.2 steps/s): a run spans sessions and resumes from
-  # last.pt. runs/default_v4 started as 12 epochs and was lengthened to 17 during epoch 8
-  # (TRAIN_SET=epochs=17), where the two cosine schedules are furthest apart (EXPERIMENTS.md).
-  epochs: 17
+  # 30 epochs (v3: 17; about 3.3 h at 2.2 steps/s, so a run spans two sessions and resumes
+  # from last.pt): the v3 run was still improving on both validation sets when its lr ran
+  # out, and the model does not overfit the renders (train and val crops score alike).
+  epochs: 30
   epoch_samples: 48000
   batch_size: 64
   optimizer: adamw
@@ -63,3 +69,5 @@ train:
   checkpoint_every_steps: 200
   val_batch_size: 128
   threads: 2
+  # Weight average over ~1,000 steps: validation, the real-face monitor and best.pt use it.
+  ema_decay: 0.999

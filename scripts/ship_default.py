@@ -63,12 +63,25 @@ def brief(res: dict) -> str:
                     for k in keys if res.get(k) is not None)
 
 
+def run_val_split(checkpoint: Path, work: Path) -> Path:
+    """The synthetic val split the run validated on (its config.json; roots are relative to
+    the work folder), so a run is measured on the renders of its own engine version."""
+    cfg_path = checkpoint.parent / "config.json"
+    try:
+        root = Path(json.loads(cfg_path.read_text())["data"]["val"]["root"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise SystemExit(f"error: no data.val.root in {cfg_path}: pass --synth-val") from None
+    return root if root.is_absolute() else work / root
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     work = Path(os.environ.get("ASGPOSE_WORK", "/work/asgpose-work"))
     ap.add_argument("checkpoint", nargs="?", type=Path,
-                    default=work / "runs" / "default_v4" / "best.pt")
+                    default=work / "runs" / "default_v6" / "best.pt")
     ap.add_argument("--work", type=Path, default=work, help="the training work folder")
+    ap.add_argument("--synth-val", type=Path, default=None,
+                    help="synthetic val split (default: the run's own, from its config.json)")
     ap.add_argument("--version", default=None,
                     help="model version recorded in the metadata (default: DATE-COMMIT)")
     ap.add_argument("--dry-run", action="store_true", help="validate, but ship nothing")
@@ -85,7 +98,7 @@ def main() -> int:
         return 2
     aflw = SHARED / "data" / "aflw-yaw-val"
     fixtures = SHARED / "data" / "pose-fixtures" / "aflw2000-16"
-    synth_val = args.work / "synth" / "val_v4_128"
+    synth_val = args.synth_val or run_val_split(args.checkpoint, args.work)
     if not aflw.is_dir():
         print(f"error: {aflw} is absent: without real validation nothing is shipped",
               file=sys.stderr)

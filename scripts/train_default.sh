@@ -10,14 +10,18 @@
 # `asgpose synth` skips complete shards and redoes the partial one; training continues from
 # last.pt (written atomically) with --resume. Everything lives OUTSIDE the repository in
 # $ASGPOSE_WORK (default /work/asgpose-work):
-#   synth/val_v4_128/     2,000 validation crops (--split val: identities disjoint from train)
-#   synth/train_v4_128/   48,000 training crops
-#   runs/default_v4/ last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
+#   synth/val_v3_128/     2,000 validation crops (--split val: identities disjoint from train)
+#   synth/train_v3_128/   48,000 training crops
+#   runs/default_v6/ last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
+# The recipe's renders are engine VERSION 3 (DATA_TAG v3), which the current engine (VERSION 4)
+# cannot make: the script uses them when complete and otherwise stops with a one-line pointer
+# to MODEL_CARD.md ("Reproduce"), which renders them at commit 578b328. DATA_TAG=v4 (with a
+# config whose data roots say v4) renders with the current engine instead.
 #   logs/train_default.log, train_default.pid
 #
 # Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
 # ASGPOSE_AFLW_YAW (real yaw-only validation set, research-only, monitored never trained on;
-# default ../shared/data/aflw-yaw-val, skipped when absent), N_TRAIN, RENDER_WORKERS,
+# default ../shared/data/aflw-yaw-val, skipped when absent), N_TRAIN, RENDER_WORKERS, DATA_TAG,
 # TRAIN_SET (space-separated trainer overrides, e.g. TRAIN_SET="epochs=20": on a resume they
 # change the run's own config, so a run is lengthened with it).
 set -euo pipefail
@@ -31,7 +35,8 @@ N_TRAIN=${N_TRAIN:-48000}
 N_VAL=${N_VAL:-2000}
 SIZE=128
 RENDER_WORKERS=${RENDER_WORKERS:-2}
-RUN=$WORK/runs/${RUN_NAME:-default_v4}
+DATA_TAG=${DATA_TAG:-v3}
+RUN=$WORK/runs/${RUN_NAME:-default_v6}
 LOG=$WORK/logs/train_default.log
 PIDFILE=$WORK/train_default.pid
 LOCK=$WORK/train_default.lock
@@ -80,6 +85,24 @@ cmd_stop() {
     fi
 }
 
+# render DIR N SPLIT ENGINE: skip a complete folder; render one of the current engine's
+# version (resuming a partial one); refuse one the current engine cannot make.
+render() {
+    local dir=$1 n=$2 split=$3 engine=$4
+    if grep -q '"complete": true' "$dir/manifest.json" 2>/dev/null; then
+        log "$dir: complete, not rendered again"
+        return 0
+    fi
+    if [[ $DATA_TAG != "$engine" ]]; then
+        log "error: $dir is missing or partial and this engine renders $engine, not $DATA_TAG:" \
+            "render it as MODEL_CARD.md (Reproduce) says"
+        exit 2
+    fi
+    log "render $split: $n images at $SIZE px into $dir"
+    "$PY" -m asgpose.cli synth --n "$n" --out "$dir" --size "$SIZE" \
+        --workers "$RENDER_WORKERS" --seed 0 --split "$split" & child=$!; wait $child
+}
+
 cmd_run() {
     mkdir -p "$WORK/logs" "$WORK/synth" "$WORK/runs"
     if [[ ${ASGPOSE_TD_LOCKED:-} != 1 ]]; then
@@ -103,12 +126,10 @@ cmd_run() {
     log "train_default.sh: repo $REPO, work $WORK, git $(git -C "$REPO" rev-parse --short HEAD \
         2>/dev/null || echo '?')"
 
-    log "render val: $N_VAL images at $SIZE px"
-    "$PY" -m asgpose.cli synth --n "$N_VAL" --out synth/val_v4_128 --size "$SIZE" \
-        --workers "$RENDER_WORKERS" --seed 0 --split val & child=$!; wait $child
-    log "render train: $N_TRAIN images at $SIZE px"
-    "$PY" -m asgpose.cli synth --n "$N_TRAIN" --out synth/train_v4_128 --size "$SIZE" \
-        --workers "$RENDER_WORKERS" --seed 0 --split train & child=$!; wait $child
+    local engine
+    engine=v$("$PY" -c 'from asgpose.synth.engine import VERSION; print(VERSION)')
+    render synth/val_"$DATA_TAG"_$SIZE "$N_VAL" val "$engine"
+    render synth/train_"$DATA_TAG"_$SIZE "$N_TRAIN" train "$engine"
 
     # Temporary files of a checkpoint write that a kill -9 interrupted.
     rm -f "$RUN"/.last.pt.tmp* "$RUN"/.best.pt.tmp* 2>/dev/null || true
