@@ -13,11 +13,11 @@
 #   synth/val_v3_128/     2,000 validation crops (--split val: identities disjoint from train)
 #   synth/train_v3_128/   48,000 training crops
 #   runs/default_v6/ last.pt, best.pt (lowest synthetic val MAE), metrics.jsonl, config.json
+#   logs/train_default.log, train_default.pid
 # The recipe's renders are engine VERSION 3 (DATA_TAG v3), which the current engine (VERSION 4)
 # cannot make: the script uses them when complete and otherwise stops with a one-line pointer
 # to MODEL_CARD.md ("Reproduce"), which renders them at commit 578b328. DATA_TAG=v4 (with a
 # config whose data roots say v4) renders with the current engine instead.
-#   logs/train_default.log, train_default.pid
 #
 # Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
 # ASGPOSE_AFLW_YAW (real yaw-only validation set, research-only, monitored never trained on;
