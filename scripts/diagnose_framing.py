@@ -1,13 +1,18 @@
 """How much of a model's real-face yaw error comes from the crop framing.
 
     python scripts/diagnose_framing.py CHECKPOINT [--data ../shared/data/aflw-yaw-val] [--n 1500]
+                                      [--zooms 1.2 1.47] [--shifts]
 
 The aflw-yaw-val crops are tighter than the project's protocol/runtime crop: their face-point
 box is about 0.66 of the crop, against 1/2.2 = 0.45 for ``crop.landmark_crop_box`` (margin
 0.6). This evaluates the same images as given (the whole 120 px crop, the bar's protocol) and
 zoomed out by 1.2 and 1.47 (= 0.66 / 0.45: the runtime framing), padding black as
 ``crop.crop`` does at a frame border, or replicating the border. If zooming out helps, the
-model has not learnt the tighter framing: train with smaller zooms. It also reports the whole
+model has not learnt the tighter framing: train with smaller zooms. ``--zooms`` below 1 crop
+the central part instead (tighter than given). ``--shifts S ...`` moves the crop sideways by
+S of its side, toward the nose for S > 0 (the side the labelled yaw turns the face to; black
+where it leaves the image): a model that learnt another centring at profile prefers a shift.
+It also reports the whole
 crop with flip averaging (the prediction of the mirrored crop, mirrored back, averaged in), a
 test-time option the runtime does not have. Validation data only.
 """
@@ -49,7 +54,13 @@ def main() -> None:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "aflw-yaw-val")
     ap.add_argument("--n", type=int, default=1500, help="first N images of labels.csv")
+    ap.add_argument("--zooms", type=float, nargs="+", default=[1.2, 1.47],
+                    help="crop side / given side; > 1 zooms out (padding), < 1 crops tighter")
+    ap.add_argument("--shifts", type=float, nargs="*", default=[],
+                    help="sideways crop shifts, fractions of the side, + toward the nose")
     args = ap.parse_args()
+    if any(z <= 0 for z in args.zooms):
+        raise SystemExit("diagnose_framing: --zooms must be positive")
     torch.set_num_threads(1)
     model, _ = load_checkpoint(args.checkpoint)
     model.eval()
@@ -70,7 +81,8 @@ def main() -> None:
     def run(frame, flip_average: bool = False) -> str:
         preds = []
         for i in range(0, len(images), 100):
-            crops = np.stack([frame(im) for im in images[i:i + 100]])
+            crops = np.stack([frame(im, y) for im, y in zip(images[i:i + 100], yaw[i:i + 100],
+                                                           strict=True)])
             M = matrices(crops)
             if flip_average:
                 # The mirrored crop's prediction, mirrored back (F M F), averaged in.
@@ -82,24 +94,34 @@ def main() -> None:
         return (f"yaw MAE {e.mean():6.2f} | |yaw|<30: {e[np.abs(yaw) < 30].mean():6.2f} | "
                 f"|yaw|>=60: {e[np.abs(yaw) >= 60].mean():6.2f} | slope {slope:.2f}")
 
-    def whole(im):
+    def whole(im, _yaw=0.0):
         return crop_mod.crop(im, np.array([0, 0, im.shape[1], im.shape[0]], float), size)
 
     print(f"{args.checkpoint}: {len(rows)} images of {args.data}")
     print("whole crop (the bar's protocol)  ", run(whole))
     print("whole crop, flip-averaged        ", run(whole, flip_average=True))
-    for z in (1.2, 1.47):
-        def black(im, z=z):
+    for z in args.zooms:
+        def black(im, _yaw=0.0, z=z):
             a = im.shape[1] * (z - 1) / 2
             return crop_mod.crop(im, np.array([-a, -a, im.shape[1] + a, im.shape[0] + a]), size)
 
-        def replicate(im, z=z):
+        def replicate(im, _yaw=0.0, z=z):
             a = int(round(im.shape[1] * (z - 1) / 2))
             big = cv2.copyMakeBorder(im, a, a, a, a, cv2.BORDER_REPLICATE)
             return crop_mod.crop(big, np.array([0, 0, big.shape[1], big.shape[0]], float), size)
 
+        if z < 1:
+            print(f"zoomed in x{z}                   ", run(black))
+            continue
         print(f"zoomed out x{z}, black border    ", run(black))
         print(f"zoomed out x{z}, replicated      ", run(replicate))
+    for sh in args.shifts:
+        def shifted(im, y, sh=sh):
+            # Positive yaw turns the face toward the image's left (-x): the nose is there.
+            dx = -np.sign(y) * sh * im.shape[1]
+            return crop_mod.crop(im, np.array([dx, 0, im.shape[1] + dx, im.shape[0]]), size)
+
+        print(f"shifted {sh:+.2f} toward the nose   ", run(shifted))
 
 
 if __name__ == "__main__":
