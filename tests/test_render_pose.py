@@ -187,8 +187,10 @@ def test_back_view_falls_back_to_the_head_box(head):
 def test_neck_that_follows_the_head_is_the_rigid_head(head):
     R = geometry.euler_deg_to_matrix([10.0, 50.0, -5.0])
     Q, t = place_head(head, R, CAM, None, "camera")
-    rigid, rigid_n = posed_vertices(head, Q, t)
-    twisted, twisted_n = posed_vertices(head, Q, t, body_orientation(Q, R, 1.0))
+    body = body_orientation(Q, R, 1.0)
+    rigid, rigid_n = posed_vertices(head, head.vertices, Q), posed_vertices(head, head.normals, Q)
+    twisted = posed_vertices(head, head.vertices, Q, body)
+    twisted_n = posed_vertices(head, head.normals, Q, body)
     np.testing.assert_allclose(twisted, rigid, atol=1e-9)
     np.testing.assert_allclose(twisted_n, rigid_n, atol=1e-9)
     # follow = 0 leaves the pose-free orientation: facing the camera.
@@ -201,11 +203,11 @@ def test_twisted_neck_spreads_the_turn_from_chin_to_cut(head):
     R = geometry.euler_deg_to_matrix([0.0, 60.0, 0.0])
     Q, t = place_head(head, R, CAM, None, "camera")
     body = body_orientation(Q, R, 0.0)
-    X, _ = posed_vertices(head, Q, t, body)
+    X = posed_vertices(head, head.vertices, Q, body) + t
     w = neck_weights(head)
     assert w.min() == 0.0 and w.max() == 1.0
     assert np.all(w[head.vertices[:, 1] <= head.vertices[head.landmarks["chin"], 1]] == 1.0)
-    rigid, _ = posed_vertices(head, Q, t)
+    rigid = posed_vertices(head, head.vertices, Q) + t
     np.testing.assert_allclose(X[w == 1.0], rigid[w == 1.0], atol=1e-9)
     rest = head.vertices.astype(np.float64) @ body.T + t
     # Yaw is a turn about the camera's vertical (y) axis through the head centre.

@@ -97,32 +97,30 @@ def neck_weights(instance: HeadInstance) -> np.ndarray:
     return instance._cache["neck_weights"]
 
 
-def posed_vertices(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
-                   body: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices and normals in the camera frame, ``(V, 3)`` float64 each.
+def posed_vertices(instance: HeadInstance, X: np.ndarray, Q: np.ndarray,
+                   body: np.ndarray | None = None) -> np.ndarray:
+    """Per-vertex head-frame vectors ``X`` ``(V, 3)`` (positions or normals) rotated into the
+    camera frame, float64; add ``t`` for positions.
 
-    ``body``: ``None`` moves the whole mesh with ``Q`` (the neck turns with the head).
+    ``body``: ``None`` turns the whole mesh with ``Q`` (the neck turns with the head).
     Otherwise the orientation ``(3, 3)`` of the neck's base in the camera frame: each vertex
     follows the rotation from ``body`` to ``Q`` by its :func:`neck_weights`, as a real neck
     twists when the head turns on a still torso.
     """
-    V = instance.vertices.astype(np.float64)
-    N = instance.normals.astype(np.float64)
+    X = np.asarray(X, np.float64)
     if body is None:
-        return V @ Q.T + t, N @ Q.T
+        return X @ Q.T
     body = np.asarray(body, np.float64)
     rvec, _ = cv2.Rodrigues(body.T @ Q)
     theta = float(np.linalg.norm(rvec))
     if theta < 1e-9:
-        return V @ Q.T + t, N @ Q.T
+        return X @ Q.T
     k = rvec.ravel() / theta
     phi = (neck_weights(instance) * theta)[:, None]
     c, s = np.cos(phi), np.sin(phi)
-
-    def turn(X: np.ndarray) -> np.ndarray:  # Rodrigues per vertex: X about k by phi
-        return X * c + np.cross(k, X) * s + np.outer(X @ k, k) * (1.0 - c)
-
-    return turn(V) @ body.T + t, turn(N) @ body.T
+    # Rodrigues per vertex: X about k by its own angle phi.
+    turned = X * c + np.cross(k, X) * s + np.outer(X @ k, k) * (1.0 - c)
+    return turned @ body.T
 
 
 def body_orientation(Q: np.ndarray, R: np.ndarray, follow: float) -> np.ndarray:
@@ -151,7 +149,7 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     Needs no render, so a crop box can be framed before rendering. ``body``: as in
     :func:`posed_vertices` (a twisted neck can hide an ear lobe).
     """
-    verts, _ = posed_vertices(instance, Q, t, body)
+    verts = posed_vertices(instance, instance.vertices, Q, body) + t
     p = camera.project(verts[instance.face_points])
     p[_occluded_points(instance, verts, camera)] = np.nan
     return p
@@ -262,7 +260,8 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
         verts = instance.vertices @ Qf.T + t.astype(np.float32)
         normals = instance.normals @ Qf.T
     else:
-        verts, normals = (a.astype(np.float32) for a in posed_vertices(instance, Q, t, body))
+        verts = (posed_vertices(instance, instance.vertices, Q, body) + t).astype(np.float32)
+        normals = posed_vertices(instance, instance.normals, Q, body).astype(np.float32)
     color, alpha, _, _ = rasterize(
         verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces,
         instance.uvs, instance.face_material, packed["textures"],
