@@ -190,6 +190,38 @@ def euler_errors_deg(pred_deg: np.ndarray, true_deg: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(pred_deg, dtype=np.float64) - np.asarray(true_deg, dtype=np.float64))
 
 
+def wrap_deg(a: np.ndarray) -> np.ndarray:
+    """Angles in degrees mapped to [-180, 180)."""
+    return (np.asarray(a, dtype=np.float64) + 180.0) % 360.0 - 180.0
+
+
+def euler_other_branch_deg(pitch_yaw_roll_deg: np.ndarray) -> np.ndarray:
+    """The second Euler triplet of the same rotation: ``(p, y, r) -> (p+180, 180-y, r+180)``.
+
+    ``(..., 3)`` -> ``(..., 3)``, pitch and roll wrapped to [-180, 180), yaw to [-180, 180)
+    (``180 - y`` for y >= 0, ``-180 - y`` below). Both triplets give the same matrix;
+    :func:`matrix_to_euler` returns the one with |yaw| <= 90.
+    """
+    e = np.asarray(pitch_yaw_roll_deg, dtype=np.float64)
+    yaw = np.where(e[..., 1] >= 0, 180.0, -180.0) - e[..., 1]
+    return np.stack([wrap_deg(e[..., 0] + 180.0), yaw, wrap_deg(e[..., 2] + 180.0)], axis=-1)
+
+
+def euler_errors_nearest_branch_deg(pred_deg: np.ndarray, true_deg: np.ndarray) -> np.ndarray:
+    """Per-angle errors, degrees, wrapped, with the prediction's Euler triplet nearest the label.
+
+    ``(..., 3)`` x2 -> ``(..., 3)``. Unlike :func:`euler_errors_deg` (the papers' figure) it
+    does not jump by ~180 degrees in pitch and roll when a label and a prediction near
+    |yaw| = 90 fall on different branches of the decomposition: a diagnostic, not a benchmark
+    figure.
+    """
+    true = np.asarray(true_deg, dtype=np.float64)
+    pred = np.asarray(pred_deg, dtype=np.float64)
+    e1 = np.abs(wrap_deg(pred - true))
+    e2 = np.abs(wrap_deg(euler_other_branch_deg(pred) - true))
+    return np.where(e1.sum(-1, keepdims=True) <= e2.sum(-1, keepdims=True), e1, e2)
+
+
 def pose_metrics(R_pred: np.ndarray, R_true: np.ndarray) -> dict[str, float]:
     """Benchmark figures for ``(N, 3, 3)`` predicted and true pose matrices.
 

@@ -201,6 +201,27 @@ def test_euler_errors_do_not_wrap_around():
     np.testing.assert_allclose(g.euler_errors_deg([0, 179, 0], [0, -179, 0]), [0, 358, 0])
 
 
+def test_other_euler_branch_is_the_same_rotation():
+    e = _angles(200, 170.0)
+    alt = g.euler_other_branch_deg(e)
+    np.testing.assert_allclose(g.euler_deg_to_matrix(alt), g.euler_deg_to_matrix(e), atol=1e-12)
+    np.testing.assert_allclose(g.euler_other_branch_deg(alt), g.wrap_deg(e), atol=1e-9)
+    # matrix_to_euler puts a yaw-95 head on the other branch: (180, 85, 180).
+    far = g.matrix_to_euler_deg(g.euler_deg_to_matrix([0.0, 95.0, 0.0]))
+    np.testing.assert_allclose(np.abs(far), [180, 85, 180], atol=1e-9)
+
+
+def test_nearest_branch_errors_ignore_the_decomposition_jump():
+    true = np.array([[5.0, 95.0, -3.0]])          # a label stored past 90 degrees of yaw
+    pred = g.matrix_to_euler_deg(g.euler_deg_to_matrix([[6.0, 93.0, -1.0]]))
+    assert g.euler_errors_deg(pred, true)[0, 0] > 170             # the papers' figure jumps
+    np.testing.assert_allclose(g.euler_errors_nearest_branch_deg(pred, true), [[1, 2, 2]],
+                               atol=1e-9)
+    # Away from the jump it is the plain error, wrapped.
+    np.testing.assert_allclose(g.euler_errors_nearest_branch_deg([[10, 20, 179]], [[0, 0, -179]]),
+                               [[10, 20, 2]], atol=1e-9)
+
+
 def test_pose_metrics_known_answer():
     R_true = np.repeat(np.eye(3)[None], 4, axis=0)
     R_pred = g.euler_deg_to_matrix(np.tile([10.0, 0.0, 0.0], (4, 1)))
