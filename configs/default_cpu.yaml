@@ -1,9 +1,9 @@
 # The default model's recipe (v6): ASG-LDL on a half-width ResNet-18 at 128 px, trained from
 # scratch on CC0 synthetic data only (MakeHuman heads rendered by `asgpose synth`), on a
 # 2-core CPU in about 3.3 hours (over two sessions, resumed from last.pt). The shipped file
-# is recipe v3's (17 epochs, no weight average; MODEL_CARD.md). scripts/train_default.sh runs
-# this config from the work folder: the data roots below are relative to it ($ASGPOSE_WORK,
-# default /work/asgpose-work).
+# is this recipe's run (runs/default_v6, best.pt = epoch 24; MODEL_CARD.md).
+# scripts/train_default.sh runs this config from the work folder: the data roots below are
+# relative to it ($ASGPOSE_WORK, default /work/asgpose-work).
 #
 # Why this recipe (measurements in docs/EXPERIMENTS.md, "default model"):
 # * resnet18_half + bf16 autocast (the CPU has AMX): a training step ran at 114 img/s at
