@@ -12,9 +12,8 @@ model has not learnt the tighter framing: train with smaller zooms. ``--zooms`` 
 the central part instead (tighter than given). ``--shifts S ...`` moves the crop sideways by
 S of its side, toward the nose for S > 0 (the side the labelled yaw turns the face to; black
 where it leaves the image): a model that learnt another centring at profile prefers a shift.
-It also reports the whole
-crop with flip averaging (the prediction of the mirrored crop, mirrored back, averaged in), a
-test-time option the runtime does not have. Validation data only.
+It also reports the whole crop with flip averaging (the prediction of the mirrored crop,
+mirrored back, averaged in). Validation data only.
 """
 
 from __future__ import annotations

@@ -172,7 +172,7 @@ def main() -> int:
             "validation": figures,
             "previous_model_on_the_same_sets": before,
             "gate": gate,
-            "command": "python scripts/ship_default.py " + " ".join(sys.argv[1:]),
+            "command": " ".join(["python scripts/ship_default.py", *sys.argv[1:]]),
             "equivalent_eval_commands": [
                 f"asgpose eval --data {d} --format {f}" for _, d, f in sets],
             "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
