@@ -81,10 +81,11 @@ EveryOpt = Annotated[int, typer.Option(
 DetSizeOpt = Annotated[int, typer.Option(
     "--det-size", min=32, help="Long side of the detector input in pixels (smaller: faster, "
                                "misses small faces).")]
-FlipOpt = Annotated[bool, typer.Option(
+FlipOpt = Annotated[bool | None, typer.Option(
     "--flip-average/--no-flip-average",
-    help="Also run each face mirrored and average the two poses: about twice the pose "
-         "model's time, a little more accurate (docs/PIPELINE.md).")]
+    help="Also run each face mirrored and average the two poses: more pose-model time, a "
+         "little more accurate (docs/PIPELINE.md). Default: the model's asgpose.flip_average "
+         "(on for the shipped model).", show_default=False)]
 ThreadsOpt = Annotated[int, typer.Option(
     "--threads", min=0, help="onnxruntime threads per model (0: onnxruntime's default).")]
 ProgressOpt = Annotated[bool | None, typer.Option(
@@ -97,7 +98,7 @@ QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line."
 
 
 def _options(model, det_size=640, threads=0, max_faces=0, smooth=False, every=1,
-             flip_average=False):
+             flip_average=None):
     from .runner import Options, resolve_model
 
     return Options(model=resolve_model(model), det_size=det_size, threads=threads,
@@ -115,7 +116,7 @@ def _progress(total: int, enabled: bool | None, unit: str = "frame"):
 
 def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max_faces: int,
                 smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
-                quiet: bool, flip_average: bool = False) -> None:
+                quiet: bool, flip_average: bool | None = None) -> None:
     from .annotate import AnnotatedVideoSink
     from .runner import build_parts, make_pipeline
     from .sinks import CsvSink, StdoutSink
@@ -170,7 +171,7 @@ def video(
     every: EveryOpt = 1,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
-    flip_average: FlipOpt = False,
+    flip_average: FlipOpt = None,
     progress: ProgressOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -191,7 +192,7 @@ def webcam(
     every: EveryOpt = 1,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
-    flip_average: FlipOpt = False,
+    flip_average: FlipOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
@@ -208,7 +209,7 @@ def image(
     max_faces: MaxFacesOpt = 0,
     det_size: DetSizeOpt = 640,
     threads: ThreadsOpt = 0,
-    flip_average: FlipOpt = False,
+    flip_average: FlipOpt = None,
 ) -> None:
     """Poses of the faces in still images: the CSV schema with a leading 'image' column."""
     from .runner import build_parts, make_pipeline
@@ -239,7 +240,7 @@ def batch(
     threads: Annotated[int, typer.Option(
         "--threads", min=0, help="onnxruntime threads per model per worker (0: cores / "
                                  "workers).")] = 0,
-    flip_average: FlipOpt = False,
+    flip_average: FlipOpt = None,
     progress: ProgressOpt = None,
 ) -> None:
     """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""

@@ -54,11 +54,12 @@ class PoseEstimator:
     """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame.
 
     ``flip_average``: also run each crop mirrored and average the two raw matrices
-    (:func:`asgpose.geometry.flip_average`): about twice the pose model's time per face.
+    (:func:`asgpose.geometry.flip_average`): one batch of twice the crops. None: the model's
+    own default, its ``asgpose.flip_average`` metadata (off when absent).
     """
 
     def __init__(self, model_path: str | Path, threads: int = 0,
-                 spinning: bool | None = None, flip_average: bool = False) -> None:
+                 spinning: bool | None = None, flip_average: bool | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
@@ -72,7 +73,6 @@ class PoseEstimator:
             raise AppError(ExitCode.MODEL_INVALID,
                            f"cannot load model {path}: not a valid ONNX file ({e})") from e
         self.path = path
-        self.flip_average = flip_average
         inputs = self.session.get_inputs()
         outputs = {o.name: o for o in self.session.get_outputs()}
         if [i.name for i in inputs] != ["input"] or len(inputs[0].shape) != 4:
@@ -90,6 +90,7 @@ class PoseEstimator:
             self.spec = preprocess.spec_from_metadata(meta)
         except (TypeError, ValueError) as e:
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
+        self.flip_average = self.spec.flip_average if flip_average is None else flip_average
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
         # A model exported with a fixed batch of 1 still works, one face per run.

@@ -19,8 +19,9 @@ class Options:
     max_faces: int = 0
     smooth: bool = False
     every: int = 1
-    #: Average each face's pose with its mirrored crop's (PoseEstimator.flip_average).
-    flip_average: bool = False
+    #: Average each face's pose with its mirrored crop's (PoseEstimator.flip_average);
+    #: None: the model's own default (asgpose.flip_average).
+    flip_average: bool | None = None
     min_face: float = 16.0
     score_threshold: float = 0.6
     #: Detector in its own thread, one frame ahead (same results, better use of 2+ cores).

@@ -77,9 +77,10 @@ def eval_(
     size: Annotated[int | None, typer.Option(help="input size (default: the model's)")] = None,
     batch_size: Annotated[int, typer.Option(help="images per forward pass")] = 32,
     threads: Annotated[int, typer.Option(help="CPU threads (0: library default)")] = 0,
-    flip_average: Annotated[bool, typer.Option(
-        "--flip-average", help="average each image's pose with its mirror's, as asgapp "
-        "--flip-average does")] = False,
+    flip_average: Annotated[bool | None, typer.Option(
+        "--flip-average/--no-flip-average", help="average each image's pose with its "
+        "mirror's, as asgapp --flip-average does (default: the ONNX file's "
+        "asgpose.flip_average; off for checkpoints)", show_default=False)] = None,
     progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
 ) -> None:
     """Evaluate a checkpoint or an ONNX model on a labelled dataset."""
@@ -106,6 +107,12 @@ def export(
                                         "distributions 'probs' (B,3,M)")] = False,
     data_license: Annotated[str, typer.Option(help="licence of the training data, recorded "
                                               "in the metadata")] = "unknown",
+    temperature: Annotated[float, typer.Option(help="decode temperature: softmax(logits / T) "
+                                               "(1 = the paper's expectation)")] = 1.0,
+    flip_average: Annotated[bool, typer.Option(
+        "--flip-average/--no-flip-average",
+        help="record test-time flip averaging as the file's default for the runtimes")]
+    = False,
     int8: Annotated[bool, typer.Option("--int8", help="also write OUT with .int8.onnx: static "
                                        "int8 for onnxruntime (needs --calib)")] = False,
     calib: Annotated[Path | None, typer.Option(help="calibration images (folder of crops or "
@@ -124,7 +131,8 @@ def export(
         if calib is not None and not calib.is_dir():
             fail(f"calibration folder not found: {calib}")
         model = _load_model(checkpoint)
-        path = export_onnx(model, out, opset=opset, with_probs=probs, data_license=data_license)
+        path = export_onnx(model, out, opset=opset, with_probs=probs, data_license=data_license,
+                           temperature=temperature, flip_average=flip_average)
         typer.echo(f"wrote {path}")
         failed = False
         if check:

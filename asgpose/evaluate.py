@@ -88,8 +88,9 @@ class OnnxPredictor:
         try:
             self.input_size = int(meta["asgpose.input_size"]) if "asgpose.input_size" in meta \
                 else None
-            # The model's own colour order and statistics, as asgapp's estimator reads them.
+            # The model's own colour order, statistics and flip default, as asgapp reads them.
             self.spec = preprocess.spec_from_metadata(meta)
+            self.flip_average = self.spec.flip_average
         except ValueError as e:
             raise EvalError(f"{path}: bad asgpose metadata ({e})") from e
         self.description = f"onnx:{path.name}"
@@ -110,6 +111,7 @@ class TorchPredictor:
         import torch
 
         self.model, self.device = model, torch.device(device)
+        self.flip_average = False  # a checkpoint is the raw model: no runtime default
         self.input_size = int(model.config.get("input_size", 0)) or None
         self.description = f"torch:{model.config.get('name', '?')}"
 
@@ -380,15 +382,18 @@ def write_rows_csv(path: str | Path, rows: list[dict[str, Any]]) -> None:
 def run_eval(data: str | Path, fmt: str, model: str | Path | None, crop: str = "landmarks",
              json_out: str | Path | None = None, per_image: str | Path | None = None,
              size: int | None = None, batch_size: int = 32, progress: bool = True,
-             threads: int = 0, flip_average: bool = False) -> dict[str, Any]:
-    """What ``asgpose eval`` does."""
+             threads: int = 0, flip_average: bool | None = None) -> dict[str, Any]:
+    """What ``asgpose eval`` does. ``flip_average`` None: the model's own default (an ONNX
+    file's ``asgpose.flip_average``, off for a checkpoint), as ``asgapp`` uses it."""
     if crop not in CROPS:
         raise EvalError(f"unknown crop {crop!r}; expected one of {', '.join(CROPS)}")
     records = read_dataset(fmt, data)
     predictor = load_predictor(model, threads)
-    if flip_average:
+    flip = predictor.flip_average if flip_average is None else flip_average
+    if flip:
         predictor = FlipAveraged(predictor)
     result, rows = evaluate_with_rows(predictor, records, size, crop, batch_size, progress)
+    result["flip_average"] = bool(flip)
     result["format"] = fmt
     result["data"] = str(data)
     if json_out is not None:

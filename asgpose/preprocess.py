@@ -30,11 +30,14 @@ def to_input(crops_bgr: np.ndarray, mean: tuple[float, float, float] = MEAN,
 
 @dataclass(frozen=True)
 class InputSpec:
-    """How a model wants its crops: colour order and per-channel statistics (in that order)."""
+    """How a model wants its crops: colour order and per-channel statistics (in that order),
+    and whether its runs should average each crop with its mirror (``asgpose.flip_average``:
+    the file's default for test-time flip averaging, which a runtime flag overrides)."""
 
     color_order: str = COLOR_ORDER
     mean: tuple[float, float, float] = MEAN
     std: tuple[float, float, float] = STD
+    flip_average: bool = False
 
 
 def _floats(text: str | None, default: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -52,8 +55,11 @@ def spec_from_metadata(meta: Mapping[str, str]) -> InputSpec:
     color = meta.get("asgpose.color_order", COLOR_ORDER).lower()
     if color not in ("rgb", "bgr"):
         raise ValueError(f"unknown color order {color!r}")
+    flip = meta.get("asgpose.flip_average", "0")
+    if flip not in ("0", "1"):
+        raise ValueError(f"asgpose.flip_average must be 0 or 1, got {flip!r}")
     return InputSpec(color, _floats(meta.get("asgpose.mean"), MEAN),
-                     _floats(meta.get("asgpose.std"), STD))
+                     _floats(meta.get("asgpose.std"), STD), flip == "1")
 
 
 def to_network_input(crops_bgr: np.ndarray, spec: InputSpec = InputSpec()) -> np.ndarray:

@@ -51,9 +51,12 @@ class AsgExportHead(nn.Module):
     Same numbers as ``model.forward`` (checked in :func:`export_onnx`).
     """
 
-    def __init__(self, model: nn.Module, with_probs: bool = False):
+    def __init__(self, model: nn.Module, with_probs: bool = False, temperature: float = 1.0):
         super().__init__()
         self.model, self.with_probs = model, with_probs
+        # Decode temperature: softmax(logits / T). T = 1 is the paper's expectation and adds
+        # no node; T < 1 moves the expected vector toward the distribution's mode.
+        self.inv_temperature = None if temperature == 1.0 else 1.0 / float(temperature)
 
     def forward(self, x: torch.Tensor):
         m = self.model
@@ -62,7 +65,10 @@ class AsgExportHead(nn.Module):
         vecs, params, probs = [], [], []
         for k in range(3):
             s = k * (n + 2)
-            pk = F.softmax(out[:, s:s + n], dim=1)
+            lk = out[:, s:s + n]
+            if self.inv_temperature is not None:
+                lk = lk * self.inv_temperature
+            pk = F.softmax(lk, dim=1)
             probs.append(pk)
             vecs.append(pk @ m.lattice)
             params.append(m._params(out[:, s + n:s + n + 2]))
@@ -87,16 +93,28 @@ class PassThroughHead(nn.Module):
         return tuple(out[k] for k in self.names)
 
 
+def tempered_outputs(logits: torch.Tensor, lattice: torch.Tensor, temperature: float,
+                     ) -> dict[str, torch.Tensor]:
+    """``logits`` ``(B, 3, M)`` decoded at ``temperature``: ``probs`` ``(B, 3, M)`` =
+    softmax(logits / T) and ``matrix`` ``(B, 3, 3)`` whose columns are the expected vectors."""
+    probs = F.softmax(logits / float(temperature), dim=-1)
+    return {"probs": probs, "matrix": (probs @ lattice).transpose(1, 2)}
+
+
 def _is_asg(model: nn.Module) -> bool:
     return all(hasattr(model, a) for a in ("backbone", "head", "lattice", "m", "_params"))
 
 
-def export_head(model: nn.Module, with_probs: bool = False) -> tuple[nn.Module, tuple[str, ...]]:
+def export_head(model: nn.Module, with_probs: bool = False, temperature: float = 1.0,
+                ) -> tuple[nn.Module, tuple[str, ...]]:
     """The module to trace and its output names.
 
     ASG-LDL models get :class:`AsgExportHead`; any other model exports its own forward with
     the contract's outputs it has (``matrix``, then ``asg`` and ``probs`` when present).
+    ``temperature`` != 1 needs an ASG-LDL model (a lattice distribution to sharpen).
     """
+    if not temperature > 0:
+        raise ExportError(f"--temperature must be > 0, got {temperature}")
     size = int(model.config["input_size"])
     with torch.no_grad():
         keys = set(model(torch.zeros(1, 3, size, size)))
@@ -106,7 +124,10 @@ def export_head(model: nn.Module, with_probs: bool = False) -> tuple[nn.Module, 
         raise ExportError(f"the model has no 'matrix' output (outputs: {sorted(keys)})")
     if _is_asg(model):
         names = ("matrix", "asg", "probs") if with_probs else ("matrix", "asg")
-        return AsgExportHead(model, with_probs), names
+        return AsgExportHead(model, with_probs, temperature), names
+    if temperature != 1.0:
+        raise ExportError("--temperature needs an ASG model (this one has no lattice "
+                          "distribution)")
     names = tuple(k for k in ("matrix", "asg", "probs")
                   if k in keys and (k != "probs" or with_probs))
     return PassThroughHead(model, names), names
@@ -194,21 +215,30 @@ def _load_model(checkpoint_or_model: Any) -> nn.Module:
 
 def export_onnx(checkpoint_or_model: Any, out_path: str | Path, opset: int = OPSET,
                 with_probs: bool = False, data_license: str = "unknown",
-                extra_metadata: dict[str, str] | None = None) -> Path:
+                extra_metadata: dict[str, str] | None = None, temperature: float = 1.0,
+                flip_average: bool = False) -> Path:
     """Export a checkpoint path or a ``PoseModel`` to ``out_path`` (written atomically).
 
-    The traced head is checked against ``model.forward`` (1e-5) before it is written.
+    The traced head is checked against ``model.forward`` (1e-5) before it is written; with
+    ``temperature`` T != 1, against the model's logits decoded as ``softmax(logits / T)``.
+    ``temperature`` and ``flip_average`` (the runtimes' default for test-time flip
+    averaging) are recorded as ``asgpose.decode_temperature`` and ``asgpose.flip_average``.
     """
     import onnx
 
     model = _load_model(checkpoint_or_model).float().eval()
     model = model.to("cpu", memory_format=torch.contiguous_format)
-    head, names = export_head(model, with_probs)
+    # A new wrapper module is in training mode, and the exporter restores the traced module's
+    # mode afterwards: without eval() here it would leave the caller's model in train mode.
+    head, names = export_head(model, with_probs, temperature)
+    head.eval()
     size = int(model.config["input_size"])
     x = torch.linspace(-2.0, 2.0, 2 * 3 * size * size).reshape(2, 3, size, size)
     with torch.no_grad():
         ref = model(x)
         got = head(x)
+        if temperature != 1.0:
+            ref = {**ref, **tempered_outputs(ref["logits"], model.lattice, temperature)}
     for name, t in zip(names, got, strict=True):
         d = float((t - ref[name]).abs().max())
         if d > 1e-5:
@@ -229,7 +259,10 @@ def export_onnx(checkpoint_or_model: Any, out_path: str | Path, opset: int = OPS
         if tmp.exists():
             tmp.unlink()
     inline_identity_initializers(proto)
-    set_metadata(proto, model_metadata(model, names, data_license, extra_metadata))
+    decode = {"asgpose.decode_temperature": f"{float(temperature):g}",
+              "asgpose.flip_average": "1" if flip_average else "0"}
+    set_metadata(proto, model_metadata(model, names, data_license,
+                                       {**decode, **(extra_metadata or {})}))
     onnx.checker.check_model(proto)
     return save_model_atomic(proto, out)
 

@@ -49,12 +49,27 @@ def sample_inputs(size: int, batches: tuple[int, ...] = (1, 2), seed: int = 0) -
     return [rng.normal(0.0, 1.0, size=(b, 3, size, size)).astype(np.float32) for b in batches]
 
 
-def torch_outputs(model, x: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+def torch_outputs(model, x: np.ndarray, names: tuple[str, ...], temperature: float = 1.0
+                  ) -> dict[str, np.ndarray]:
+    """The model's outputs, decoded at ``temperature`` as the exported file is."""
     import torch
 
     with torch.no_grad():
         out = model.eval()(torch.from_numpy(x))
+        if temperature != 1.0:
+            from .onnx_export import tempered_outputs
+
+            out = {**out, **tempered_outputs(out["logits"], model.lattice, temperature)}
     return {n: out[n].float().numpy() for n in names}
+
+
+def file_temperature(onnx_path: str | Path) -> float:
+    """The file's ``asgpose.decode_temperature`` (1 when absent: files exported before it)."""
+    import onnx
+
+    proto = onnx.load(str(onnx_path), load_external_data=False)
+    meta = {p.key: p.value for p in proto.metadata_props}
+    return float(meta.get("asgpose.decode_temperature", "1"))
 
 
 def ort_outputs(onnx_path: str | Path, x: np.ndarray) -> dict[str, np.ndarray]:
@@ -81,10 +96,11 @@ def check_onnxruntime(model, onnx_path: str | Path, batches: tuple[int, ...] = (
                       ) -> dict[str, Any]:
     """torch model vs onnxruntime on the exported file. -> ``{"max_abs": {name: d}, "ok"}``."""
     size = int(model.config["input_size"])
+    temperature = file_temperature(onnx_path)
     worst: dict[str, float] = {}
     for x in sample_inputs(size, batches):
         got = ort_outputs(onnx_path, x)
-        ref = torch_outputs(model, x, tuple(got))
+        ref = torch_outputs(model, x, tuple(got), temperature)
         for k, d in max_abs_diff(ref, got).items():
             worst[k] = max(worst.get(k, 0.0), d)
     return {"max_abs": worst, "ok": all(d <= TOLERANCE for d in worst.values())}
@@ -141,7 +157,8 @@ def check_opencv(model, onnx_path: str | Path, batches: tuple[int, ...] = (1, 2)
         return {"cv2": version, "error": str(e), "ok": False}
     worst: dict[str, float] = {}
     for x, got in zip(inputs, outs, strict=True):
-        for k, d in max_abs_diff(torch_outputs(model, x, names), got).items():
+        ref = torch_outputs(model, x, names, file_temperature(onnx_path))
+        for k, d in max_abs_diff(ref, got).items():
             worst[k] = max(worst.get(k, 0.0), d)
     return {"cv2": version, "batches": list(batches), "max_abs": worst,
             "ok": all(d <= TOLERANCE for d in worst.values())}

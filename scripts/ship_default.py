@@ -1,15 +1,19 @@
 """Validate a trained checkpoint and, if it passes the gate, make it the shipped default model.
 
-    python scripts/ship_default.py [CHECKPOINT] [--work DIR] [--dry-run]
+    python scripts/ship_default.py [CHECKPOINT] [--work DIR] [--temperature T]
+                                   [--[no-]flip-average] [--dry-run]
 
 Steps, each printed with its figures:
 
 1. export CHECKPOINT to ONNX (legacy exporter, opset 17) with the metadata the runtime reads
    (input size, colour order, normalisation, lattice size, versions, training-data licence
-   CC0-1.0), and check it against torch in onnxruntime and Debian's OpenCV 4.6 DNN;
-2. evaluate it on the validation sets only: the synthetic val split (MAE, MAEV, yaw bins),
-   ``aflw-yaw-val`` (real AFLW, yaw only, the whole 120 px crop) and the 16 pose fixtures
-   (a sanity check, not a benchmark);
+   CC0-1.0) and the decode settings (``--temperature``: softmax(logits / T); ``--flip-average``:
+   the runtimes' default for test-time flip averaging; defaults: the shipped recipe's, see
+   docs/EXPERIMENTS.md "Session 7"), and check it against torch in onnxruntime and Debian's
+   OpenCV 4.6 DNN;
+2. evaluate it, as the runtimes run it by default, on the validation sets only: the synthetic
+   val split (MAE, MAEV, yaw bins), ``aflw-yaw-val`` (real AFLW, yaw only, the whole 120 px
+   crop) and the 16 pose fixtures (a sanity check, not a benchmark);
 3. the gate: if a model is shipped already, the candidate must not be worse on real
    validation (``aflw-yaw-val`` yaw MAE); without ``aflw-yaw-val`` nothing is shipped;
 4. copy the ONNX file to ``app/models/asgpose_default.onnx`` (atomically) and write every
@@ -49,7 +53,8 @@ def git_commit() -> str:
         return "unknown"
 
 
-def evaluate(model: Path, data: Path, fmt: str, flip_average: bool = False) -> dict:
+def evaluate(model: Path, data: Path, fmt: str, flip_average: bool | None = None) -> dict:
+    """Figures of ``model`` on ``data``; ``flip_average`` None: the file's own default."""
     from asgpose.evaluate import run_eval
 
     res = run_eval(data, fmt, model, progress=False, threads=2, flip_average=flip_average)
@@ -84,6 +89,10 @@ def main() -> int:
                     help="synthetic val split (default: the run's own, from its config.json)")
     ap.add_argument("--version", default=None,
                     help="model version recorded in the metadata (default: DATE-COMMIT)")
+    ap.add_argument("--temperature", type=float, default=0.1,
+                    help="decode temperature recorded in the file (1: the paper's expectation)")
+    ap.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=True,
+                    help="make test-time flip averaging the file's default in the runtimes")
     ap.add_argument("--dry-run", action="store_true", help="validate, but ship nothing")
     args = ap.parse_args()
 
@@ -113,7 +122,8 @@ def main() -> int:
     tmpdir = Path(tempfile.mkdtemp(prefix="asgship"))
     try:
         cand = export_onnx(model, tmpdir / "candidate.onnx", data_license="CC0-1.0",
-                           extra_metadata=meta)
+                           extra_metadata=meta, temperature=args.temperature,
+                           flip_average=args.flip_average)
         ort = check_onnxruntime(model, cand)
         cv = check_opencv(model, cand)
         print(f"exported {cand.stat().st_size:,} bytes; onnxruntime vs torch "
@@ -134,9 +144,13 @@ def main() -> int:
                 continue
             figures[name] = evaluate(cand, data, fmt)
             print(f"{name}: {brief(figures[name])}")
-        # What asgapp --flip-average would give on real faces (not used by the gate).
-        figures["aflw_yaw_val_flip_average"] = evaluate(cand, aflw, "aflw-yaw", flip_average=True)
-        print(f"aflw_yaw_val_flip_average: {brief(figures['aflw_yaw_val_flip_average'])}")
+        # The other flip setting on real faces and renders (not used by the gate).
+        other = "without_flip_average" if args.flip_average else "flip_average"
+        for name, data, fmt in sets[:2]:
+            if data.exists():
+                key = f"{name}_{other}"
+                figures[key] = evaluate(cand, data, fmt, flip_average=not args.flip_average)
+                print(f"{key}: {brief(figures[key])}")
 
         gate = "no model shipped yet"
         before: dict[str, dict] = {}
@@ -167,6 +181,7 @@ def main() -> int:
             "metadata": read_metadata(SHIPPED),
             "checkpoint": {"path": str(args.checkpoint), "epoch": ckpt.get("epoch"),
                            "selected_on": ckpt.get("best")},
+            "decode": {"temperature": args.temperature, "flip_average": args.flip_average},
             "parity": {"onnxruntime": ort["max_abs"], "opencv": cv.get("max_abs"),
                        "opencv_version": cv.get("cv2")},
             "validation": figures,

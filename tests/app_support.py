@@ -20,7 +20,8 @@ INPUT_SIZE = 64
 
 
 def make_standin_model(path: Path, input_size: int = INPUT_SIZE, seed: int = 0,
-                       fixed_batch: bool = False, output_name: str = "matrix") -> Path:
+                       fixed_batch: bool = False, output_name: str = "matrix",
+                       metadata_extra: dict[str, str] | None = None) -> Path:
     import pytest
 
     onnx = pytest.importorskip("onnx", reason="the stand-in model is built with onnx")
@@ -58,6 +59,7 @@ def make_standin_model(path: Path, input_size: int = INPUT_SIZE, seed: int = 0,
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     meta = metadata(S) | {"asgpose.model_name": "standin", "asgpose.lattice_size": "0"}
+    meta |= metadata_extra or {}
     for key, value in meta.items():
         model.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(model)

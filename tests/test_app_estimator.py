@@ -79,3 +79,26 @@ def test_flip_average_runs_the_mirrored_crop(model):
     p = postprocess(flip.infer(sym))
     assert np.abs(p.euler_deg[:, 1:]).max() < 1e-4
     assert np.abs(postprocess(plain.infer(sym)).euler_deg[:, 1:]).max() > 1e-2
+
+
+def test_flip_average_default_comes_from_the_model(model, tmp_path):
+    """asgpose.flip_average = 1 makes flip averaging the default; a flag overrides it either
+    way; absent (the stand-in) or 0 means off; any other value is a model error."""
+    flip_model = make_standin_model(tmp_path / "flip.onnx", input_size=48,
+                                    metadata_extra={"asgpose.flip_average": "1"})
+    rng = np.random.default_rng(2)
+    crops = rng.integers(0, 255, (2, 48, 48, 3), dtype=np.uint8)
+    plain = PoseEstimator(model, threads=1)
+    assert not plain.flip_average
+    by_default = PoseEstimator(flip_model, threads=1)
+    assert by_default.flip_average
+    want = geometry.flip_average(plain.infer(crops), plain.infer(crops[:, :, ::-1]))
+    np.testing.assert_allclose(by_default.infer(crops), want, atol=1e-6)
+    off = PoseEstimator(flip_model, threads=1, flip_average=False)
+    np.testing.assert_allclose(off.infer(crops), plain.infer(crops), atol=1e-6)
+    assert PoseEstimator(model, threads=1, flip_average=True).flip_average
+    bad = make_standin_model(tmp_path / "bad.onnx", input_size=48,
+                             metadata_extra={"asgpose.flip_average": "yes"})
+    with pytest.raises(AppError) as e:
+        PoseEstimator(bad)
+    assert e.value.code == ExitCode.MODEL_INVALID and "flip_average" in str(e.value)

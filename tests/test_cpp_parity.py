@@ -439,16 +439,22 @@ def test_steady_state_allocates_only_inside_cv_dnn(cpp_build: Path, standin_mode
 
 
 def test_flip_average_parity(cpp_build: Path, tmp_path: Path) -> None:
-    """--flip-average: both clients run the mirrored crop too and agree; it moves the angles."""
+    """Flip averaging: both clients run the mirrored crop too and agree, with the flag and by
+    default for the shipped model (its asgpose.flip_average is 1); --no-flip-average turns it
+    off in both, and that moves the angles."""
     video = REPO / "samples" / "synth_clip.mp4"
     shipped = REPO / "app" / "models" / "asgpose_default.onnx"
     d = both(cpp_build, tmp_path, video, shipped, "--flip-average")
     assert max(d["yaw"], d["pitch"], d["roll"]) < ANGLE_TOL
-    plain = tmp_path / "plain.csv"
-    rp = run_py("video", str(video), "--out", str(plain), "--model", str(shipped))
-    assert rp.returncode == 0, rp.stderr
-    _, a = read_rows(plain)
-    _, b = read_rows(tmp_path / "py.csv")
+    flipped = tmp_path / "flipped.csv"
+    (tmp_path / "py.csv").rename(flipped)
+    d = both(cpp_build, tmp_path, video, shipped)  # the model's default
+    assert max(d["yaw"], d["pitch"], d["roll"]) < ANGLE_TOL
+    assert read_rows(tmp_path / "py.csv") == read_rows(flipped)
+    d = both(cpp_build, tmp_path, video, shipped, "--no-flip-average")
+    assert max(d["yaw"], d["pitch"], d["roll"]) < ANGLE_TOL
+    _, a = read_rows(tmp_path / "py.csv")
+    _, b = read_rows(flipped)
     moved = [abs(float(x["yaw"]) - float(y["yaw"])) for x, y in zip(a, b, strict=True)
              if x["yaw"] != ""]
     assert 0.05 < max(moved) < 15.0

@@ -153,3 +153,42 @@ def test_regression_model_exports_matrix_only(tmp_path):
     path = export_onnx(model, tmp_path / "q.onnx")
     assert [o.name for o in onnx.load(str(path)).graph.output] == ["matrix"]
     assert parity.check_onnxruntime(model, path)["ok"]
+
+
+def test_decode_temperature_and_flip_default_are_exported(tmp_path):
+    """``temperature`` T: the file decodes softmax(logits / T) (checked against the model's
+    logits in numpy, and by the parity checks, which read T from the file); T and the flip
+    default are in the metadata; T < 1 lengthens the expected vectors (toward the mode)."""
+    from asgexport.onnx_export import ExportError
+
+    model = _model()
+    path = export_onnx(model, tmp_path / "t.onnx", with_probs=True, temperature=0.5,
+                       flip_average=True)
+    assert not model.training  # export leaves the caller's model in eval mode
+    meta = read_metadata(path)
+    assert meta["asgpose.decode_temperature"] == "0.5" and meta["asgpose.flip_average"] == "1"
+    assert parity.file_temperature(path) == 0.5
+    x = parity.sample_inputs(32, (3,))[0]
+    got = parity.ort_outputs(path, x)
+    with torch.no_grad():
+        logits = model(torch.from_numpy(x))["logits"].double().numpy()
+    z = logits / 0.5
+    p = np.exp(z - z.max(-1, keepdims=True))
+    p /= p.sum(-1, keepdims=True)
+    np.testing.assert_allclose(got["probs"], p, atol=1e-5)
+    want = np.einsum("bkm,md->bdk", p, model.lattice.double().numpy())
+    np.testing.assert_allclose(got["matrix"], want, atol=1e-5)
+    assert parity.check_onnxruntime(model, path)["ok"]
+    if parity.system_cv2_version() is not None:
+        assert parity.check_opencv(model, path)["ok"]
+
+    plain = export_onnx(model, tmp_path / "p.onnx")
+    meta = read_metadata(plain)
+    assert meta["asgpose.decode_temperature"] == "1" and meta["asgpose.flip_average"] == "0"
+    base = parity.ort_outputs(plain, x)["matrix"]
+    assert np.linalg.norm(got["matrix"], axis=1).mean() > np.linalg.norm(base, axis=1).mean()
+    with pytest.raises(ExportError, match="temperature"):
+        export_onnx(model, tmp_path / "z.onnx", temperature=0.0)
+    q = create_model("quaternion", backbone="tiny", input_size=32).eval()
+    with pytest.raises(ExportError, match="temperature"):
+        export_onnx(q, tmp_path / "q.onnx", temperature=0.5)

@@ -49,7 +49,7 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     impl_->pp.input_size = static_cast<int>(shape[2]);
   }
   if (opt.input_size_override > 0) impl_->pp.input_size = opt.input_size_override;
-  impl_->flip_average = opt.flip_average;
+  impl_->flip_average = opt.flip_average < 0 ? impl_->pp.flip_average : opt.flip_average != 0;
   try {
     impl_->net = cv::dnn::readNetFromONNX(onnx_path);
   } catch (const cv::Exception&) {

@@ -243,6 +243,12 @@ Preprocessing preprocessing_from_metadata(const std::map<std::string, std::strin
   if (const auto* v = get("asgpose.std")) pp.std = parse3("asgpose.std", *v);
   for (float s : pp.std)
     if (!(s > 0)) throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.std");
+  // preprocess.spec_from_metadata: "0" or "1", absent = off.
+  if (const auto* v = get("asgpose.flip_average")) {
+    if (*v != "0" && *v != "1")
+      throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.flip_average='" + *v + "'");
+    pp.flip_average = *v == "1";
+  }
   return pp;
 }
 

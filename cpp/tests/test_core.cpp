@@ -115,6 +115,21 @@ static void test_metadata() {
   CHECK(meta.size() == 3 && meta.at("asgpose.input_size") == "96");
   const auto pp = asgpose::preprocessing_from_metadata(meta);
   CHECK(pp.input_size == 96 && !pp.rgb && pp.mean[1] == 0.25f && pp.std[0] == 0.229f);
+  CHECK(!pp.flip_average);  // absent: off, as preprocess.spec_from_metadata
+  auto with = [&](const std::string& v) {
+    auto m = meta;
+    m["asgpose.flip_average"] = v;
+    return m;
+  };
+  CHECK(asgpose::preprocessing_from_metadata(with("1")).flip_average);
+  CHECK(!asgpose::preprocessing_from_metadata(with("0")).flip_average);
+  bool bad_flip = false;
+  try {
+    asgpose::preprocessing_from_metadata(with("yes"));
+  } catch (const asgpose::Error& e) {
+    bad_flip = e.code() == asgpose::ExitCode::kModelInvalid;
+  }
+  CHECK(bad_flip);
   const auto shp = asgpose::read_onnx_input_shape(path, "input");
   CHECK(shp.size() == 4 && shp[0] == -1 && shp[1] == 3 && shp[2] == 96);
   // Truncated file: a model error, not a crash.

@@ -2,7 +2,7 @@
 //
 //   asgpose-cli video IN --out poses.csv [--annotate OUT.mp4] [--model PATH] [--detector PATH]
 //                        [--max-faces K] [--smooth] [--every N] [--det-size N] [--threads N]
-//                        [--flip-average] [--times FILE]
+//                        [--[no-]flip-average] [--times FILE]
 #include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -86,7 +86,8 @@ void append_row(std::string& line, int frame, double t, const asgpose::FacePose*
 struct Args {
   std::string input, out, annotate, model, detector, times;
   int max_faces = 0, every = 1, det_size = 640, threads = -1;
-  bool smooth = false, quiet = false, flip_average = false;
+  bool smooth = false, quiet = false;
+  int flip_average = -1;  // -1: the model's default (EstimatorOptions::flip_average)
 };
 
 [[noreturn]] void usage_error(const std::string& msg) { throw Error(ExitCode::kUsage, msg); }
@@ -94,7 +95,7 @@ struct Args {
 const char* kUsage =
     "usage: asgpose-cli video IN [--out poses.csv] [--annotate OUT.mp4] [--model PATH]\n"
     "                    [--detector PATH] [--max-faces K] [--smooth] [--every N]\n"
-    "                    [--det-size N] [--threads N] [--flip-average] [--times FILE]\n"
+    "                    [--det-size N] [--threads N] [--[no-]flip-average] [--times FILE]\n"
     "                    [--quiet]\n";
 
 int to_int(const std::string& opt, const std::string& v, int lo) {
@@ -126,7 +127,8 @@ Args parse(int argc, char** argv) {
     else if (s == "--det-size") a.det_size = to_int(s, value(), 32);
     else if (s == "--threads") a.threads = to_int(s, value(), 0);
     else if (s == "--smooth") a.smooth = true;
-    else if (s == "--flip-average") a.flip_average = true;
+    else if (s == "--flip-average") a.flip_average = 1;
+    else if (s == "--no-flip-average") a.flip_average = 0;
     else if (s == "--quiet" || s == "-q") a.quiet = true;
     else if (s == "--help" || s == "-h") {
       std::cout << kUsage;

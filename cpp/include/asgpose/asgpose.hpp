@@ -96,6 +96,7 @@ struct Preprocessing {
   std::array<float, 3> mean{0.485f, 0.456f, 0.406f};  // RGB order, applied to pixel*scale
   std::array<float, 3> std{0.229f, 0.224f, 0.225f};
   float scale = 1.0f / 255.0f;
+  bool flip_average = false;   // asgpose.flip_average: the model's default for flip averaging
   bool from_metadata = false;  // false: defaults (the file had no asgpose.* keys)
 };
 
@@ -146,7 +147,8 @@ struct EstimatorOptions {
   int target = -1;   // cv::dnn::Target; -1: CPU
   int input_size_override = 0;  // > 0: ignore asgpose.input_size
   // Also run the mirrored crop and average (geometry::flip_average): ~2x the pose time.
-  bool flip_average = false;
+  // -1: the model's asgpose.flip_average (off when absent); 0: off; 1: on.
+  int flip_average = -1;
 };
 
 struct PoseOutput {
