@@ -8,7 +8,7 @@ do not change the speed). Runs the same Pipeline as ``asgapp video`` with a CSV 
 Usage:
     python scripts/bench_app.py [--model M.onnx] [--input-size 224] [--threads 2]
                                 [--frames 300] [--configs 640x1,320x1,320x3] [--cores 2]
-                                [--flip-average]
+                                [--[no-]flip-average]
 
 Each config is ``DETSIZExEVERY[s]`` (detector long side, detect every Nth frame; a trailing
 ``s`` runs detection sequentially instead of one frame ahead in a thread).
@@ -64,8 +64,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="Runs per config; the best is shown.")
     ap.add_argument("--cores", type=int, default=2,
                     help="Pin the process to this many CPUs (0: no pinning).")
-    ap.add_argument("--flip-average", action="store_true",
-                    help="Also run each crop mirrored (asgapp --flip-average).")
+    ap.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
+                    help="Run each crop mirrored too, or not (default: the model's own "
+                         "asgpose.flip_average, as asgapp).")
     ap.add_argument("--spinning", action="store_true",
                     help="Let onnxruntime threads busy-wait (its own default).")
     args = ap.parse_args()
@@ -86,9 +87,10 @@ def main() -> None:
         clip = make_clip(tmp / "clip.mp4", args.frames)
         model = args.model or make_model(tmp / "model.onnx", args.input_size)
         what = model.name if args.model else f"random ResNet-18 ASG-LDL at {args.input_size} px"
+        flip = "model default" if args.flip_average is None else args.flip_average
         print(f"load average {os.getloadavg()[0]:.2f}; clip 640x480, {args.frames} frames; "
               f"model {what}; threads {args.threads}; spinning {args.spinning}; "
-              f"flip-average {args.flip_average}; "
+              f"flip-average {flip}; "
               f"CPUs {len(os.sched_getaffinity(0))} of {os.cpu_count()}")
         for cfg in args.configs.split(","):
             seq = cfg.endswith("s")
