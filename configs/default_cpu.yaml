@@ -1,7 +1,9 @@
 # The default model's recipe (v6): ASG-LDL on a half-width ResNet-18 at 128 px, trained from
 # scratch on CC0 synthetic data only (MakeHuman heads rendered by `asgpose synth`), on a
 # 2-core CPU in about 3.3 hours (over two sessions, resumed from last.pt). The shipped file
-# is this recipe's run (runs/default_v6, best.pt = epoch 24; MODEL_CARD.md).
+# is this recipe's run (runs/default_v6, best.pt = epoch 24; MODEL_CARD.md), exported by
+# scripts/ship_default.py with its decode settings (temperature 0.1, flip averaging on by
+# default): they are not training settings, so they live there, not here.
 # scripts/train_default.sh runs this config from the work folder: the data roots below are
 # relative to it ($ASGPOSE_WORK, default /work/asgpose-work).
 #
