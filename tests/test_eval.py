@@ -106,6 +106,26 @@ def test_flip_average_mirrors_the_prediction(csv_data, oracle_onnx, tmp_path):
         assert float(row["pred_pitch"]) == pytest.approx(want[0], abs=1e-3)
 
 
+def test_flip_average_default_follows_the_file(csv_data, tmp_path):
+    """An ONNX file exported with flip averaging as its default: eval flips without a flag
+    (yaw = roll = 0 on the constant model) and --no-flip-average gives back P0's angles."""
+    from asgexport.onnx_export import export_onnx
+
+    root, _ = csv_data
+    model = export_onnx(ConstantModel(), tmp_path / "flip.onnx", flip_average=True)
+    figures = {}
+    for flag in ([], ["--no-flip-average"]):
+        r = CliRunner().invoke(app, ["eval", "--data", str(root), "--format", "csv", "--model",
+                                     str(model), "--json", str(tmp_path / "e.json"),
+                                     "--no-progress", *flag])
+        assert r.exit_code == 0, r.output
+        figures[bool(flag)] = json.loads((tmp_path / "e.json").read_text())
+    assert figures[False]["flip_average"] and not figures[True]["flip_average"]
+    rows = csv_data[1]
+    assert figures[False]["yaw"] == pytest.approx(np.abs(rows[:, 1]).mean(), abs=1e-3)
+    assert figures[True]["yaw"] == pytest.approx(np.abs(rows[:, 1] - P0[1]).mean(), abs=1e-3)
+
+
 def test_yaw_only_format_reports_yaw(tmp_path, oracle_onnx):
     yaws = [10.0, -40.0, 70.0, 95.0, 120.0]  # 120 is outside the protocol's 99 and dropped
     write_yaw_dataset(tmp_path / "yaw", yaws)
