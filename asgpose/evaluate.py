@@ -148,6 +148,13 @@ class FlipAveraged:
                                      self.inner.predict(np.ascontiguousarray(x[..., ::-1])))
 
 
+def as_run(predictor, flip_average: bool | None = None):
+    """``predictor`` as ``asgapp`` runs it: flip-averaged when ``flip_average`` says so, or, for
+    None, when the model's own default (``predictor.flip_average``) does."""
+    flip = getattr(predictor, "flip_average", False) if flip_average is None else flip_average
+    return FlipAveraged(predictor) if flip else predictor
+
+
 def default_model() -> Path:
     """The model ``asgapp`` ships, or :class:`EvalError` when none is packaged yet."""
     try:
@@ -388,12 +395,9 @@ def run_eval(data: str | Path, fmt: str, model: str | Path | None, crop: str = "
     if crop not in CROPS:
         raise EvalError(f"unknown crop {crop!r}; expected one of {', '.join(CROPS)}")
     records = read_dataset(fmt, data)
-    predictor = load_predictor(model, threads)
-    flip = predictor.flip_average if flip_average is None else flip_average
-    if flip:
-        predictor = FlipAveraged(predictor)
+    predictor = as_run(load_predictor(model, threads), flip_average)
     result, rows = evaluate_with_rows(predictor, records, size, crop, batch_size, progress)
-    result["flip_average"] = bool(flip)
+    result["flip_average"] = isinstance(predictor, FlipAveraged)
     result["format"] = fmt
     result["data"] = str(data)
     if json_out is not None:

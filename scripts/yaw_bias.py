@@ -1,10 +1,12 @@
 """Signed yaw error by yaw bin on real faces: where a model under- or over-turns.
 
     python scripts/yaw_bias.py [--model M.onnx|M.pt] [--data ../shared/data/aflw-yaw-val]
+                               [--[no-]flip-average]
                                [--fsanet ../shared/peers/fsanet] [--edges -100 -75 ... 100]
 
 Per bin of the true yaw (negative and positive sides apart), the mean signed error
-(predicted - true yaw) and the MAE, for the model (default: the shipped one) and, when its
+(predicted - true yaw) and the MAE, for the model (default: the shipped one, run as asgapp
+runs it: with its own flip-averaging default) and, when its
 folder is there, the FSA-Net peer (trained on real 300W-LP; comparison only: never a teacher).
 A bias shared by both is the labels' (AFLW's profile yaws run past what 300W-LP-style fits
 give); one the peer does not have is the model's. Whole 120 px crops, as the bar's protocol.
@@ -73,6 +75,8 @@ def main() -> int:
     ap.add_argument("--model", type=Path, default=None, help="default: the shipped model")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared/data/aflw-yaw-val")
     ap.add_argument("--fsanet", type=Path, default=REPO.parent / "shared/peers/fsanet")
+    ap.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
+                    help="default: the model file's own (asgpose.flip_average), as asgapp")
     ap.add_argument("--edges", type=float, nargs="+", default=EDGES,
                     help="true-yaw bin edges (deg), increasing")
     a = ap.parse_args()
@@ -81,7 +85,7 @@ def main() -> int:
     a.edges = [int(e) if float(e).is_integer() else e for e in a.edges]
     try:
         records = evaluate.read_dataset("aflw-yaw", a.data)
-        models = [evaluate.load_predictor(a.model)]
+        models = [evaluate.as_run(evaluate.load_predictor(a.model), a.flip_average)]
     except evaluate.EvalError as e:
         raise SystemExit(f"yaw_bias: {e}") from None
     if a.fsanet.is_dir():
