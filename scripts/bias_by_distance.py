@@ -56,7 +56,8 @@ def main() -> int:
     ap.add_argument("--per-identity", type=int, default=10)
     a = ap.parse_args()
     try:
-        pred = evaluate.load_predictor(a.model, threads=1)
+        # As asgapp runs the file (its own flip-averaging default).
+        pred = evaluate.as_run(evaluate.load_predictor(a.model, threads=1))
     except evaluate.EvalError as e:
         raise SystemExit(f"bias_by_distance: {e}") from None
     heads = engine.HeadSource(str(a.assets))

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from asgpose.evaluate import evaluate_records, load_predictor, read_dataset
+from asgpose.evaluate import as_run, evaluate_records, load_predictor, read_dataset
 
 DEGRADATIONS: list[tuple[str, float]] = [("none", 0), ("downscale", 2), ("downscale", 3),
                                          ("jpeg", 25), ("grey", 0)]
@@ -61,7 +61,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     records = read_dataset(args.format, args.data)[: args.n]
-    base = load_predictor(args.model, args.threads)
+    # As asgapp runs the file (its own flip-averaging default).
+    base = as_run(load_predictor(args.model, args.threads))
     print(f"{len(records)} records of {args.data}; model {base.description}")
     for kind, value in DEGRADATIONS:
         pred = base if kind == "none" else Degraded(base, kind, value)
