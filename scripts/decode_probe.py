@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from asgexport.onnx_export import tempered_outputs
 
 from asgpose import evaluate as ev
 from asgpose import geometry, preprocess
@@ -62,12 +63,10 @@ class LogitRecorder:
         return out["matrix"].numpy()
 
 
-def decode(logits: np.ndarray, lattice: np.ndarray, temperature: float) -> np.ndarray:
-    """``(N, 3, M)`` logits -> ``(N, 3, 3)`` raw matrices (columns: expected vectors)."""
-    z = logits / temperature
-    p = np.exp(z - z.max(axis=-1, keepdims=True))
-    p /= p.sum(axis=-1, keepdims=True)
-    return np.einsum("bkm,md->bdk", p, lattice)
+def decode(logits: np.ndarray, lattice: torch.Tensor, temperature: float) -> np.ndarray:
+    """``(N, 3, M)`` logits -> ``(N, 3, 3)`` raw matrices, as the exported file decodes them."""
+    out = tempered_outputs(torch.from_numpy(logits), lattice, temperature)
+    return out["matrix"].numpy()
 
 
 def line(records, M: np.ndarray) -> str:
@@ -91,7 +90,7 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     model, _ = load_checkpoint(args.checkpoint)
-    lattice = model.lattice.double().numpy()
+    lattice = model.lattice.double()
     for name, root, fmt in (("synthetic val", args.synth_val, "csv"),
                             ("aflw-yaw-val", args.aflw, "aflw-yaw")):
         if not root.is_dir():

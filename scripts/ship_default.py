@@ -181,7 +181,6 @@ def main() -> int:
             "metadata": read_metadata(SHIPPED),
             "checkpoint": {"path": str(args.checkpoint), "epoch": ckpt.get("epoch"),
                            "selected_on": ckpt.get("best")},
-            "decode": {"temperature": args.temperature, "flip_average": args.flip_average},
             "parity": {"onnxruntime": ort["max_abs"], "opencv": cv.get("max_abs"),
                        "opencv_version": cv.get("cv2")},
             "validation": figures,
