@@ -12,7 +12,11 @@
 #   batch 64 against 43 img/s for fp32 ResNet-18 (scripts/bench_train_step.py; the real run,
 #   data loading included, averaged ~146 img/s). The first recipe (ResNet-18 fp32, Adam
 #   1e-4 as in the paper) reached only 16 deg synthetic-val MAE after 80k samples: from
-#   scratch, without ImageNet weights, that lr is far too small for the budget.
+#   scratch, without ImageNet weights, that lr is far too small for the budget. The
+#   paper's full-width ResNet-18 with this recipe, for the same training time (7 epochs
+#   against 17: its loop runs 2.45x slower), reached the same real yaw (8.32 vs 8.30), a
+#   worse synthetic MAEV (5.78 vs 5.05) and runs at 93 instead of 152 FPS in asgapp
+#   (EXPERIMENTS.md, "Session 8").
 # * AdamW lr 1.5e-3, 500 warm-up steps, cosine to 1 % over the fixed budget: the usual
 #   from-scratch recipe; the budget is fixed by the session, so the schedule is too.
 # * lambda_min 5: the adaptive lam, eta of the paper collapse onto their floor (the KL pulls

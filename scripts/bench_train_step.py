@@ -1,16 +1,21 @@
 """Training-step throughput of ASG-LDL backbones on this CPU: forward + loss + backward + AdamW.
 
     python scripts/bench_train_step.py [--threads 2] [--batch 64] [--steps 6]
+        [--cases resnet18:128,resnet18_half:128] [--precision bf16] [--rounds 3]
 
 Random input and random rotations; channels-last; fp32 and bf16 autocast. The model is the
 project's (``create_model("asg", ...)``), heads and loss included. Prints images/s per
 (backbone, input size, precision). Run it on an otherwise idle machine: it measures the CPU,
-and other jobs share it.
+and other jobs share it. This machine's speed also drifts by up to ~3x over tens of minutes
+for no visible reason (docs/EXPERIMENTS.md, "Session 8"), so ``--rounds N`` runs the cases N
+times interleaved and prints the median per case, and a ratio between two cases is only read
+from one invocation.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import torch
@@ -51,16 +56,39 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--cases", type=parse_cases, default=CASES,
+                    help="comma-separated BACKBONE:SIZE (default: the five above)")
+    ap.add_argument("--precision", choices=["both", "fp32", "bf16"], default="both")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="interleaved repeats of all cases; the median is printed")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}")
+    precisions = {"both": [False, True], "fp32": [False], "bf16": [True]}[args.precision]
+    speeds: dict[tuple[str, int, bool], list[float]] = {}
+    for _ in range(args.rounds):
+        for backbone, size in args.cases:
+            for amp in precisions:
+                speeds.setdefault((backbone, size, amp), []).append(
+                    bench(backbone, size, amp, args.batch, args.steps))
+    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}, "
+          f"median of {args.rounds} interleaved round(s)")
     print("| backbone | input | fp32 img/s | bf16 autocast img/s | parameters |")
     print("|---|---|---|---|---|")
-    for backbone, size in CASES:
+    for backbone, size in args.cases:
         n = sum(p.numel() for p in create_model("asg", backbone=backbone).parameters())
-        fp32 = bench(backbone, size, False, args.batch, args.steps)
-        bf16 = bench(backbone, size, True, args.batch, args.steps)
-        print(f"| {backbone} | {size} | {fp32:.0f} | {bf16:.0f} | {n / 1e6:.2f} M |", flush=True)
+        cells = [f"{statistics.median(speeds[(backbone, size, amp)]):.0f}"
+                 if (backbone, size, amp) in speeds else "-" for amp in (False, True)]
+        print(f"| {backbone} | {size} | {cells[0]} | {cells[1]} | {n / 1e6:.2f} M |")
+
+
+def parse_cases(text: str) -> list[tuple[str, int]]:
+    out = []
+    for item in text.split(","):
+        name, _, size = item.strip().partition(":")
+        if not name or not size.isdigit():
+            raise argparse.ArgumentTypeError(f"{item!r} is not BACKBONE:SIZE")
+        out.append((name, int(size)))
+    return out
 
 
 if __name__ == "__main__":
