@@ -6,10 +6,10 @@
 Random input and random rotations; channels-last; fp32 and bf16 autocast. The model is the
 project's (``create_model("asg", ...)``), heads and loss included. Prints images/s per
 (backbone, input size, precision). Run it on an otherwise idle machine: it measures the CPU,
-and other jobs share it. This machine's speed also drifts by up to ~3x over tens of minutes
-for no visible reason (docs/EXPERIMENTS.md, "Session 8"), so ``--rounds N`` runs the cases N
-times interleaved and prints the median per case, and a ratio between two cases is only read
-from one invocation.
+and other jobs share it. This machine's speed also drifts by a factor of 3 or more over
+tens of minutes for no visible reason (docs/EXPERIMENTS.md, "Session 8"), so ``--rounds N``
+runs the cases N times interleaved and prints the median per case, and a ratio between two
+cases is only read from one invocation.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import time
 
 import torch
 
-from asgpose.models import create_model
+from asgpose.models import BACKBONES, create_model
 
 CASES = [("resnet18", 128), ("resnet18", 96), ("resnet18_half", 128), ("resnet18_half", 96),
          ("mobilenetv3_small", 128)]
@@ -62,6 +62,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1,
                     help="interleaved repeats of all cases; the median is printed")
     args = ap.parse_args()
+    if args.rounds < 1 or args.steps < 1:
+        ap.error("--rounds and --steps must be at least 1")
     torch.set_num_threads(args.threads)
     precisions = {"both": [False, True], "fp32": [False], "bf16": [True]}[args.precision]
     speeds: dict[tuple[str, int, bool], list[float]] = {}
@@ -87,6 +89,9 @@ def parse_cases(text: str) -> list[tuple[str, int]]:
         name, _, size = item.strip().partition(":")
         if not name or not size.isdigit():
             raise argparse.ArgumentTypeError(f"{item!r} is not BACKBONE:SIZE")
+        if name not in BACKBONES:
+            raise argparse.ArgumentTypeError(f"unknown backbone {name!r}; expected one of "
+                                             f"{sorted(BACKBONES)}")
         out.append((name, int(size)))
     return out
 
