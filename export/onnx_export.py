@@ -101,6 +101,16 @@ def tempered_outputs(logits: torch.Tensor, lattice: torch.Tensor, temperature: f
     return {"probs": probs, "matrix": (probs @ lattice).transpose(1, 2)}
 
 
+def at_temperature(outputs: dict[str, torch.Tensor], model: nn.Module,
+                   temperature: float) -> dict[str, torch.Tensor]:
+    """``model``'s ``forward`` outputs with ``probs`` and ``matrix`` as a file exported at
+    ``temperature`` gives them (unchanged at T = 1, also for models without a lattice): the
+    reference of the export checks."""
+    if temperature == 1.0:
+        return outputs
+    return {**outputs, **tempered_outputs(outputs["logits"], model.lattice, temperature)}
+
+
 def _is_asg(model: nn.Module) -> bool:
     return all(hasattr(model, a) for a in ("backbone", "head", "lattice", "m", "_params"))
 
@@ -235,10 +245,8 @@ def export_onnx(checkpoint_or_model: Any, out_path: str | Path, opset: int = OPS
     size = int(model.config["input_size"])
     x = torch.linspace(-2.0, 2.0, 2 * 3 * size * size).reshape(2, 3, size, size)
     with torch.no_grad():
-        ref = model(x)
+        ref = at_temperature(model(x), model, temperature)
         got = head(x)
-        if temperature != 1.0:
-            ref = {**ref, **tempered_outputs(ref["logits"], model.lattice, temperature)}
     for name, t in zip(names, got, strict=True):
         d = float((t - ref[name]).abs().max())
         if d > 1e-5:

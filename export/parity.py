@@ -55,11 +55,9 @@ def torch_outputs(model, x: np.ndarray, names: tuple[str, ...], temperature: flo
     import torch
 
     with torch.no_grad():
-        out = model.eval()(torch.from_numpy(x))
-        if temperature != 1.0:
-            from .onnx_export import tempered_outputs
+        from .onnx_export import at_temperature
 
-            out = {**out, **tempered_outputs(out["logits"], model.lattice, temperature)}
+        out = at_temperature(model.eval()(torch.from_numpy(x)), model, temperature)
     return {n: out[n].float().numpy() for n in names}
 
 
@@ -155,9 +153,10 @@ def check_opencv(model, onnx_path: str | Path, batches: tuple[int, ...] = (1, 2)
         outs, version = opencv_outputs(onnx_path, inputs, names, python)
     except RuntimeError as e:
         return {"cv2": version, "error": str(e), "ok": False}
+    temperature = file_temperature(onnx_path)
     worst: dict[str, float] = {}
     for x, got in zip(inputs, outs, strict=True):
-        ref = torch_outputs(model, x, names, file_temperature(onnx_path))
+        ref = torch_outputs(model, x, names, temperature)
         for k, d in max_abs_diff(ref, got).items():
             worst[k] = max(worst.get(k, 0.0), d)
     return {"cv2": version, "batches": list(batches), "max_abs": worst,
