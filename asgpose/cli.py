@@ -40,6 +40,7 @@ def train(
     """Train a model (single process, or multi-GPU under torchrun)."""
 
     def run() -> None:
+        from asgpose import config as cfgs
         from asgpose import train as tr
 
         if resume:
@@ -49,7 +50,7 @@ def train(
             state = tr.train({}, out, resume=True, progress=progress,
                              resume_overrides=set_ or [])
         else:
-            cfg = tr.apply_overrides(tr.load_config(config), set_ or [])
+            cfg = cfgs.apply_overrides(cfgs.load_config(config), set_ or [])
             state = tr.train(cfg, out, progress=progress)
         if os.environ.get("RANK", "0") == "0":
             best = state.get("best")

@@ -70,8 +70,8 @@ train:
   schedule: cosine
   warmup_steps: 500
   lr_min_ratio: 0.01
-  amp: true
-  channels_last: true
+  amp: auto
+  channels_last: auto
   checkpoint_every_steps: 200
   val_batch_size: 128
   threads: 2

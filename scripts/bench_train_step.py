@@ -1,86 +1,176 @@
-"""Training-step throughput of ASG-LDL backbones on this CPU: forward + loss + backward + AdamW.
+"""Training throughput on this CPU: the pure step against the training loop, interleaved.
 
-    python scripts/bench_train_step.py [--threads 2] [--batch 64] [--steps 6]
-        [--cases resnet18:128,resnet18_half:128] [--precision bf16] [--rounds 3]
+    python scripts/bench_train_step.py [--data RENDERS] [--cases resnet18_half:128,resnet18:128]
+        [--precision auto|fp32|bf16|both] [--pipeline batch|sample|both] [--threads 2]
+        [--batch 64] [--steps 8] [--rounds 3] [--config configs/default_cpu.yaml]
 
-Random input and random rotations; channels-last; fp32 and bf16 autocast. The model is the
-project's (``create_model("asg", ...)``), heads and loss included. Prints images/s per
-(backbone, input size, precision). Run it on an otherwise idle machine: it measures the CPU,
-and other jobs share it. This machine's speed also drifts by a factor of 3 or more over
-tens of minutes for no visible reason (docs/EXPERIMENTS.md, "Session 8"), so ``--rounds N``
-runs the cases N times interleaved and prints the median per case, and a ratio between two
-cases is only read from one invocation.
+For each case (backbone, input size) and precision, each round times
+
+* ``pure``: the trainer's own step (``asgpose.train.TrainStep``: autocast forward, loss,
+  backward, AdamW, EMA) on one random batch reused, i.e. the network alone;
+* ``loop PIPELINE`` (with ``--data``, a folder of ``asgpose synth`` renders): the same step fed
+  by the trainer's batch source (``asgpose.train.build_batches``) on those renders with the
+  config's augmentation: ``batch`` = packed uint8 memory map + per-batch torch augmentation
+  (the default), ``sample`` = the per-sample DataLoader path with ``data.num_workers``.
+
+The cases run interleaved, ``--rounds`` times, and the median is printed with the loop's
+share of the pure rate: on a machine whose speed drifts, a ratio is only read from one
+invocation. Run it on an otherwise idle machine. The first line names the CPU.
 """
 
 from __future__ import annotations
 
 import argparse
+import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from asgpose.models import BACKBONES, create_model
+from asgpose import config as cfgs
+from asgpose import precision as precision_mod
+from asgpose.models import BACKBONES
 
-CASES = [("resnet18", 128), ("resnet18", 96), ("resnet18_half", 128), ("resnet18_half", 96),
-         ("mobilenetv3_small", 128)]
+REPO = Path(__file__).resolve().parents[1]
+CASES = [("resnet18_half", 128), ("resnet18", 128)]
 
 
-def random_rotations(n: int) -> torch.Tensor:
-    q, _ = torch.linalg.qr(torch.randn(n, 3, 3))
+def random_rotations(n: int, g: torch.Generator) -> torch.Tensor:
+    q, _ = torch.linalg.qr(torch.randn(n, 3, 3, generator=g))
     return q * torch.det(q).sign()[:, None, None]
 
 
-def bench(backbone: str, size: int, amp: bool, batch: int, steps: int) -> float:
+def make_step(cfg: cfgs.Config, prec: precision_mod.Precision):
+    from asgpose.ema import WeightEma
+    from asgpose.train import TrainStep, build_model, build_optimizer
+
     torch.manual_seed(0)
-    model = create_model("asg", backbone=backbone, input_size=size).train()
-    model = model.to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=0.05)
-    x = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
-    R = random_rotations(batch)
+    model = build_model(cfg, torch.device("cpu"), prec).train()
+    ema = WeightEma(model, cfg.train.ema_decay) if cfg.train.ema_decay else None
+    return TrainStep(model, model, build_optimizer(cfg, model), torch.device("cpu"), prec, ema)
+
+
+def time_steps(step, batches, steps: int, batch: int) -> float:
+    """img/s over ``steps`` steps after two warm-up steps; the batches' own cost included."""
     t0 = 0.0
-    for i in range(steps + 2):  # two warm-up steps
+    for i, (x, R) in enumerate(batches):
         if i == 2:
             t0 = time.perf_counter()
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
-            out = model(x)
-        loss = model.loss({k: v.float() for k, v in out.items()}, R)["total"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    return steps * batch / (time.perf_counter() - t0)
+        step(x, R)
+        if i == steps + 1:
+            return steps * batch / (time.perf_counter() - t0)
+    raise SystemExit(f"error: the data gave fewer than {steps + 2} batches; render more or "
+                     "pass a smaller --steps")
+
+
+def pure_batches(cfg: cfgs.Config):
+    g = torch.Generator().manual_seed(0)
+    b, s = cfg.train.batch_size, int(cfg.model["input_size"])
+    x, R = torch.randn(b, 3, s, s, generator=g), random_rotations(b, g)
+    while True:
+        yield x, R
+
+
+def loop_batches(cfg: cfgs.Config, epoch: int):
+    from torch.utils.data import DistributedSampler
+
+    from asgpose.sampling import SkipSampler
+    from asgpose.train import build_batches
+
+    src = build_batches(cfg, progress=True)
+    base = DistributedSampler(range(len(src)), num_replicas=1, rank=0, shuffle=True,
+                              seed=cfg.seed, drop_last=True)
+    base.set_epoch(epoch)
+    return src.name, src.epoch(epoch, SkipSampler(base), 0)
+
+
+def case_config(base: dict, backbone: str, size: int, bf16: bool, args) -> cfgs.Config:
+    over = [f"model.backbone={backbone}", f"model.input_size={size}",
+            f"train.batch_size={args.batch}", f"train.amp={str(bf16).lower()}",
+            f"train.channels_last={str(bf16).lower()}", "data.val=null", "data.monitor=[]",
+            "data.select=auto"]
+    if args.data:
+        over.append(f"data.train=[{{format: csv, root: '{args.data}'}}]")
+    else:
+        over.append(f"data.train=[{{format: csv, root: '{REPO}'}}]")
+    return cfgs.parse(cfgs.apply_overrides(base, over), check_paths=False)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, help="asgpose synth renders for the loop cases")
+    ap.add_argument("--config", type=Path, default=REPO / "configs" / "default_cpu.yaml",
+                    help="recipe whose augmentation, optimizer and EMA are used")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--cases", type=parse_cases, default=CASES,
-                    help="comma-separated BACKBONE:SIZE (default: the five above)")
-    ap.add_argument("--precision", choices=["both", "fp32", "bf16"], default="both")
+                    help="comma-separated BACKBONE:SIZE (default: resnet18_half:128,resnet18:128)")
+    ap.add_argument("--precision", choices=["auto", "both", "fp32", "bf16"], default="both",
+                    help="auto: what train.amp auto picks on this CPU")
+    ap.add_argument("--pipeline", choices=["batch", "sample", "both"], default="batch")
     ap.add_argument("--rounds", type=int, default=1,
                     help="interleaved repeats of all cases; the median is printed")
     args = ap.parse_args()
-    if args.rounds < 1 or args.steps < 1:
-        ap.error("--rounds and --steps must be at least 1")
+    if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.threads < 1:
+        ap.error("--rounds, --steps, --batch and --threads must be at least 1")
+    if args.data is not None and not args.data.is_dir():
+        ap.error(f"--data {args.data}: not a folder")
+    try:
+        base = cfgs.load_config(args.config)
+    except cfgs.ConfigError as e:
+        ap.error(str(e))
     torch.set_num_threads(args.threads)
-    precisions = {"both": [False, True], "fp32": [False], "bf16": [True]}[args.precision]
-    speeds: dict[tuple[str, int, bool], list[float]] = {}
-    for _ in range(args.rounds):
+    auto = precision_mod.choose("auto", "auto", "cpu")
+    precisions = {"both": [False, True], "fp32": [False], "bf16": [True],
+                  "auto": [auto.bf16]}[args.precision]
+    pipelines = {"both": ["batch", "sample"]}.get(args.pipeline, [args.pipeline])
+    kinds = ["pure"] + ([f"loop {p}" for p in pipelines] if args.data else [])
+
+    speeds: dict[tuple, list[float]] = {}
+    for r in range(args.rounds):
         for backbone, size in args.cases:
-            for amp in precisions:
-                speeds.setdefault((backbone, size, amp), []).append(
-                    bench(backbone, size, amp, args.batch, args.steps))
-    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}, "
-          f"median of {args.rounds} interleaved round(s)")
-    print("| backbone | input | fp32 img/s | bf16 autocast img/s | parameters |")
-    print("|---|---|---|---|---|")
+            for bf16 in precisions:
+                cfg = case_config(base, backbone, size, bf16, args)
+                prec = precision_mod.choose(bf16, bf16, "cpu")
+                for kind in kinds:
+                    step = make_step(cfg, prec)
+                    if kind == "pure":
+                        batches = pure_batches(cfg)
+                    else:
+                        c = cfgs.parse(cfgs.apply_overrides(
+                            cfg.to_dict(), [f"data.pipeline={kind.split()[1]}"]))
+                        _, batches = loop_batches(c, epoch=r)
+                    v = time_steps(step, batches, args.steps, args.batch)
+                    speeds.setdefault((backbone, size, bf16, kind), []).append(v)
+                    print(f"round {r + 1}: {backbone}:{size} {'bf16' if bf16 else 'fp32'} "
+                          f"{kind}: {v:.1f} img/s", file=sys.stderr, flush=True)
+
+    print(f"CPU: {cpu_name()}; torch {torch.__version__}, {args.threads} threads, batch "
+          f"{args.batch}, {args.steps} steps, median of {args.rounds} interleaved round(s); "
+          f"amp auto here: {auto.name} ({auto.reason})")
+    print("| backbone | input | precision | " + " | ".join(f"{k} img/s" for k in kinds)
+          + "".join(f" | {k} / pure" for k in kinds[1:]) + " |")
+    print("|---" * (3 + 2 * len(kinds) - 1) + "|")
     for backbone, size in args.cases:
-        n = sum(p.numel() for p in create_model("asg", backbone=backbone).parameters())
-        cells = [f"{statistics.median(speeds[(backbone, size, amp)]):.0f}"
-                 if (backbone, size, amp) in speeds else "-" for amp in (False, True)]
-        print(f"| {backbone} | {size} | {cells[0]} | {cells[1]} | {n / 1e6:.2f} M |")
+        for bf16 in precisions:
+            med = {k: statistics.median(speeds[(backbone, size, bf16, k)]) for k in kinds}
+            cells = [f"{med[k]:.0f}" for k in kinds]
+            cells += [f"{100 * med[k] / med['pure']:.0f} %" for k in kinds[1:]]
+            print(f"| {backbone} | {size} | {'bf16' if bf16 else 'fp32'} | "
+                  + " | ".join(cells) + " |")
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def parse_cases(text: str) -> list[tuple[str, int]]:

@@ -55,15 +55,17 @@ def write_yaw_dataset(root: Path, yaws: list[float], size: int = 32) -> None:
 
 def tiny_config(train_root: Path, val_root: Path | None = None, **train_overrides) -> dict:
     """A config for the tiny backbone at 32 px, single-threaded data loading."""
-    from asgpose.train import DEFAULTS, merge_config
+    from asgpose.config import DEFAULTS, merge_config
 
     cfg = merge_config(DEFAULTS, {
         "seed": 3,
         "model": {"name": "asg", "backbone": "tiny", "input_size": 32, "lattice_size": 60},
         "data": {"train": [{"format": "csv", "root": str(train_root)}],
                  "val": None if val_root is None else {"format": "csv", "root": str(val_root)},
-                 "aug": {}, "num_workers": 0},
+                 "aug": {}, "num_workers": 0, "pipeline": "sample"},
         "train": {"epochs": 2, "batch_size": 4, "checkpoint_every_steps": 0, "lr": 1e-3,
+                  # fp32 whatever the CPU (amp "auto" would follow it): tests compare runs.
+                  "amp": False,
                   "val_batch_size": 8},
     })
     cfg["train"].update(train_overrides)

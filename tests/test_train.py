@@ -13,8 +13,11 @@ import numpy as np
 import pytest
 import torch
 from _asgdata import tiny_config, write_csv_dataset
+from torch.utils.data import DistributedSampler
 
+from asgpose import config, sampling
 from asgpose import train as tr
+from asgpose.ema import WeightEma
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]
@@ -26,6 +29,14 @@ def data(tmp_path_factory) -> Path:
     write_csv_dataset(root / "train", n=12, seed=0)
     write_csv_dataset(root / "val", n=8, seed=1)
     return root
+
+
+def _log(run: Path) -> list[dict]:
+    """metrics.jsonl without its timings (which differ between any two runs)."""
+    recs = [json.loads(s) for s in (run / "metrics.jsonl").read_text().splitlines()]
+    for r in recs:
+        assert r.pop("train_img_s") > 0 and r.pop("wall_s") > 0
+    return recs
 
 
 def _weights(path: Path) -> dict[str, torch.Tensor]:
@@ -79,8 +90,7 @@ def test_resume_mid_epoch_is_bit_identical(data, tmp_path, workers):
     ob = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["optimizer"]["state"]
     for k in oa:
         assert torch.equal(oa[k]["exp_avg_sq"], ob[k]["exp_avg_sq"])
-    assert (tmp_path / "full" / "metrics.jsonl").read_text() == \
-        (tmp_path / "cut" / "metrics.jsonl").read_text()
+    assert _log(tmp_path / "full") == _log(tmp_path / "cut")
     assert torch.equal(_weights(tmp_path / "full" / "best.pt")["head.weight"],
                        _weights(tmp_path / "cut" / "best.pt")["head.weight"])
 
@@ -116,7 +126,7 @@ def test_epoch_seeded_items_depend_only_on_epoch_and_index():
         def __getitem__(self, i):
             return (random.random(), float(np.random.rand()), float(torch.rand(())))
 
-    ds = tr.EpochSeeded(Draw(), seed=1)
+    ds = sampling.EpochSeeded(Draw(), seed=1)
     before = (random.getstate(), np.random.get_state()[1].copy(), torch.get_rng_state())
     first = [ds[i] for i in range(4)]
     assert [ds[i] for i in reversed(range(4))] == first[::-1]
@@ -128,41 +138,42 @@ def test_epoch_seeded_items_depend_only_on_epoch_and_index():
 
 
 def test_skip_sampler_resumes_the_order():
-    base = tr.DistributedSampler(range(10), num_replicas=1, rank=0, shuffle=True, seed=0)
+    base = DistributedSampler(range(10), num_replicas=1, rank=0, shuffle=True, seed=0)
     base.set_epoch(3)
     full = list(base)
-    assert list(tr.SkipSampler(base, 4)) == full[4:] and len(tr.SkipSampler(base, 4)) == 6
+    skip = sampling.SkipSampler(base, 4)
+    assert list(skip) == full[4:] and len(skip) == 6
 
 
 def test_overrides_and_config_errors(tmp_path):
-    cfg = tr.load_config(REPO / "configs" / "resnet18_224.yaml")
+    cfg = config.load_config(REPO / "configs" / "resnet18_224.yaml")
     assert cfg["train"]["epochs"] == 50 and cfg["train"]["lr"] == 1e-4
     assert cfg["train"]["batch_size"] == 64 and cfg["train"]["lr_gamma"] == 0.95
     assert cfg["model"]["input_size"] == 224 and cfg["model"]["backbone"] == "resnet18"
-    c = tr.apply_overrides(cfg, ["epochs=3", "model.backbone=tiny", "data.val=null"])
+    c = config.apply_overrides(cfg, ["epochs=3", "model.backbone=tiny", "data.val=null"])
     assert (c["train"]["epochs"], c["model"]["backbone"], c["data"]["val"]) == (3, "tiny", None)
     assert cfg["train"]["epochs"] == 50  # the input is not modified
-    with pytest.raises(tr.ConfigError, match="no config key"):
-        tr.apply_overrides(cfg, ["nosuchkey=1"])
-    with pytest.raises(tr.ConfigError, match="KEY=VALUE"):
-        tr.apply_overrides(cfg, ["epochs"])
+    with pytest.raises(config.ConfigError, match="no config key"):
+        config.apply_overrides(cfg, ["nosuchkey=1"])
+    with pytest.raises(config.ConfigError, match="KEY=VALUE"):
+        config.apply_overrides(cfg, ["epochs"])
     bad = tmp_path / "bad.yaml"
     bad.write_text("trian: {epochs: 2}\n")
-    with pytest.raises(tr.ConfigError, match="unknown section"):
-        tr.load_config(bad)
-    with pytest.raises(tr.ConfigError, match="not found"):
-        tr.load_config(tmp_path / "missing.yaml")
-    c = tr.apply_overrides(cfg, ["data.train=[{format: csv, root: /nonexistent/x}]"])
-    with pytest.raises(tr.ConfigError, match="data root not found"):
-        tr.validate_config(c)
+    with pytest.raises(config.ConfigError, match="unknown section"):
+        config.load_config(bad)
+    with pytest.raises(config.ConfigError, match="not found"):
+        config.load_config(tmp_path / "missing.yaml")
+    c = config.apply_overrides(cfg, ["data.train=[{format: csv, root: /nonexistent/x}]"])
+    with pytest.raises(config.ConfigError, match="data root not found"):
+        config.validate_config(c)
 
 
 def test_refuses_to_overwrite_a_run_and_resume_needs_a_checkpoint(data, tmp_path):
     cfg = tiny_config(data / "train", None, epochs=1)
-    with pytest.raises(tr.ConfigError, match="no checkpoint"):
+    with pytest.raises(config.ConfigError, match="no checkpoint"):
         tr.train(cfg, tmp_path / "r", resume=True, progress=False)
     tr.train(cfg, tmp_path / "r", progress=False)
-    with pytest.raises(tr.ConfigError, match="already holds a run"):
+    with pytest.raises(config.ConfigError, match="already holds a run"):
         tr.train(cfg, tmp_path / "r", progress=False)
 
 
@@ -236,7 +247,7 @@ def test_sigterm_checkpoints_the_step_in_flight_and_resume_is_exact(data, tmp_pa
                     os.kill(os.getpid(), signal.SIGTERM)
             return self.ds[i]
 
-    monkeypatch.setattr(tr, "build_train_dataset", lambda c: KillAt(build(c)))
+    monkeypatch.setattr(tr, "build_train_dataset", lambda c, r=None: KillAt(build(c, r)))
     with pytest.raises(tr.TrainingInterrupted, match="signal 15 at epoch 2 step 2"):
         tr.train(cfg, tmp_path / "cut", progress=False)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
@@ -283,8 +294,8 @@ def test_monitor_sources_are_logged_and_select_picks_best(data, tmp_path):
 
 def test_default_select_is_val_mae_and_bad_monitor_configs_are_errors(data, tmp_path):
     cfg = tiny_config(data / "train", data / "val", epochs=1)
-    assert tr.select_spec(cfg) == ("val", None)
-    assert tr.select_spec(tiny_config(data / "train", None)) == (None, None)
+    assert config.select_spec(cfg) == ("val", None)
+    assert config.select_spec(tiny_config(data / "train", None)) == (None, None)
     good = {"format": "csv", "root": str(data / "val"), "name": "m"}
     for monitor, select, match in (
             ([good, good], "auto", "used twice"),
@@ -297,12 +308,12 @@ def test_default_select_is_val_mae_and_bad_monitor_configs_are_errors(data, tmp_
             ([good], "mae", "SOURCE.METRIC")):
         c = json.loads(json.dumps(cfg))
         c["data"]["monitor"], c["data"]["select"] = monitor, select
-        with pytest.raises(tr.ConfigError, match=match):
-            tr.validate_config(c)
+        with pytest.raises(config.ConfigError, match=match):
+            config.validate_config(c)
     c = json.loads(json.dumps(tiny_config(data / "train", None)))
     c["data"]["select"] = "val.mae"
-    with pytest.raises(tr.ConfigError, match="needs data.val"):
-        tr.validate_config(c)
+    with pytest.raises(config.ConfigError, match="needs data.val"):
+        config.validate_config(c)
 
 
 def test_epoch_samples_slices_one_pass_per_k_epochs(data, tmp_path, monkeypatch):
@@ -324,16 +335,16 @@ def test_epoch_samples_slices_one_pass_per_k_epochs(data, tmp_path, monkeypatch)
             seen.append(int(i))
             return self.ds[i]
 
-    monkeypatch.setattr(tr, "build_train_dataset", lambda c: Spy(build(c)))
+    monkeypatch.setattr(tr, "build_train_dataset", lambda c, r=None: Spy(build(c, r)))
     cfg = tiny_config(data / "train", None, epochs=6, epoch_samples=4)
     state = tr.train(cfg, tmp_path / "run", progress=False)
     assert (state["epoch"], state["global_step"]) == (6, 6)
     assert sorted(seen[:12]) == list(range(12)) and sorted(seen[12:]) == list(range(12))
     assert seen[:12] != seen[12:]  # each pass has its own order
-    assert tr.SkipSampler(range(10), 2, 5).__len__() == 3
-    assert list(tr.SkipSampler(range(10), 2, 5)) == [2, 3, 4]
-    with pytest.raises(tr.ConfigError, match="epoch_samples"):
-        tr.validate_config(tiny_config(data / "train", None, epoch_samples=2))
+    assert sampling.SkipSampler(range(10), 2, 5).__len__() == 3
+    assert list(sampling.SkipSampler(range(10), 2, 5)) == [2, 3, 4]
+    with pytest.raises(config.ConfigError, match="epoch_samples"):
+        config.validate_config(tiny_config(data / "train", None, epoch_samples=2))
 
 
 def test_cosine_factor_warms_up_then_ends_at_the_floor():
@@ -362,15 +373,14 @@ def test_adamw_cosine_logs_its_lr_and_resume_is_bit_identical(data, tmp_path):
     a, b = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    assert (tmp_path / "full" / "metrics.jsonl").read_text() == \
-        (tmp_path / "cut" / "metrics.jsonl").read_text()
+    assert _log(tmp_path / "full") == _log(tmp_path / "cut")
 
 
 @pytest.mark.parametrize("key,value", [("optimizer", "sgd"), ("schedule", "step"),
                                        ("warmup_steps", -1), ("lr_min_ratio", 2.0)])
 def test_bad_optimizer_and_schedule_settings_are_config_errors(data, key, value, tmp_path):
     cfg = tiny_config(data / "train", None, **{key: value})
-    with pytest.raises(tr.ConfigError, match=f"train.{key}"):
+    with pytest.raises(config.ConfigError, match=f"train.{key}"):
         tr.train(cfg, tmp_path / "run", progress=False)
 
 
@@ -390,7 +400,7 @@ def test_a_checkpoint_from_before_the_schedule_keys_resumes_as_adam_exponential(
 def test_weight_ema_is_the_running_average():
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
-    ema = tr.WeightEma(net, decay=0.5)
+    ema = WeightEma(net, decay=0.5)
     w0 = net[0].weight.detach().clone()
     seen = [w0]
     for _ in range(4):
@@ -407,7 +417,7 @@ def test_weight_ema_is_the_running_average():
     torch.testing.assert_close(ema.module[0].weight, expect)
     assert int(ema.module[1].num_batches_tracked) == 28  # integer buffers are copied
     assert not any(p.requires_grad for p in ema.module.parameters())
-    again = tr.WeightEma(net, decay=0.5)
+    again = WeightEma(net, decay=0.5)
     again.load_state_dict(ema.state_dict())
     assert again.updates == 4
     torch.testing.assert_close(again.module[0].weight, ema.module[0].weight)
@@ -429,8 +439,7 @@ def test_ema_run_saves_the_average_as_best_and_resumes_exactly(data, tmp_path):
     tr.train({}, tmp_path / "cut", resume=True, progress=False)
     cut = torch.load(tmp_path / "cut" / "last.pt", map_location="cpu", weights_only=True)
     assert all(torch.equal(cut["ema"]["state_dict"][k], avg[k]) for k in avg)
-    assert (tmp_path / "full" / "metrics.jsonl").read_text() == \
-        (tmp_path / "cut" / "metrics.jsonl").read_text()
-    with pytest.raises(tr.ConfigError, match="train.ema_decay"):
+    assert _log(tmp_path / "full") == _log(tmp_path / "cut")
+    with pytest.raises(config.ConfigError, match="train.ema_decay"):
         tr.train(tiny_config(data / "train", None, ema_decay=1.0), tmp_path / "bad",
                  progress=False)

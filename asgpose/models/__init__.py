@@ -11,13 +11,12 @@ the regression ablations ``euler``, ``quaternion``, ``lie``, ``matrix``.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from asgpose.atomic import atomic_path
 from asgpose.models.asg_ldl import ASGLDL
 from asgpose.models.backbones import BACKBONES, build_backbone
 from asgpose.models.base import PoseModel
@@ -69,18 +68,10 @@ def save_checkpoint(path: str | Path, model: PoseModel, **extra: Any) -> Path:
     ``extra`` must hold only what ``torch.load(weights_only=True)`` accepts: tensors,
     numbers, strings, lists, tuples and dicts of them.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"model_config": dict(model.config), "state_dict": model.state_dict(), **extra}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return Path(path)
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu"
