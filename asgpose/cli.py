@@ -20,10 +20,9 @@ from asgpose.cli_errors import EXIT_CHECK_FAILED, fail, guard
 app = typer.Typer(no_args_is_help=True, add_completion=False,
                   help="ASG-LDL facial pose estimation: train, evaluate, export.")
 
-#: Exceptions that mean bad user input. Matched by name where importing their modules would
-#: load torch.
-_USER_ERRORS = (FileNotFoundError, NotADirectoryError, PermissionError,
-                "ConfigError", "EvalError", "ExportError")
+#: Exceptions besides asgpose.errors.UserError (ConfigError, EvalError, ExportError) that
+#: mean bad user input.
+_USER_ERRORS = (FileNotFoundError, NotADirectoryError, PermissionError)
 
 
 @app.command()

@@ -1,7 +1,13 @@
 """The error contract of the ``asgpose`` commands: one line on stderr and an exit code.
 
-Shared by ``asgpose.cli`` and ``asgpose.synth.cli``; imports only typer, so that
-``asgpose --help`` stays quick. ``ASGPOSE_DEBUG=1`` lets the traceback through instead.
+Shared by ``asgpose.cli`` and ``asgpose.synth.cli``; imports only typer and
+:mod:`asgpose.errors`, so that ``asgpose --help`` stays quick. ``ASGPOSE_DEBUG=1`` lets the
+traceback through instead.
+
+Exit codes, one table with ``asgapp``'s (``asgapp.errors.ExitCode``): 1 = internal error,
+2 = bad usage or input (typer/click also use 2), 11 = a check that ran failed (``asgpose
+export --check``), 128 + N = stopped by signal N. asgapp's 3-10 mean specific input and output
+failures of the runtime; ``asgpose`` uses none of them, so no code means two things.
 """
 
 from __future__ import annotations
@@ -12,10 +18,11 @@ from typing import Any, NoReturn
 
 import typer
 
-#: Exit codes: 2 = bad usage or input (typer/click also use 2 for usage errors).
+from asgpose.errors import UserError
+
 EXIT_INTERNAL = 1
 EXIT_INPUT = 2
-EXIT_CHECK_FAILED = 3
+EXIT_CHECK_FAILED = 11
 EXIT_INTERRUPTED = 130
 DEBUG_ENV = "ASGPOSE_DEBUG"
 
@@ -26,12 +33,12 @@ def fail(message: object, code: int = EXIT_INPUT) -> NoReturn:
     raise typer.Exit(code)
 
 
-def guard(fn: Callable[[], Any], user_errors: tuple[type[BaseException] | str, ...] = (),
+def guard(fn: Callable[[], Any], user_errors: tuple[type[BaseException], ...] = (),
           bar: Any = None, interrupted: str = "interrupted") -> Any:
     """Run ``fn`` and turn what escapes it into one line and an exit code.
 
-    - ``user_errors`` (classes, or class names where importing the class would load torch):
-      the message, :data:`EXIT_INPUT`;
+    - :class:`~asgpose.errors.UserError` and ``user_errors`` (more classes, e.g. OSError
+      kinds): the message, :data:`EXIT_INPUT`;
     - an exception carrying ``signum`` (``asgpose.train.TrainingInterrupted``: the run was
       checkpointed before stopping): the message, ``128 + signum``;
     - Ctrl-C: ``error: <interrupted>``, :data:`EXIT_INTERRUPTED`;
@@ -50,8 +57,7 @@ def guard(fn: Callable[[], Any], user_errors: tuple[type[BaseException] | str, .
             bar.close()
         if isinstance(e, KeyboardInterrupt):
             fail(interrupted, EXIT_INTERRUPTED)
-        classes = tuple(c for c in user_errors if not isinstance(c, str))
-        if isinstance(e, classes) or type(e).__name__ in user_errors:
+        if isinstance(e, (UserError, *user_errors)):
             fail(e)
         signum = getattr(e, "signum", None)
         if isinstance(signum, int):

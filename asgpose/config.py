@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from asgpose.errors import UserError
+
 OPTIMIZERS = ("adam", "adamw")
 SCHEDULES = ("exponential", "cosine")
 #: ``data.pipeline``: "batch" = packed uint8 renders read by memory map and augmented per
@@ -34,7 +36,7 @@ RESERVED_NAMES = frozenset({"epoch", "global_step", "lr", "loss", "val", "wall_s
                             "train_img_s", "precision"})
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A configuration the user wrote is invalid (reported as one line by the CLI)."""
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from asgpose import crop as crop_mod
 from asgpose import geometry, preprocess
 from asgpose.atomic import csv_text, write_text_atomic
+from asgpose.errors import UserError
 
 FORMATS = ("aflw2000", "biwi", "biwi-npz", "300wlp", "csv", "aflw-yaw", "opal23")
 CROPS = ("landmarks", "detector")
@@ -29,7 +30,7 @@ CROPS = ("landmarks", "detector")
 YAW_BINS = ((0.0, 30.0, "0-30"), (30.0, 60.0, "30-60"), (60.0, 99.0, "60-99"))
 
 
-class EvalError(ValueError):
+class EvalError(UserError):
     """Bad input to the evaluation (reported as one line by the CLI)."""
 
 

@@ -600,3 +600,31 @@ def epoch_line(record: dict[str, Any], evals: dict, rate: dict, steps_left: int,
         line += (f" | {record['train_img_s']:.0f} img/s ({record['precision']}), epoch "
                  f"{record['wall_s']:.0f} s, ETA {_duration(remaining)}")
     return line
+
+
+def run_status(run_dir: str | Path) -> str:
+    """One line on how far a run is, from its ``config.json`` and ``metrics.jsonl``: epoch,
+    training img/s, ETA at that rate, last validation (``scripts/train_default.sh status``)."""
+    run = Path(run_dir)
+    try:
+        cfg = json.loads((run / "config.json").read_text())
+        recs = [json.loads(s) for s in (run / "metrics.jsonl").read_text().splitlines() if s]
+    except (OSError, ValueError):
+        return f"{run}: no run yet"
+    epochs = int(cfg["train"]["epochs"])
+    if not recs:
+        return f"{run}: epoch 0/{epochs} (the first epoch is running)"
+    last = recs[-1]
+    line = f"{run}: epoch {last['epoch']}/{epochs}"
+    timed = [r for r in recs if r.get("wall_s")]
+    if timed:
+        per_epoch = sum(r["wall_s"] for r in timed[-3:]) / len(timed[-3:])
+        line += (f", {last.get('train_img_s') or 0:.0f} img/s ({last.get('precision', '?')}), "
+                 f"ETA {_duration(per_epoch * (epochs - last['epoch']))}")
+    for name in ("val", *(k for k in last if isinstance(last[k], dict) and k != "val")):
+        v = last.get(name)
+        if isinstance(v, dict):
+            shown = {k: round(v[k], 2) for k in ("mae", "yaw", "maev") if
+                     isinstance(v.get(k), float)}
+            line += f"; {name} {shown}"
+    return line

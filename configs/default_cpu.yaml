@@ -8,7 +8,11 @@
 # relative to it ($ASGPOSE_WORK, default /work/asgpose-work).
 #
 # Why this recipe (measurements in docs/EXPERIMENTS.md, "default model"):
-# * resnet18_half + bf16 autocast (the CPU has AMX): a training step ran at 114 img/s at
+# * resnet18_half; precision amp: auto (bf16 autocast + channels-last only where the CPU has
+#   AMX or AVX512-BF16; on an AMD EPYC with AVX2 bf16 ran 12x slower than fp32, issue 21).
+#   Data: data.pipeline auto = the renders packed into a uint8 memory map and augmented per
+#   batch in torch, no worker processes (README Numbers, bench_train_step.py).
+#   Session 1's figures: a training step ran at 114 img/s at
 #   batch 64 against 43 img/s for fp32 ResNet-18 (scripts/bench_train_step.py; the real run,
 #   data loading included, averaged ~146 img/s). The first recipe (ResNet-18 fp32, Adam
 #   1e-4 as in the paper) reached only 16 deg synthetic-val MAE after 80k samples: from

@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from asgpose.atomic import atomic_path
+from asgpose.errors import UserError
 
 OPSET = 17
 OUTPUTS_DOC = {
@@ -40,7 +41,7 @@ OUTPUTS_DOC = {
 }
 
 
-class ExportError(ValueError):
+class ExportError(UserError):
     """The model cannot be exported as asked (reported as one line by the CLI)."""
 
 

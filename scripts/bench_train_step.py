@@ -1,8 +1,9 @@
 """Training throughput on this CPU: the pure step against the training loop, interleaved.
 
     python scripts/bench_train_step.py [--data RENDERS] [--cases resnet18_half:128,resnet18:128]
-        [--precision auto|fp32|bf16|both] [--pipeline batch|sample|both] [--threads 2]
-        [--batch 64] [--steps 8] [--rounds 3] [--config configs/default_cpu.yaml]
+        [--precision auto|fp32|bf16|both] [--pipeline batch|sample|both] [--threads 2[,1]]
+        [--batch 64[,32,128]] [--compile off|on|both] [--no-channels-last] [--steps 8]
+        [--rounds 3] [--config configs/default_cpu.yaml]
 
 For each case (backbone, input size) and precision, each round times
 
@@ -13,7 +14,9 @@ For each case (backbone, input size) and precision, each round times
   config's augmentation: ``batch`` = packed uint8 memory map + per-batch torch augmentation
   (the default), ``sample`` = the per-sample DataLoader path with ``data.num_workers``.
 
-The cases run interleaved, ``--rounds`` times, and the median is printed with the loop's
+``--threads``, ``--batch`` and ``--compile`` (``torch.compile``, inductor) take several values:
+every combination is a case, to compare compute options in one run. The cases run
+interleaved, ``--rounds`` times, and the median is printed with the loop's
 share of the pure rate: on a machine whose speed drifts, a ratio is only read from one
 invocation. Run it on an otherwise idle machine. The first line names the CPU.
 """
@@ -42,14 +45,15 @@ def random_rotations(n: int, g: torch.Generator) -> torch.Tensor:
     return q * torch.det(q).sign()[:, None, None]
 
 
-def make_step(cfg: cfgs.Config, prec: precision_mod.Precision):
+def make_step(cfg: cfgs.Config, prec: precision_mod.Precision, compiled: bool = False):
     from asgpose.ema import WeightEma
     from asgpose.train import TrainStep, build_model, build_optimizer
 
     torch.manual_seed(0)
     model = build_model(cfg, torch.device("cpu"), prec).train()
     ema = WeightEma(model, cfg.train.ema_decay) if cfg.train.ema_decay else None
-    return TrainStep(model, model, build_optimizer(cfg, model), torch.device("cpu"), prec, ema)
+    net = torch.compile(model) if compiled else model
+    return TrainStep(model, net, build_optimizer(cfg, model), torch.device("cpu"), prec, ema)
 
 
 def time_steps(step, batches, steps: int, batch: int) -> float:
@@ -86,10 +90,11 @@ def loop_batches(cfg: cfgs.Config, epoch: int):
     return src.name, src.epoch(epoch, SkipSampler(base), 0)
 
 
-def case_config(base: dict, backbone: str, size: int, bf16: bool, args) -> cfgs.Config:
+def case_config(base: dict, backbone: str, size: int, bf16: bool, batch: int, cl: bool,
+                args) -> cfgs.Config:
     over = [f"model.backbone={backbone}", f"model.input_size={size}",
-            f"train.batch_size={args.batch}", f"train.amp={str(bf16).lower()}",
-            f"train.channels_last={str(bf16).lower()}", "data.val=null", "data.monitor=[]",
+            f"train.batch_size={batch}", f"train.amp={str(bf16).lower()}",
+            f"train.channels_last={str(cl).lower()}", "data.val=null", "data.monitor=[]",
             "data.select=auto"]
     if args.data:
         over.append(f"data.train=[{{format: csv, root: '{args.data}'}}]")
@@ -103,8 +108,12 @@ def main() -> None:
     ap.add_argument("--data", type=Path, help="asgpose synth renders for the loop cases")
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "default_cpu.yaml",
                     help="recipe whose augmentation, optimizer and EMA are used")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--threads", type=int_list, default=[2], help="comma-separated")
+    ap.add_argument("--batch", type=int_list, default=[64], help="comma-separated")
+    ap.add_argument("--compile", choices=["off", "on", "both"], default="off",
+                    help="torch.compile the network (inductor)")
+    ap.add_argument("--no-channels-last", action="store_true",
+                    help="bf16 cases without channels-last (default: with, as amp auto)")
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--cases", type=parse_cases, default=CASES,
                     help="comma-separated BACKBONE:SIZE (default: resnet18_half:128,resnet18:128)")
@@ -114,7 +123,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1,
                     help="interleaved repeats of all cases; the median is printed")
     args = ap.parse_args()
-    if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.threads < 1:
+    if args.rounds < 1 or args.steps < 1 or min(args.batch) < 1 or min(args.threads) < 1:
         ap.error("--rounds, --steps, --batch and --threads must be at least 1")
     if args.data is not None and not args.data.is_dir():
         ap.error(f"--data {args.data}: not a folder")
@@ -122,45 +131,60 @@ def main() -> None:
         base = cfgs.load_config(args.config)
     except cfgs.ConfigError as e:
         ap.error(str(e))
-    torch.set_num_threads(args.threads)
     auto = precision_mod.choose("auto", "auto", "cpu")
     precisions = {"both": [False, True], "fp32": [False], "bf16": [True],
                   "auto": [auto.bf16]}[args.precision]
     pipelines = {"both": ["batch", "sample"]}.get(args.pipeline, [args.pipeline])
     kinds = ["pure"] + ([f"loop {p}" for p in pipelines] if args.data else [])
 
+    compiles = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
+    variants = [(bb, size, bf16, th, b, comp) for bb, size in args.cases for bf16 in precisions
+                for th in args.threads for b in args.batch for comp in compiles]
     speeds: dict[tuple, list[float]] = {}
     for r in range(args.rounds):
-        for backbone, size in args.cases:
-            for bf16 in precisions:
-                cfg = case_config(base, backbone, size, bf16, args)
-                prec = precision_mod.choose(bf16, bf16, "cpu")
-                for kind in kinds:
-                    step = make_step(cfg, prec)
-                    if kind == "pure":
-                        batches = pure_batches(cfg)
-                    else:
-                        c = cfgs.parse(cfgs.apply_overrides(
-                            cfg.to_dict(), [f"data.pipeline={kind.split()[1]}"]))
-                        _, batches = loop_batches(c, epoch=r)
-                    v = time_steps(step, batches, args.steps, args.batch)
-                    speeds.setdefault((backbone, size, bf16, kind), []).append(v)
-                    print(f"round {r + 1}: {backbone}:{size} {'bf16' if bf16 else 'fp32'} "
-                          f"{kind}: {v:.1f} img/s", file=sys.stderr, flush=True)
+        for v in variants:
+            backbone, size, bf16, threads, batch, compiled = v
+            torch.set_num_threads(threads)
+            cl = bf16 and not args.no_channels_last
+            cfg = case_config(base, backbone, size, bf16, batch, cl, args)
+            prec = precision_mod.choose(bf16, cl, "cpu")
+            for kind in kinds:
+                step = make_step(cfg, prec, compiled)
+                if kind == "pure":
+                    batches = pure_batches(cfg)
+                else:
+                    c = cfgs.parse(cfgs.apply_overrides(
+                        cfg.to_dict(), [f"data.pipeline={kind.split()[1]}"]))
+                    _, batches = loop_batches(c, epoch=r)
+                ips = time_steps(step, batches, args.steps, batch)
+                speeds.setdefault((*v, kind), []).append(ips)
+                print(f"round {r + 1}: {label(v)} {kind}: {ips:.1f} img/s", file=sys.stderr,
+                      flush=True)
 
-    print(f"CPU: {cpu_name()}; torch {torch.__version__}, {args.threads} threads, batch "
-          f"{args.batch}, {args.steps} steps, median of {args.rounds} interleaved round(s); "
-          f"amp auto here: {auto.name} ({auto.reason})")
-    print("| backbone | input | precision | " + " | ".join(f"{k} img/s" for k in kinds)
+    print(f"CPU: {cpu_name()}; torch {torch.__version__}, {args.steps} steps, median of "
+          f"{args.rounds} interleaved round(s); amp auto here: {auto.name} ({auto.reason})")
+    print("| case | " + " | ".join(f"{k} img/s" for k in kinds)
           + "".join(f" | {k} / pure" for k in kinds[1:]) + " |")
-    print("|---" * (3 + 2 * len(kinds) - 1) + "|")
-    for backbone, size in args.cases:
-        for bf16 in precisions:
-            med = {k: statistics.median(speeds[(backbone, size, bf16, k)]) for k in kinds}
-            cells = [f"{med[k]:.0f}" for k in kinds]
-            cells += [f"{100 * med[k] / med['pure']:.0f} %" for k in kinds[1:]]
-            print(f"| {backbone} | {size} | {'bf16' if bf16 else 'fp32'} | "
-                  + " | ".join(cells) + " |")
+    print("|---" * (2 * len(kinds)) + "|")
+    for v in variants:
+        med = {k: statistics.median(speeds[(*v, k)]) for k in kinds}
+        cells = [f"{med[k]:.0f}" for k in kinds]
+        cells += [f"{100 * med[k] / med['pure']:.0f} %" for k in kinds[1:]]
+        print(f"| {label(v)} | " + " | ".join(cells) + " |")
+
+
+def label(v: tuple) -> str:
+    backbone, size, bf16, threads, batch, compiled = v
+    return (f"{backbone}:{size} {'bf16' if bf16 else 'fp32'}, {threads} thr, batch {batch}"
+            + (", compiled" if compiled else ""))
+
+
+def int_list(text: str) -> list[int]:
+    try:
+        return [int(t) for t in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of "
+                                         "integers") from None
 
 
 def cpu_name() -> str:

@@ -2,7 +2,7 @@
 # Train the default model (configs/default_cpu.yaml) on CC0 synthetic data, in the background.
 #
 #   scripts/train_default.sh            start in the background (nohup + setsid), print PID/log
-#   scripts/train_default.sh status     is it running, last log lines, last epoch record
+#   scripts/train_default.sh status     is it running, last log lines; epoch, img/s, ETA, last val
 #   scripts/train_default.sh stop       SIGTERM the job (training checkpoints the step in flight)
 #   scripts/train_default.sh run        the job itself, in the foreground
 #
@@ -69,7 +69,9 @@ cmd_status() {
     if pid=$(running_pid); then echo "running: PID $pid"; else echo "not running"; fi
     echo "log: $LOG"
     [[ -f $LOG ]] && tr '\r' '\n' <"$LOG" | grep -v '^\s*$' | tail -n 5
-    [[ -f $RUN/metrics.jsonl ]] && echo "last epoch: $(tail -n 1 "$RUN/metrics.jsonl")"
+    # Epoch, img/s, ETA and the last validation, from the run's own files.
+    [[ -f $RUN/config.json ]] && "$PY" -c 'import sys; from asgpose.train import run_status
+print(run_status(sys.argv[1]))' "$RUN"
     return 0
 }
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import pytest
 import typer
 
-from asgpose.cli_errors import guard
+from asgpose.cli_errors import EXIT_CHECK_FAILED, guard
+from asgpose.errors import UserError
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     pass
 
 
@@ -47,14 +48,14 @@ def test_returns_the_value_when_nothing_fails():
     assert guard(lambda: 42) == 42
 
 
-@pytest.mark.parametrize("user_errors", [(ConfigError,), ("ConfigError",), (ValueError,)])
-def test_user_error_by_class_or_name_is_one_line_exit_2(capsys, user_errors):
+@pytest.mark.parametrize("user_errors", [(), (ConfigError,), (ValueError,)])
+def test_user_errors_are_one_line_exit_2(capsys, user_errors):
     code, err = _exit_and_err(capsys, _raise(ConfigError("bad\n  key")), user_errors=user_errors)
     assert (code, err) == (2, "error: bad key\n")
 
 
 def test_other_errors_name_their_type_exit_1(capsys):
-    code, err = _exit_and_err(capsys, _raise(KeyError("x")), user_errors=("ConfigError",))
+    code, err = _exit_and_err(capsys, _raise(KeyError("x")), user_errors=(OSError,))
     assert (code, err) == (1, "error: KeyError: 'x'\n")
 
 
@@ -79,3 +80,16 @@ def test_debug_env_lets_the_traceback_through(monkeypatch):
     monkeypatch.setenv("ASGPOSE_DEBUG", "1")
     with pytest.raises(KeyError):
         guard(_raise(KeyError("x")))
+
+
+def test_every_layers_user_error_is_one_class_and_exit_codes_do_not_clash():
+    """ConfigError, EvalError, ExportError are UserErrors (caught by class, not by name), and
+    no asgpose exit code means something else in asgapp's table."""
+    from asgapp.errors import ExitCode
+    from asgexport.onnx_export import ExportError
+
+    from asgpose.config import ConfigError as Cfg
+    from asgpose.evaluate import EvalError
+
+    assert all(issubclass(c, UserError) for c in (Cfg, EvalError, ExportError))
+    assert EXIT_CHECK_FAILED not in {int(c) for c in ExitCode}
