@@ -13,7 +13,7 @@ with the other two columns as its frame).
 Why the target is unbiased: ``G`` is symmetric under ``v.x -> -v.x`` and ``v.y -> -v.y``, so
 on the continuous sphere its expectation lies exactly on ``z``; on a 600-point lattice the
 discretisation error is a fraction of a degree for moderate ``lam, eta`` (see
-``tests/test_asg.py`` and ``scripts/measure_targets.py``). A Gaussian over Euler-angle bins
+``tests/test_asg.py`` and ``experiments/measure_targets.py``). A Gaussian over Euler-angle bins
 has no such symmetry at the ends of its range.
 
 Target variants (``kind``):

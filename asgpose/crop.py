@@ -73,7 +73,7 @@ def landmark_crop_box(points: np.ndarray, image_wh: tuple[int, int] | None = Non
 
 
 # Detector (YuNet 2023mar) box -> protocol framing, fitted on the 16 AFLW2000 fixtures by
-# scripts/calibrate_crop.py (medians: scale 1.606, shift (0.006, 0.079)); x shift set to 0
+# experiments/calibrate_crop.py (medians: scale 1.606, shift (0.006, 0.079)); x shift set to 0
 # by left/right symmetry. Mean IoU with the landmark protocol box 0.84 (0.78 unshifted).
 DETECTION_SCALE = 1.61
 DETECTION_SHIFT = (0.0, 0.08)

@@ -1,6 +1,6 @@
 # Target ablation (issue "The ASG-LDL method as a library", item 4): the same small, CPU-cheap
 # recipe for every target variant, so that only model.target / model.adaptive differ.
-# scripts/ablation_targets.sh runs it once per variant with --set model.target=... and writes
+# experiments/ablation_targets.sh runs it once per variant with --set model.target=... and writes
 # the table of docs/EXPERIMENTS.md. Data roots are relative to the working directory (the
 # script runs from $ASGPOSE_WORK, default /work/asgpose-work).
 #

@@ -30,7 +30,7 @@
 #   box (2.2x the face-point box), so that both the runtime's crop (zoom 1) and the tighter
 #   real-face crops of aflw-yaw-val (face-point box 0.66 of the crop: zoom ~0.68) are well
 #   inside the training range. Measured on an early checkpoint trained at zoom 0.65-1.25
-#   (scripts/diagnose_framing.py): zooming the AFLW crops out to the runtime framing cut its
+#   (experiments/diagnose_framing.py): zooming the AFLW crops out to the runtime framing cut its
 #   yaw MAE from 14.3 to 11.3 deg (profiles 33 -> 21): a large part of the real-face gap.
 #   Colour jitter, blur and noise as asgpose.datasets.augment's defaults.
 seed: 0

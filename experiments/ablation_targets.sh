@@ -3,7 +3,7 @@
 # order, augmentation, seed and budget (configs/ablation_targets.yaml), evaluate each run's
 # last.pt on the whole synthetic validation split and write a markdown table.
 #
-#   scripts/ablation_targets.sh [OUT]          (OUT default /tmp/ablation; never the repo)
+#   experiments/ablation_targets.sh [OUT]          (OUT default /tmp/ablation; never the repo)
 #
 # Environment: ASGPOSE_WORK (data roots, default /work/asgpose-work), VARIANTS (default
 # "asg official sg asg_fixed"), NICE (default 10), EXTRA (more --set items, space separated,
@@ -42,8 +42,8 @@ for v in $VARIANTS; do
   echo "$(( $(date +%s) - start ))" > "$run/train_seconds"
   nice -n "$NICE" "$BIN/asgpose" eval --data "$VAL" --format csv --model "$run/last.pt" \
     --json "$run/eval.json.tmp" --per-image "$run/per_image.csv" --threads 1 --no-progress
-  nice -n "$NICE" "$BIN/python" "$REPO/scripts/ablation_targets_report.py" params \
+  nice -n "$NICE" "$BIN/python" "$REPO/experiments/ablation_targets_report.py" params \
     "$run/last.pt" --data "$VAL" --out "$run/params.json"
   mv "$run/eval.json.tmp" "$run/eval.json"
 done
-"$BIN/python" "$REPO/scripts/ablation_targets_report.py" table "$OUT" $VARIANTS | tee "$OUT/table.md"
+"$BIN/python" "$REPO/experiments/ablation_targets_report.py" table "$OUT" $VARIANTS | tee "$OUT/table.md"

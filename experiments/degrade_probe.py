@@ -1,6 +1,6 @@
 """Does image quality explain a model's error? Evaluate crops degraded before the model.
 
-    python scripts/degrade_probe.py --data DIR --format csv|aflw-yaw [--model M] [--n 1000]
+    python experiments/degrade_probe.py --data DIR --format csv|aflw-yaw [--model M] [--n 1000]
 
 Each crop (after the protocol framing, at the model's input size) is degraded one way at a
 time: downscaled by 2 or 3 and scaled back (a small face), JPEG at quality 25, grey. If the

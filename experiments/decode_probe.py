@@ -1,6 +1,6 @@
 """How a checkpoint's decoding changes its validation figures (a measurement, not a test).
 
-    python scripts/decode_probe.py CHECKPOINT [--synth-val DIR] [--aflw DIR]
+    python experiments/decode_probe.py CHECKPOINT --synth-val DIR [--aflw DIR]
                                   [--temperatures 1 0.6 0.4 0.25 0.1 0.05]
                                   [--ensemble MODEL ...]
 
@@ -16,7 +16,6 @@ networks in one file would give for the same cost as flip averaging. Validation 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,6 @@ from asgpose import geometry, preprocess
 from asgpose.models import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
-WORK = Path(os.environ.get("ASGPOSE_WORK", "/work/asgpose-work"))
 
 
 class Mirrored:
@@ -80,7 +78,8 @@ def line(records, M: np.ndarray) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("checkpoint", type=Path)
-    ap.add_argument("--synth-val", type=Path, default=WORK / "synth" / "val_v3_128")
+    ap.add_argument("--synth-val", type=Path, required=True,
+                    help="synthetic val renders (asgpose synth --split val)")
     ap.add_argument("--aflw", type=Path, default=REPO.parent / "shared" / "data" / "aflw-yaw-val")
     ap.add_argument("--temperatures", type=float, nargs="+",
                     default=[1.0, 0.6, 0.4, 0.25, 0.1, 0.05])

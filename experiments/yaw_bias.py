@@ -1,6 +1,6 @@
 """Signed yaw error by yaw bin on real faces: where a model under- or over-turns.
 
-    python scripts/yaw_bias.py [--model M.onnx|M.pt] [--data ../shared/data/aflw-yaw-val]
+    python experiments/yaw_bias.py [--model M.onnx|M.pt] [--data ../shared/data/aflw-yaw-val]
                                [--[no-]flip-average]
                                [--fsanet ../shared/peers/fsanet] [--edges -100 -75 ... 100]
 

@@ -1,7 +1,7 @@
 """How much of a full-pose Euler MAE is the decomposition's jump at |yaw| = 90 degrees.
 
     asgpose eval --data DIR --format csv --per-image rows.csv
-    python scripts/euler_branches.py rows.csv [--edges 0 30 60 80 90 100]
+    python experiments/euler_branches.py rows.csv [--edges 0 30 60 80 90 100]
 
 A rotation has two Euler triplets, ``(p, y, r)`` and ``(p+180, 180-y, r+180)``; the
 decomposition keeps the one with |yaw| <= 90, so a label and a prediction a few degrees

@@ -5,7 +5,7 @@ the normalised entropy of the target over the lattice (1 = uniform), the angle b
 target's expected vector and the true column (the bias; mean, 99th percentile, max) and the
 length of that expected vector. A second table gives the Euler-bin baseline's bias.
 
-    .venv/bin/python scripts/measure_targets.py [--n 2000] [--m 600] [--seed 0]
+    .venv/bin/python experiments/measure_targets.py [--n 2000] [--m 600] [--seed 0]
 """
 
 from __future__ import annotations

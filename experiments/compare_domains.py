@@ -1,6 +1,6 @@
 """Where the renders differ from real faces: landmark layout, brightness, sharpness.
 
-    python scripts/compare_domains.py [--aflw DIR] [--synth DATASET] [--assets DIR] [--n N]
+    python experiments/compare_domains.py [--aflw DIR] [--synth DATASET] [--assets DIR] [--n N]
 
 1. **Frontal landmark layout.** The 21 AFLW face points in units of their own box (x, y in
    [0, 1]; medians), for the near-frontal faces of ``aflw-yaw-val`` (|yaw| < 12) and for

@@ -1,6 +1,6 @@
 """How a model's yaw error depends on the camera distance (perspective), on renders.
 
-    python scripts/bias_by_distance.py [--model M.onnx] [--distances 0.4 0.7 1 2 3]
+    python experiments/bias_by_distance.py [--model M.onnx] [--distances 0.4 0.7 1 2 3]
                                        [--neck-follow 1] [--off-axis 0]
                                        [--identities 25] [--per-identity 10]
 

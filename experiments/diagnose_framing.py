@@ -1,7 +1,7 @@
 """How much of a model's real-face yaw error comes from the crop framing.
 
-    python scripts/diagnose_framing.py CHECKPOINT [--data ../shared/data/aflw-yaw-val] [--n 1500]
-                                      [--zooms 1.2 1.47] [--shifts]
+    python experiments/diagnose_framing.py CHECKPOINT [--data ../shared/data/aflw-yaw-val]
+        [--n 1500] [--zooms 1.2 1.47] [--shifts]
 
 The aflw-yaw-val crops are tighter than the project's protocol/runtime crop: their face-point
 box is about 0.66 of the crop, against 1/2.2 = 0.45 for ``crop.landmark_crop_box`` (margin

@@ -1,4 +1,4 @@
-"""Helpers of scripts/ablation_targets.sh: the ASG parameters a run predicts, and the table.
+"""Helpers of experiments/ablation_targets.sh: the ASG parameters a run predicts, and the table.
 
     ablation_targets_report.py params RUN/last.pt --data VAL [--limit 500] --out RUN/params.json
     ablation_targets_report.py table OUT asg official sg asg_fixed     (markdown on stdout)

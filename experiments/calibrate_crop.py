@@ -10,7 +10,7 @@ time, nothing written) this takes the highest-scoring YuNet face and the protoco
     scale   = median( ((w_l + h_l) / 2) / max(w_d, h_d) )
     shift_x = median( (cx_l - cx_d) / (scale * max(w_d, h_d)) ), same for y
 
-Usage: python scripts/calibrate_crop.py [--fixtures DIR]
+Usage: python experiments/calibrate_crop.py [--fixtures DIR]
 """
 
 from __future__ import annotations
