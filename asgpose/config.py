@@ -98,6 +98,10 @@ class TrainConfig:
     #: Exponential moving average of the weights (asgpose.ema); 0 = off. When on,
     #: validation, monitors and best.pt use the average.
     ema_decay: float = 0.0
+    #: Warm start (a new run only): the weights of an exported ``.onnx`` file (read back from
+    #: its initializers, asgpose.models.onnx_weights) or of a ``.pt`` checkpoint, for the
+    #: same architecture as ``model``. None: from scratch (or ``model.pretrained``).
+    init_from: str | None = None
 
 
 @dataclass(frozen=True)
@@ -272,6 +276,8 @@ def _check_train(t: TrainConfig) -> None:
             raise ConfigError(f"train.{k} must be true, false or auto, got {v!r}")
     if t.threads is not None and not _positive_int(t.threads):
         raise ConfigError(f"train.threads must be null or a positive integer, got {t.threads!r}")
+    if t.init_from is not None and not isinstance(t.init_from, str):
+        raise ConfigError(f"train.init_from must be a path or null, got {t.init_from!r}")
     every = t.checkpoint_every_steps
     if every is not None and (not isinstance(every, int) or isinstance(every, bool) or every < 0):
         raise ConfigError(f"train.checkpoint_every_steps must be an integer >= 0, got {every!r}")
@@ -296,6 +302,8 @@ def _check_data(c: Config, check_paths: bool) -> None:
                           f"got {d.val_limit!r}")
     if d.aug not in (None, False, True) and not isinstance(d.aug, dict):
         raise ConfigError(f"data.aug must be a mapping, true or null, got {d.aug!r}")
+    if check_paths and c.train.init_from and not Path(c.train.init_from).is_file():
+        raise ConfigError(f"train.init_from: no file {c.train.init_from}")
     monitor_sources(c, check_paths)
     source, _ = select_spec(c)
     if source is not None and source != "val" and source not in \

@@ -294,6 +294,26 @@ def build_model(cfg: Config, device: torch.device, prec: precision_mod.Precision
     return model
 
 
+def warm_start(model: nn.Module, path: str | Path) -> None:
+    """Load ``train.init_from``'s weights into ``model``: an exported ``.onnx`` (BatchNorm
+    folded, see asgpose.models.onnx_weights) or a ``.pt`` checkpoint. ConfigError when the
+    architecture differs."""
+    from asgpose.models.onnx_weights import OnnxWeightsError, load_onnx_weights
+
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".onnx":
+            load_onnx_weights(model, path)
+        else:
+            sd = torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+            model.load_state_dict(sd)
+    except OnnxWeightsError as e:
+        raise ConfigError(f"train.init_from: {e}") from e
+    except (OSError, KeyError, RuntimeError, TypeError) as e:
+        raise ConfigError(f"train.init_from: {path} does not fit the model: "
+                          f"{' '.join(str(e).split())[:300]}") from e
+
+
 def build_optimizer(cfg: Config, model: nn.Module) -> torch.optim.Optimizer:
     t = cfg.train
     opt_cls = torch.optim.AdamW if t.optimizer == "adamw" else torch.optim.Adam
@@ -376,6 +396,8 @@ def train(cfg: dict[str, Any] | Config, out_dir: str | Path, resume: bool = Fals
                              "loss_sum": {}, "history": [], "best": None}
     if ckpt is not None:
         model.load_state_dict(ckpt["state_dict"])
+    elif t.init_from:
+        warm_start(model, t.init_from)
     ema = WeightEma(model, float(t.ema_decay)) if t.ema_decay else None
     if ckpt is not None:
         if ema is not None and "ema" in ckpt:

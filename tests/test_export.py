@@ -192,3 +192,50 @@ def test_decode_temperature_and_flip_default_are_exported(tmp_path):
     q = create_model("quaternion", backbone="tiny", input_size=32).eval()
     with pytest.raises(ExportError, match="temperature"):
         export_onnx(q, tmp_path / "q.onnx", temperature=0.5)
+
+
+@pytest.mark.parametrize("backbone", ["resnet18_half", "resnet18"])
+def test_weights_read_back_from_onnx_compute_what_the_file_computes(backbone, tmp_path):
+    """BatchNorm is folded into the convolutions by the exporter; read back, the model in eval
+    mode matches the original (with non-trivial BatchNorm statistics) and the file."""
+    from asgpose.models.onnx_weights import model_from_onnx
+
+    model = _model(backbone, 32)
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.running_mean.copy_(torch.randn(mod.num_features, generator=g) * 0.2)
+                mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+                mod.weight.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+                mod.bias.copy_(torch.randn(mod.num_features, generator=g) * 0.1)
+    path = export_onnx(model, tmp_path / "m.onnx", data_license="CC0-1.0")
+    back = model_from_onnx(path)
+    assert back.config["backbone"] == backbone
+    x = torch.randn(2, 3, 32, 32, generator=g)
+    with torch.no_grad():
+        a, b = model(x), back(x)
+    assert torch.allclose(a["logits"], b["logits"], atol=1e-4)
+    assert torch.allclose(a["matrix"], b["matrix"], atol=1e-5)
+
+
+def test_warm_start_from_onnx_and_a_mismatch_is_a_config_error(tmp_path):
+    from asgpose import config as cfgs
+    from asgpose import train as tr
+    from asgpose.models.onnx_weights import model_from_onnx
+
+    path = export_onnx(_model("resnet18_half", 32), tmp_path / "m.onnx", data_license="CC0-1.0")
+    write_csv_dataset(tmp_path / "d", n=8, size=32)
+    cfg = cfgs.apply_overrides(cfgs.DEFAULTS, [
+        f"data.train=[{{format: csv, root: {tmp_path / 'd'}}}]", "model.backbone=resnet18_half",
+        "model.input_size=32", "model.lattice_size=60", "batch_size=4", "epochs=1",
+        "amp=false", f"init_from={path}", "data.num_workers=0"])
+    state = tr.train(cfg, tmp_path / "run", progress=False, stop_at_step=1)
+    assert state["global_step"] == 1
+    want = model_from_onnx(path).state_dict()
+    m = create_model("asg", backbone="resnet18_half", input_size=32, lattice_size=60)
+    tr.warm_start(m, path)
+    assert all(torch.equal(m.state_dict()[k], want[k]) for k in want)
+    bad = cfgs.apply_overrides(cfg, ["model.backbone=resnet18"])
+    with pytest.raises(cfgs.ConfigError, match="train.init_from: .*does not match"):
+        tr.train(bad, tmp_path / "run2", progress=False, stop_at_step=1)
