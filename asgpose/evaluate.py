@@ -280,6 +280,32 @@ def _bins(abs_yaw: np.ndarray) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+def peer_figures(records: Sequence, e_pred: np.ndarray, true_yaw: np.ndarray
+                 ) -> dict[str, Any] | None:
+    """Pitch and roll against a peer's estimate (``PoseRecord.peer_deg``), where records carry
+    one: ``n``, ``pitch_median`` / ``roll_median`` (signed, prediction minus peer),
+    ``pitch_mae`` / ``roll_mae``, and the same per |label yaw| bin. A peer is not ground
+    truth: these show systematic offsets, they rank nothing. None without a peer."""
+    have = np.array([r.peer_deg is not None for r in records], bool)
+    if not have.any():
+        return None
+    peer = np.stack([records[i].peer_deg for i in np.flatnonzero(have)])
+    d = e_pred[have][:, [0, 2]] - peer[:, [0, 2]]
+    d = (d + 180.0) % 360.0 - 180.0  # angles, not numbers: -179 and 179 are 2 apart
+
+    def figures(m: np.ndarray) -> dict[str, Any]:
+        if not m.any():
+            return {"n": 0}
+        return {"n": int(m.sum()), "pitch_median": float(np.median(d[m, 0])),
+                "pitch_mae": float(np.abs(d[m, 0]).mean()),
+                "roll_median": float(np.median(d[m, 1])),
+                "roll_mae": float(np.abs(d[m, 1]).mean())}
+
+    out = figures(np.ones(len(d), bool))
+    out["bins"] = {name: figures(m) for name, m in _bins(np.abs(true_yaw[have]))}
+    return out
+
+
 def summarize(records: Sequence, matrices: np.ndarray, found: np.ndarray,
               crop: str = "landmarks") -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Figures of the found faces and one row per record.
@@ -312,6 +338,9 @@ def summarize(records: Sequence, matrices: np.ndarray, found: np.ndarray,
             rows.append({"name": r.name, "pred_pitch": e_pred[k, 0], "pred_yaw": e_pred[k, 1],
                          "pred_roll": e_pred[k, 2], "true_yaw": true_yaw[k],
                          "err_yaw": err[k], "confidence": conf[k]})
+        peer = peer_figures(sel, e_pred, true_yaw)
+        if peer is not None:
+            result["peer"] = peer
     else:
         R_true = np.stack([r.R for r in sel]) if sel else np.zeros((0, 3, 3))
         e_true = geometry.matrix_to_euler_deg(R_true)

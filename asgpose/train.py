@@ -613,6 +613,9 @@ def epoch_line(record: dict[str, Any], evals: dict, rate: dict, steps_left: int,
         if n != "val":
             shown[n] = {k: round(record[n][k], 3) for k in ("mae", "yaw")
                         if isinstance(record[n].get(k), float)}
+            peer = record[n].get("peer")
+            if peer and peer.get("n"):
+                shown[n]["pitch-peer"] = round(peer["pitch_median"], 2)
     line = f"epoch {record['epoch']}/{epochs}: loss {record['loss']:.4f}"
     if shown:
         line += f" val {shown}"

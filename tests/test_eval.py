@@ -282,3 +282,28 @@ def test_eval_without_model_uses_the_shipped_model(csv_data):
     for key in ("asgpose.input_size", "asgpose.color_order", "asgpose.mean", "asgpose.std",
                 "asgpose.lattice_size", "asgpose.version", "asgpose.model_version"):
         assert meta.get(key), key
+
+
+def test_peer_file_gives_pitch_and_roll_offsets_against_the_peer(tmp_path):
+    """aflw-yaw-val's peer file becomes records' peer_deg (empty rows: none); summarize reports
+    prediction minus peer (median, MAE, per |yaw| bin), wrapping angles."""
+    from asgpose.datasets import read_dataset
+
+    write_yaw_dataset(tmp_path, [10.0, -40.0, 70.0, 5.0])
+    (tmp_path / "peer_mediapipe_pose.csv").write_text(
+        "name,mp_pitch,mp_yaw,mp_roll\nimage00000.jpg,1.0,9.0,-2.0\n"
+        "image00001.jpg,-3.0,-38.0,179.0\nimage00002.jpg,,,\nimage00003.jpg,0,4,0\n")
+    recs = read_dataset(tmp_path, "aflw-yaw")
+    assert recs[2].peer_deg is None and np.allclose(recs[1].peer_deg, [-3.0, -38.0, 179.0])
+    pred = np.array([[5.0, 10.0, 0.0], [-1.0, -40.0, -179.0], [0, 70, 0], [4.0, 5.0, 1.0]])
+    M = geometry.euler_deg_to_matrix(pred)
+    result, _ = evaluate.summarize(recs, M, np.ones(4, bool))
+    peer = result["peer"]
+    assert peer["n"] == 3
+    assert peer["pitch_median"] == pytest.approx(4.0)  # +4, +2, +4
+    assert peer["pitch_mae"] == pytest.approx(10.0 / 3)
+    assert peer["roll_median"] == pytest.approx(2.0)  # +2, +2 (not -358), +1
+    assert peer["bins"]["30-60"]["n"] == 1 and peer["bins"]["60-99"] == {"n": 0}
+    (tmp_path / "peer_mediapipe_pose.csv").unlink()
+    result, _ = evaluate.summarize(read_dataset(tmp_path, "aflw-yaw"), M, np.ones(4, bool))
+    assert "peer" not in result

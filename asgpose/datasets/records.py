@@ -28,6 +28,8 @@ class PoseRecord:
     for yaw-only labels. ``yaw_deg``: the label's yaw in the project convention (set whenever
     the source has a yaw). ``box``: ``(4,)`` protocol crop box ``(x0, y0, x1, y1)`` in image
     pixels, None when the whole image is the crop. ``name``: a stable id, unique in a dataset.
+    ``peer_deg``: a peer model's ``(pitch, yaw, roll)`` estimate where the source ships one
+    (aflw-yaw-val's ``peer_mediapipe_pose.csv``): not a label, for bias checks only.
     """
 
     image: Path
@@ -36,6 +38,7 @@ class PoseRecord:
     box: np.ndarray | None
     name: str
     index: int | None = None
+    peer_deg: np.ndarray | None = None
 
     @property
     def euler_deg(self) -> np.ndarray | None:
