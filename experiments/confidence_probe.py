@@ -1,0 +1,96 @@
+"""Which per-face score tracks a model's error on real faces (issue 23, "a confidence worth its
+column"): validation only, nothing is fitted.
+
+    python experiments/confidence_probe.py [--model M.onnx] [--data ../shared/data/aflw-yaw-val]
+
+For each aflw-yaw-val crop (the whole crop, flip averaging as the file says): the absolute
+yaw error, and candidate scores of how unsure the model is:
+
+* ``flip``: the angle (deg) between the pose of the crop and the mirrored-back pose of its
+  mirror (computed anyway when flip averaging is on);
+* ``spread_T1``: 1 - mean column norm of the expected vectors at decode temperature 1
+  (the predicted distributions' spread; the file's own T is usually far lower);
+* ``norm_file``: 1 - the CSV's current ``confidence`` (mean column norm at the file's T).
+
+Prints each score's Spearman correlation with the absolute yaw error and the yaw MAE of the
+most and least confident quarters.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from asgpose import evaluate as ev
+from asgpose import geometry
+from asgpose.datasets import read_dataset
+from asgpose.datasets.records import load_image
+from asgpose.models.onnx_weights import model_from_onnx
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra = np.argsort(np.argsort(a)).astype(np.float64)
+    rb = np.argsort(np.argsort(b)).astype(np.float64)
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", type=Path, default=REPO / "app" / "models" /
+                    "asgpose_default.onnx")
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" /
+                    "aflw-yaw-val")
+    ap.add_argument("--n", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    recs = read_dataset(args.data, "aflw-yaw")[: args.n]
+    onnx_pred = ev.OnnxPredictor(args.model, args.threads)
+    model = model_from_onnx(args.model)
+    size = int(model.config["input_size"])
+    errs, flip, spread, norm = [], [], [], []
+    for lo in range(0, len(recs), 64):
+        batch = recs[lo:lo + 64]
+        crops = np.stack([load_image(r) for r in batch])
+        from asgpose import crop
+
+        crops = np.stack([crop.crop(c, crop.box_or_image(None, c), size) for c in crops])
+        x = onnx_pred.to_input(crops)
+        xm = onnx_pred.to_input(crops[:, :, ::-1])
+        M = np.asarray(onnx_pred.predict(x), np.float64).reshape(-1, 3, 3)
+        Mm = np.asarray(onnx_pred.predict(xm), np.float64).reshape(-1, 3, 3)
+        Mb = geometry.mirror_x(Mm)
+        Mf = geometry.flip_average(M, Mm) if onnx_pred.flip_average else M
+        R = geometry.nearest_rotation(Mf)
+        yaw = geometry.matrix_to_euler_deg(R)[:, 1]
+        errs.append(np.abs(yaw - np.array([r.yaw_deg for r in batch])))
+        flip.append(geometry.geodesic_deg(geometry.nearest_rotation(M),
+                                          geometry.nearest_rotation(Mb)))
+        norm.append(1 - np.linalg.norm(Mf, axis=-2).mean(-1))
+        with torch.no_grad():
+            out = model(torch.from_numpy(x))
+        spread.append(1 - np.linalg.norm(out["matrix"].numpy(), axis=-2).mean(-1))
+    err = np.concatenate(errs)
+    print(f"{args.model.name}: {len(err)} faces, yaw MAE {err.mean():.2f}")
+    print("| score | Spearman with abs. yaw error | MAE, most confident 25 % | least "
+          "confident 25 % |")
+    print("|---|---|---|---|")
+    scores = {k: np.concatenate(v) for k, v in
+              (("flip", flip), ("spread_T1", spread), ("norm_file", norm))}
+    # Combinations without fitted weights: the sum of the scores' ranks (each in [0, 1]).
+    ranks = {k: np.argsort(np.argsort(v)) / (len(v) - 1) for k, v in scores.items()}
+    scores["flip+norm_file"] = ranks["flip"] + ranks["norm_file"]
+    scores["flip+spread_T1"] = ranks["flip"] + ranks["spread_T1"]
+    for name, s in scores.items():
+        q1, q3 = np.quantile(s, [0.25, 0.75])
+        print(f"| {name} | {spearman(s, err):.3f} | {err[s <= q1].mean():.2f} | "
+              f"{err[s >= q3].mean():.2f} |")
+
+
+if __name__ == "__main__":
+    main()
