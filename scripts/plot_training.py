@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from asgpose.atomic import atomic_path
 
 COLOURS = [(200, 120, 0), (60, 160, 60), (30, 30, 220), (160, 60, 160), (0, 150, 200)]
 
@@ -87,10 +88,11 @@ def main() -> None:
     args = ap.parse_args()
     epochs, lines = series(args.metrics)
     img = render(epochs, lines, args.bar, args.title or str(args.metrics))
-    tmp = args.out.with_name(f".{args.out.name}.tmp.png")
-    if not cv2.imwrite(str(tmp), img):
-        raise SystemExit(f"error: cannot write {args.out}")
-    os.replace(tmp, args.out)
+    ok, png = cv2.imencode(".png", img)
+    if not ok:
+        raise SystemExit(f"error: cannot encode {args.out}")
+    with atomic_path(args.out) as tmp:
+        tmp.write_bytes(png.tobytes())
     print(f"wrote {args.out}")
 
 

@@ -35,6 +35,8 @@ import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 
+from asgpose.atomic import atomic_path, write_text_atomic
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("ASGPOSE_SHARED", REPO.parent / "shared"))
 SHIPPED = REPO / "app" / "models" / "asgpose_default.onnx"
@@ -171,9 +173,8 @@ def main() -> int:
             print("dry run: nothing shipped")
             return 0
 
-        tmp = SHIPPED.with_name(f".{SHIPPED.name}.tmp")
-        shutil.copyfile(cand, tmp)
-        os.replace(tmp, SHIPPED)
+        with atomic_path(SHIPPED) as tmp:
+            shutil.copyfile(cand, tmp)
         record = {
             "model": str(SHIPPED.relative_to(REPO)),
             "bytes": SHIPPED.stat().st_size,
@@ -191,10 +192,7 @@ def main() -> int:
                 f"asgpose eval --data {d} --format {f}" for _, d, f in sets],
             "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
         }
-        RECORD.parent.mkdir(parents=True, exist_ok=True)
-        tmp = RECORD.with_name(f".{RECORD.name}.tmp")
-        tmp.write_text(json.dumps(record, indent=2) + "\n")
-        os.replace(tmp, RECORD)
+        write_text_atomic(RECORD, json.dumps(record, indent=2) + "\n")
         print(f"shipped {SHIPPED} ({record['bytes']:,} bytes, sha256 {record['sha256'][:12]}); "
               f"figures in {RECORD}")
         return 0
