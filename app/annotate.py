@@ -54,6 +54,15 @@ def draw(image: np.ndarray, res: FrameResult) -> np.ndarray:
     return out
 
 
+def frames_in(path: str | Path) -> int:
+    """The frame count a video file declares (its header / index), -1 if it does not open."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        return int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else -1
+    finally:
+        cap.release()
+
+
 class AnnotatedVideoSink:
     """Writes annotated frames; the writer opens on the first frame (its size)."""
 
@@ -99,6 +108,13 @@ class AnnotatedVideoSink:
         if self.frames == 0:
             self.abort()
             return
+        # OpenCV's writers ignore failed writes (a full disk): a file that does not read back
+        # with the frames written is not committed. One frame of slack: containers without a
+        # frame count (.mkv) declare one from the duration.
+        if frames_in(self.tmp) < max(1, self.frames - 1):
+            self.abort()
+            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                           f"cannot write video {self.path}: the file is incomplete (disk full?)")
         try:
             os.replace(self.tmp, self.path)
         except OSError as e:

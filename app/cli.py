@@ -19,16 +19,47 @@ from pathlib import Path  # noqa: E402
 from typing import Annotated  # noqa: E402
 
 import typer  # noqa: E402
+from typer.core import TyperGroup  # noqa: E402
 
-from .errors import AppError, ExitCode, Interrupted  # noqa: E402
+from .errors import AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Real-time head pose from video, camera, streams and images "
-                       "(asgpose ONNX models; no torch).")
+# click's base exception, from click or from the copy newer typer releases vendor.
+_ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
 
 
 def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
+
+
+class _OneLineUsageErrors(TyperGroup):
+    """Command-line errors (bad option values, missing arguments) as one line and exit 2,
+    like every other error, instead of click's multi-line usage box."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+             **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _ClickException as e:
+            if type(e).__name__ == "NoArgsIsHelpError":
+                # Bare `asgapp`: the help (printed already when typer renders it with rich).
+                if e.format_message().strip():
+                    _say(e.format_message())
+            else:
+                _say(f"asgapp: error: {' '.join(e.format_message().split())} "
+                     f"(see asgapp --help)")
+            sys.exit(e.exit_code)
+        except typer.Abort:
+            _say("asgapp: error: aborted")
+            sys.exit(int(ExitCode.INTERNAL))
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+app = typer.Typer(cls=_OneLineUsageErrors, add_completion=False, no_args_is_help=True,
+                  pretty_exceptions_enable=False,
+                  help="Real-time head pose from video, camera, streams and images "
+                       "(asgpose ONNX models; no torch).")
 
 
 def _raise_interrupted(signum, _frame):
@@ -48,6 +79,13 @@ def handled(fn):
         except AppError as e:
             _say(f"asgapp: error: {e.message}")
             raise typer.Exit(int(e.code)) from None
+        except (StdoutClosed, BrokenPipeError):
+            # `asgapp video V | head`: the reader has what it wanted; end quietly, as a tool
+            # that SIGPIPE stops does (the sink already detached stdout).
+            from .sinks import discard_stream
+
+            discard_stream(sys.stdout)
+            raise typer.Exit(int(ExitCode.BROKEN_PIPE)) from None
         except (Interrupted, KeyboardInterrupt) as e:
             signum = getattr(e, "signum", signal.SIGINT)
             _say(f"asgapp: interrupted (signal {signum}); finished output was kept")
@@ -68,8 +106,11 @@ def handled(fn):
     return wrapper
 
 
+# readable=False on every path: the runtime checks them itself, with its own exit codes
+# (typer's check would answer a usage error, 2, with a multi-line box).
 ModelOpt = Annotated[Path | None, typer.Option(
-    "--model", help="Pose model (.onnx from asgexport). Default: the shipped model.")]
+    "--model", readable=False,
+    help="Pose model (.onnx from asgexport). Default: the shipped model.")]
 MaxFacesOpt = Annotated[int, typer.Option(
     "--max-faces", min=0, help="Keep at most K faces per frame, best detector score first "
                                "(0: all).")]
@@ -91,9 +132,9 @@ ThreadsOpt = Annotated[int, typer.Option(
 ProgressOpt = Annotated[bool | None, typer.Option(
     "--progress/--no-progress", help="Progress bar (default: when stderr is a terminal).")]
 AnnotateOpt = Annotated[Path | None, typer.Option(
-    "--annotate", help="Also write an annotated video (.mp4: mp4v, .avi: MJPG).")]
+    "--annotate", readable=False, help="Also write an annotated video (.mp4: mp4v, .avi: MJPG).")]
 OutCsvOpt = Annotated[Path | None, typer.Option(
-    "--out", "-o", help="Poses CSV (default: stdout).")]
+    "--out", "-o", readable=False, help="Poses CSV (default: stdout).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
 
 
@@ -119,11 +160,12 @@ def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max
                 quiet: bool, flip_average: bool | None = None) -> None:
     from .annotate import AnnotatedVideoSink
     from .runner import build_parts, make_pipeline
-    from .sinks import CsvSink, StdoutSink
+    from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import open_source
 
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average)
     source = open_source(source_spec)
+    check_outputs(source.input_files, [out, annotate])
     parts = build_parts(opts)
     fps = getattr(source, "fps", 30.0)
     sinks = []
@@ -203,7 +245,7 @@ def webcam(
 @app.command()
 @handled
 def image(
-    images: Annotated[list[Path], typer.Argument(help="Image files.")],
+    images: Annotated[list[Path], typer.Argument(readable=False, help="Image files.")],
     out: OutCsvOpt = None,
     model: ModelOpt = None,
     max_faces: MaxFacesOpt = 0,
@@ -213,11 +255,12 @@ def image(
 ) -> None:
     """Poses of the faces in still images: the CSV schema with a leading 'image' column."""
     from .runner import build_parts, make_pipeline
-    from .sinks import CsvSink, StdoutSink
+    from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import ImageFiles
 
     opts = _options(model, det_size, threads, max_faces, flip_average=flip_average)
     source = ImageFiles(list(images))
+    check_outputs(source.input_files, [out])
     parts = build_parts(opts)
     sink = CsvSink(out, prefix_column="image") if out is not None else StdoutSink("image")
     stats = make_pipeline(opts, parts, [sink], 1.0).run(source)
@@ -228,8 +271,9 @@ def image(
 @app.command()
 @handled
 def batch(
-    in_dir: Annotated[Path, typer.Argument(help="Folder of videos.")],
-    out_dir: Annotated[Path, typer.Option("--out-dir", help="One CSV per video goes here.")],
+    in_dir: Annotated[Path, typer.Argument(readable=False, help="Folder of videos.")],
+    out_dir: Annotated[Path, typer.Option("--out-dir", readable=False,
+                                          help="One CSV per video goes here.")],
     workers: Annotated[int, typer.Option("--workers", "-j", min=1,
                                          help="Videos processed in parallel.")] = 1,
     model: ModelOpt = None,
@@ -296,7 +340,7 @@ def batch(
             import multiprocessing as mp
 
             pool = mp.get_context("spawn").Pool(min(workers, len(todo)), batch_mod.worker_init,
-                                                (opts,))
+                                                (opts, os.getpid()))
             try:
                 for name, code, msg, n, _ in pool.imap_unordered(batch_mod.work, todo):
                     tally(name, code, msg, n)
@@ -318,8 +362,9 @@ def batch(
 @app.command()
 @handled
 def plot(
-    csv: Annotated[Path, typer.Argument(help="Poses CSV written by asgapp.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")] = Path("plot.png"),
+    csv: Annotated[Path, typer.Argument(readable=False, help="Poses CSV written by asgapp.")],
+    out: Annotated[Path, typer.Option("--out", "-o", readable=False,
+                                      help="PNG to write.")] = Path("plot.png"),
 ) -> None:
     """Yaw, pitch and roll over time per face, as a PNG."""
     from .plot import plot_csv

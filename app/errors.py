@@ -6,6 +6,7 @@ CLI turns :class:`AppError` into that, never into a traceback.
 
 from __future__ import annotations
 
+import signal
 from enum import IntEnum
 
 
@@ -23,16 +24,21 @@ class ExitCode(IntEnum):
     INPUT_EMPTY = 5
     #: A URL scheme the runtime does not read.
     UNSUPPORTED_URL = 6
-    #: The pose model file is missing, not ONNX, or has the wrong inputs/outputs.
+    #: The pose model file is missing, not ONNX, has the wrong inputs/outputs, or bad
+    #: ``asgpose.*`` metadata.
     MODEL_INVALID = 7
     #: No ``--model`` and the packaged default model is missing (a broken installation).
     NO_MODEL = 8
-    #: An output path cannot be written.
+    #: An output path cannot be written (folder missing, permissions, disk full), or it is an
+    #: input or another output of the same run (writing it would destroy that file).
     OUTPUT_UNWRITABLE = 9
     #: ``batch``: at least one file failed (the others were processed).
     BATCH_FAILURES = 10
     #: Stopped by SIGINT (Ctrl-C): 128 + 2, the shell convention.
     INTERRUPTED = 130
+    #: The reader of stdout went away (``asgapp video V | head``): 128 + 13, what a shell
+    #: reports for a tool that SIGPIPE ended. No message, like such a tool.
+    BROKEN_PIPE = 141
     #: Stopped by SIGTERM: 128 + 15.
     TERMINATED = 143
 
@@ -56,3 +62,10 @@ class Interrupted(Exception):
     def __init__(self, signum: int) -> None:
         super().__init__(f"interrupted by signal {signum}")
         self.signum = signum
+
+
+class StdoutClosed(Interrupted):
+    """stdout's reader closed the pipe (EPIPE): the run stops as on a signal, quietly."""
+
+    def __init__(self) -> None:
+        super().__init__(signal.SIGPIPE)

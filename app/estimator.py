@@ -8,6 +8,7 @@ expected left/down/front vectors. The preprocessing is read from the model's
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -50,6 +51,65 @@ def postprocess(matrix: np.ndarray) -> Poses:
     return Poses(R, geometry.matrix_to_euler_deg(R), conf)
 
 
+#: Accepted crop sides S (``asgpose.input_size`` or the declared input), as in the C++ client.
+MIN_INPUT_SIZE, MAX_INPUT_SIZE = 16, 4096
+
+
+def _bad_metadata(path: Path, key: str, value: str, what: str) -> AppError:
+    return AppError(ExitCode.MODEL_INVALID, f"{path}: bad model metadata {key}='{value}' ({what})")
+
+
+def input_size_from(meta: Mapping[str, str], shape: Sequence, path: Path) -> int:
+    """The crop side S: ``asgpose.input_size``, else the declared input's fixed size.
+
+    A size the declared input contradicts is refused: a runtime that does not enforce declared
+    shapes (cv::dnn) would run the model on the wrong crops and give wrong poses silently.
+    """
+    declared = [d if isinstance(d, int) and d > 0 else None for d in shape[2:4]]
+    text = meta.get("asgpose.input_size", "")
+    if not text:
+        size = declared[0]
+        if size is None or not MIN_INPUT_SIZE <= size <= MAX_INPUT_SIZE:
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"pose model has no asgpose.input_size metadata and no fixed input "
+                           f"size: {path}")
+        return size
+    digits = text.strip()
+    if not (digits.isascii() and digits.isdigit()
+            and MIN_INPUT_SIZE <= int(digits) <= MAX_INPUT_SIZE):
+        raise _bad_metadata(path, "asgpose.input_size", text,
+                            f"an integer in {MIN_INPUT_SIZE}..{MAX_INPUT_SIZE}")
+    size = int(digits)
+    if any(d is not None and d != size for d in declared):
+        dims = "x".join("?" if d is None else str(d) for d in declared)
+        raise AppError(ExitCode.MODEL_INVALID,
+                       f"{path}: asgpose.input_size={size} contradicts the declared input size "
+                       f"{dims}")
+    return size
+
+
+def spec_from(meta: Mapping[str, str], path: Path) -> preprocess.InputSpec:
+    """:func:`asgpose.preprocess.spec_from_metadata`, with finite means and positive stds.
+
+    A zero std divides by zero: NaN inputs, then a failed SVD on the first face.
+    """
+    try:
+        spec = preprocess.spec_from_metadata(meta)
+    except (TypeError, ValueError) as e:
+        raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
+    # float32: the precision the input is computed in (1e40 overflows there).
+    with np.errstate(over="ignore"):
+        mean = np.asarray(spec.mean, np.float32)
+        std = np.asarray(spec.std, np.float32)
+    if not np.all(np.isfinite(mean)):
+        raise _bad_metadata(path, "asgpose.mean", meta.get("asgpose.mean", ""),
+                            "3 finite numbers")
+    if not (np.all(np.isfinite(std)) and np.all(std > 0)):
+        raise _bad_metadata(path, "asgpose.std", meta.get("asgpose.std", ""),
+                            "3 positive numbers")
+    return spec
+
+
 class PoseEstimator:
     """``estimate(frame_bgr, boxes (K, 4))`` -> :class:`Poses`, one batched run per frame.
 
@@ -84,12 +144,8 @@ class PoseEstimator:
                            f"{path}: expected an output 'matrix' (B, 3, 3), got {sorted(outputs)}")
         meta = self.session.get_modelmeta().custom_metadata_map
         shape = inputs[0].shape
-        try:
-            size = meta.get("asgpose.input_size")
-            self.input_size = int(size) if size else int(shape[2])
-            self.spec = preprocess.spec_from_metadata(meta)
-        except (TypeError, ValueError) as e:
-            raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad asgpose metadata ({e})") from e
+        self.input_size = input_size_from(meta, shape, path)
+        self.spec = spec_from(meta, path)
         self.flip_average = self.spec.flip_average if flip_average is None else flip_average
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")

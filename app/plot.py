@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .errors import AppError, ExitCode
-from .sinks import open_atomic
+from .sinks import check_outputs, open_atomic
 
 #: BGR palette cycled over face ids.
 PALETTE = ((200, 90, 30), (40, 120, 230), (60, 170, 60), (50, 50, 200), (170, 90, 150),
@@ -26,25 +26,44 @@ ANGLES = ("yaw", "pitch", "roll")
 def load_series(path: str | Path) -> dict[int, dict[str, np.ndarray]]:
     """Per face id: ``frame``, ``t``, ``yaw``, ``pitch``, ``roll`` arrays (CSV row order)."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise AppError(ExitCode.INPUT_UNREADABLE, f"input not found: {path}")
+    if not path.is_file():
+        raise AppError(ExitCode.INPUT_UNREADABLE, f"not a file: {path}")
+    if not os.access(path, os.R_OK):
+        raise AppError(ExitCode.INPUT_UNREADABLE, f"input not readable: {path}")
     try:
         with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
-            missing = [c for c in ("frame", "time_s", "face_id", *ANGLES)
-                       if c not in (reader.fieldnames or [])]
+            reader = csv.reader(fh)
+            header = next(reader, [])
+            missing = [c for c in ("frame", "time_s", "face_id", *ANGLES) if c not in header]
             if missing:
                 raise AppError(ExitCode.INPUT_UNREADABLE,
                                f"not an asgapp poses CSV (missing {', '.join(missing)}): {path}")
+            col = {c: header.index(c) for c in ("frame", "time_s", "face_id", *ANGLES)}
             acc: dict[int, list[tuple[float, ...]]] = {}
-            for row in reader:
-                if not row["face_id"]:
+            for fields in reader:
+                if not fields:
+                    continue  # a blank line, as csv.DictReader skips them
+                if len(fields) != len(header):
+                    # A file cut mid-row (a copy still being written, a full disk).
+                    raise AppError(ExitCode.INPUT_UNREADABLE,
+                                   f"not an asgapp poses CSV (line {reader.line_num} has "
+                                   f"{len(fields)} fields, the header {len(header)}; truncated?)"
+                                   f": {path}")
+                if not fields[col["face_id"]]:
                     continue
-                acc.setdefault(int(row["face_id"]), []).append(
-                    (float(row["frame"]), float(row["time_s"]),
-                     *(float(row[a]) for a in ANGLES)))
+                vals = tuple(float(fields[col[c]]) for c in ("frame", "time_s", *ANGLES))
+                if not all(math.isfinite(v) for v in vals):
+                    raise AppError(ExitCode.INPUT_UNREADABLE,
+                                   f"not an asgapp poses CSV (line {reader.line_num}: a value "
+                                   f"is not finite): {path}")
+                acc.setdefault(int(fields[col["face_id"]]), []).append(vals)
     except (UnicodeDecodeError, ValueError, csv.Error) as e:
         raise AppError(ExitCode.INPUT_UNREADABLE, f"not an asgapp poses CSV ({e}): {path}") from e
+    except OSError as e:
+        raise AppError(ExitCode.INPUT_UNREADABLE,
+                       f"cannot read {path}: {e.strerror or e}") from e
     out = {}
     for fid, rows in sorted(acc.items()):
         a = np.asarray(rows)
@@ -138,6 +157,7 @@ def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
 def plot_csv(csv_path: str | Path, out_path: str | Path) -> int:
     """Render ``csv_path`` to the PNG ``out_path`` atomically. Returns the number of faces."""
     series = load_series(csv_path)
+    check_outputs([csv_path], [out_path])
     img = render(series)
     ok, buf = cv2.imencode(".png", img)
     if not ok:
@@ -147,9 +167,12 @@ def plot_csv(csv_path: str | Path, out_path: str | Path) -> int:
         with os.fdopen(fd, "wb") as fh:
             fh.write(buf.tobytes())
         os.replace(tmp, path)
-    except OSError as e:
+    except BaseException as e:
         Path(tmp).unlink(missing_ok=True)
-        raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"cannot write {path}: {e}") from e
+        if isinstance(e, OSError):
+            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                           f"cannot write {path}: {e.strerror or e}") from e
+        raise
     return len(series)
 
 

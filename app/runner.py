@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,13 +70,18 @@ def make_pipeline(opts: Options, parts, sinks, fps: float, keep_partial: bool = 
 
 
 def run_video_to_csv(opts: Options, parts, src_path: Path, out_csv: Path,
-                     keep_partial: bool = True):
-    """One video file -> one CSV. Returns the pipeline's Stats."""
-    from .sinks import CsvSink
+                     keep_partial: bool = True,
+                     before_commit: Callable[[], None] | None = None):
+    """One video file -> one CSV. Returns the pipeline's Stats.
+
+    ``before_commit``: :class:`asgapp.sinks.CsvSink`'s last check before the rename.
+    """
+    from .sinks import CsvSink, check_outputs
     from .sources import open_source
 
     source = open_source(str(src_path))
-    sink = CsvSink(out_csv)
+    check_outputs(source.input_files, [out_csv])
+    sink = CsvSink(out_csv, before_commit=before_commit)
     try:
         pipe = make_pipeline(opts, parts, [sink], getattr(source, "fps", 30.0), keep_partial)
         return pipe.run(source)

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
-from .errors import AppError, ExitCode
+from .errors import AppError, ExitCode, StdoutClosed
 from .results import FrameResult
 
 COLUMNS = ("frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw", "pitch",
@@ -63,22 +64,61 @@ def open_atomic(path: str | Path, suffix: str = ".tmp") -> tuple[Path, Path, int
     return path, Path(tmp), fd
 
 
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """Whether two paths name one file: the same inode (hard links, symlinks, ``./x``), or,
+    when one does not exist yet, the same resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_outputs(inputs: Iterable[str | Path], outputs: Iterable[str | Path | None]) -> None:
+    """Refuse (OUTPUT_UNWRITABLE) an output that is one of the inputs or another output.
+
+    Outputs are moved onto their path at the end: onto an input that would replace the input
+    with the output, onto another output it would lose that one.
+    """
+    outs = [Path(o) for o in outputs if o is not None]
+    ins = [Path(i) for i in inputs]
+    for k, out in enumerate(outs):
+        for src in ins:
+            if same_file(out, src):
+                raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                               f"output would overwrite the input: {out}")
+        for other in outs[:k]:
+            if same_file(out, other):
+                raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                               f"two outputs are the same file: {other} and {out}")
+
+
 class CsvSink:
     """``write(result)`` per frame; ``close(partial=False)`` commits, ``abort()`` discards.
 
     ``prefix_column``: an extra first column (``image`` for the image command) filled from
-    ``FrameResult.origin``.
+    ``FrameResult.origin``. ``before_commit``: called just before the rename; whatever it
+    raises discards the file instead (a batch worker whose parent died commits nothing).
     """
 
     needs_image = False
 
-    def __init__(self, path: str | Path, prefix_column: str | None = None) -> None:
+    def __init__(self, path: str | Path, prefix_column: str | None = None,
+                 before_commit: Callable[[], None] | None = None) -> None:
         self.path, self.tmp, fd = open_atomic(path)
-        self.fh: IO[str] | None = os.fdopen(fd, "w", newline="\n", encoding="utf-8")
         self.prefix_column = prefix_column
+        self.before_commit = before_commit
         self.frames = 0
         self.rows = 0
-        self._write([_header(prefix_column)])
+        self.fh: IO[str] | None = None
+        try:
+            self.fh = os.fdopen(fd, "w", newline="\n", encoding="utf-8")
+            # A full disk fails here already: nobody else holds the temporary file yet.
+            self._write([_header(prefix_column)])
+        except BaseException:
+            if self.fh is None:
+                os.close(fd)
+            self.abort()
+            raise
 
     def _write(self, lines: list[str]) -> None:
         assert self.fh is not None
@@ -102,22 +142,26 @@ class CsvSink:
             return
         fh, self.fh = self.fh, None
         try:
-            fh.flush()
-            os.fsync(fh.fileno())
-            fh.close()
+            try:
+                fh.flush()
+                os.fsync(fh.fileno())
+            finally:
+                _close_quietly(fh)
+            if self.before_commit is not None:
+                self.before_commit()
             os.replace(self.tmp, self.path)
         except OSError as e:
             self._unlink()
             raise AppError(ExitCode.OUTPUT_UNWRITABLE,
                            f"cannot write {self.path}: {e.strerror or e}") from e
+        except BaseException:
+            self._unlink()
+            raise
 
     def abort(self) -> None:
         if self.fh is not None:
             fh, self.fh = self.fh, None
-            try:
-                fh.close()
-            except OSError:
-                pass
+            _close_quietly(fh)
         self._unlink()
 
     def _unlink(self) -> None:
@@ -128,7 +172,11 @@ class CsvSink:
 
 
 class StdoutSink:
-    """The same CSV streamed to stdout (``--out`` omitted), flushed per frame."""
+    """The same CSV streamed to stdout (``--out`` omitted), flushed per frame.
+
+    A reader that closes the pipe (``| head``) raises :class:`StdoutClosed`; any other write
+    failure (``> /dev/full``) is OUTPUT_UNWRITABLE. After either, the sink writes nothing more.
+    """
 
     needs_image = False
 
@@ -137,20 +185,61 @@ class StdoutSink:
 
         self.stream = stream or sys.stdout
         self.prefix_column = prefix_column
-        self.stream.write(_header(prefix_column) + "\n")
         self.frames = 0
+        self.failed = False
+        self._emit(_header(prefix_column) + "\n")
+
+    def _emit(self, text: str) -> None:
+        if self.failed:
+            return
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except OSError as e:
+            self.failed = True
+            discard_stream(self.stream)
+            if isinstance(e, BrokenPipeError):
+                raise StdoutClosed() from e
+            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
+                           f"cannot write to stdout: {e.strerror or e}") from e
 
     def write(self, res: FrameResult) -> None:
         lines = _lines(res, self.prefix_column)
-        self.stream.write("".join(line + "\n" for line in lines))
-        self.stream.flush()
+        self._emit("".join(line + "\n" for line in lines))
         self.frames += 1
 
     def close(self, partial: bool = False) -> None:
-        self.stream.flush()
+        self._emit("")
 
     def abort(self) -> None:
-        self.stream.flush()
+        try:
+            self._emit("")
+        except (AppError, StdoutClosed):
+            pass  # cleanup: the failure that led here is the one to report
+
+
+def discard_stream(stream: IO[str]) -> None:
+    """Point a failed stream's descriptor at /dev/null.
+
+    What is still buffered would fail again when the interpreter flushes it at exit, with a
+    traceback-like "Exception ignored" on stderr and exit status 120.
+    """
+    try:
+        fd = stream.fileno()
+    except (OSError, ValueError, AttributeError):
+        return  # not a file (io.StringIO): nothing is flushed at exit
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
+def _close_quietly(fh: IO) -> None:
+    try:
+        fh.close()
+    except OSError:
+        pass
 
 
 def _header(prefix_column: str | None) -> str:

@@ -51,9 +51,8 @@ class Frame:
 def _check_file(path: Path) -> None:
     if not path.exists():
         raise AppError(ExitCode.INPUT_UNREADABLE, f"input not found: {path}")
-    if path.is_dir():
-        return
-    if not os.access(path, os.R_OK):
+    # A folder is read by listing it: that needs search permission too.
+    if not os.access(path, os.R_OK | (os.X_OK if path.is_dir() else 0)):
         raise AppError(ExitCode.INPUT_UNREADABLE, f"input not readable: {path}")
 
 
@@ -103,6 +102,8 @@ class VideoFile:
         self.first_index = first_index
         self.time_offset = time_offset
         self.frames_read = 0
+        #: The local files read (outputs must not replace them); none for a URL.
+        self.input_files = [] if url is not None else [self.path]
 
     def __len__(self) -> int:
         return self.header_frames
@@ -150,6 +151,7 @@ class VideoFolder:
                             if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
         if not self.files:
             raise AppError(ExitCode.INPUT_UNREADABLE, f"no video files in folder: {self.folder}")
+        self.input_files = list(self.files)
         # Open (validate) the first eagerly so that errors surface before any output.
         self._first = VideoFile(self.files[0])
         self.fps = self._first.fps
@@ -175,6 +177,7 @@ class ImageFiles:
 
     def __init__(self, paths: list[str | Path]) -> None:
         self.paths = [Path(p) for p in paths]
+        self.input_files = list(self.paths)
         if not self.paths:
             raise AppError(ExitCode.INPUT_UNREADABLE, "no image given")
         for p in self.paths:
@@ -197,6 +200,7 @@ class LiveCapture:
     """Camera index or network stream. A grabber thread keeps only the newest frame."""
 
     live = True
+    input_files: list[Path] = []
 
     def __init__(self, target: int | str, open_timeout_s: float = 10.0) -> None:
         self.target = target
@@ -277,7 +281,7 @@ class Prefetch:
     def __init__(self, source, depth: int = 4) -> None:
         self.source = source
         self.depth = depth
-        for k in ("fps", "width", "height", "live"):
+        for k in ("fps", "width", "height", "live", "input_files"):
             if hasattr(source, k):
                 setattr(self, k, getattr(source, k))
 

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from asgpose import geometry
+from tests import test_app_reliability as reliability
 from tests.conftest import REPO, shared_path
 
 CPP = REPO / "cpp"
@@ -387,6 +388,7 @@ def test_bad_input_same_exit_code(cpp_build: Path, standin_model: Path, tmp_path
         outs[who] = r.returncode
         assert r.returncode != 0, (who, r.stderr)
         assert "Traceback" not in r.stderr and r.stderr.strip(), (who, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, (who, r.stderr)
         assert not out.exists(), who
         assert not list(tmp_path.glob(f".{who}.csv.*")), who  # no temporary left behind
     assert outs["cpp"] == outs["py"], outs
@@ -416,6 +418,152 @@ def test_bad_model_or_output_same_exit_code(cpp_build: Path, standin_model: Path
         codes[who] = r.returncode
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) >= 1
     assert codes == {"py": expected, "cpp": expected}
+
+
+def _noise_clip(tmp: Path, frames: int = 12) -> Path:
+    import cv2
+
+    rng = np.random.default_rng(0)
+    p = tmp / "clip.avi"
+    w = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (160, 120))
+    for _ in range(frames):
+        w.write(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
+    w.release()
+    return p
+
+
+def _one_line(who: str, r: subprocess.CompletedProcess, code: int) -> None:
+    assert r.returncode == code, (who, r.returncode, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, (who,
+                                                                                      r.stderr)
+
+
+SAME_FILE = {
+    # case: (options given after `video x.avi`, the file that must survive)
+    "out is the input": (["--out", "x.avi"], "x.avi"),
+    "out is ./input": (["--out", "./x.avi"], "x.avi"),
+    "out is a symlink to it": (["--out", "link.avi"], "x.avi"),
+    "out is a hard link to it": (["--out", "hard.avi"], "x.avi"),
+    "annotate is the input": (["--out", "o.csv", "--annotate", "x.avi"], "x.avi"),
+    "out is annotate": (["--out", "o.avi", "--annotate", "./o.avi"], None),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SAME_FILE))
+def test_outputs_never_replace_inputs_in_both(cpp_build: Path, standin_model: Path,
+                                              tmp_path: Path, case: str) -> None:
+    """An output on an input (or on another output) is refused before anything is written."""
+    shutil.copy(_noise_clip(tmp_path), tmp_path / "x.avi")
+    (tmp_path / "link.avi").symlink_to("x.avi")
+    os.link(tmp_path / "x.avi", tmp_path / "hard.avi")
+    before = sorted(tmp_path.iterdir())
+    data = (tmp_path / "x.avi").read_bytes()
+    opts, _ = SAME_FILE[case]
+    for who, cmd in (("py", [sys.executable, "-c", *PY_CLI]),
+                     ("cpp", [str(cpp_build / "asgpose-cli")])):
+        r = subprocess.run([*cmd, "video", "x.avi", *opts, "--model", str(standin_model)],
+                           capture_output=True, text=True, timeout=600, env=_env(),
+                           cwd=tmp_path)
+        _one_line(who, r, 9)
+        assert (tmp_path / "x.avi").read_bytes() == data, who
+        assert sorted(tmp_path.iterdir()) == before, who  # no output, no temporary
+
+
+BAD_METADATA = {
+    "negative size": {"asgpose.input_size": "-5"},
+    "size not a number": {"asgpose.input_size": "224x"},
+    "size contradicts the input": {"asgpose.input_size": "160"},
+    "zero std": {"asgpose.std": "0,0,0"},
+    "nan mean": {"asgpose.mean": "nan,0.4,0.4"},
+    "four stds": {"asgpose.std": "0.2,0.2,0.2,"},
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_METADATA))
+def test_bad_metadata_same_exit_code(cpp_build: Path, tmp_path: Path, case: str) -> None:
+    import onnx
+
+    model = _load_standin().build(224)
+    for prop in model.metadata_props:
+        prop.value = BAD_METADATA[case].get(prop.key, prop.value)
+    path = tmp_path / "bad.onnx"
+    onnx.save(model, str(path))
+    video = _noise_clip(tmp_path)
+    for who, run in (("py", run_py), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
+        out = tmp_path / f"{who}.csv"
+        r = run("video", str(video), "--out", str(out), "--model", str(path))
+        _one_line(who, r, 7)
+        assert not out.exists()
+
+
+def test_shipped_model_with_a_contradicting_input_size_is_refused(cpp_build: Path,
+                                                                 tmp_path: Path) -> None:
+    """The issue's file: the shipped model (input 128) stamped asgpose.input_size=224. The
+    C++ client ran it on 224-px crops (yaw -19.3 deg where the real model says -0.7)."""
+    import onnx
+
+    model = onnx.load(str(REPO / "app" / "models" / "asgpose_default.onnx"))
+    for prop in model.metadata_props:
+        if prop.key == "asgpose.input_size":
+            prop.value = "224"
+    path = tmp_path / "restamped.onnx"
+    onnx.save(model, str(path))
+    video = REPO / "samples" / "synth_clip.mp4"
+    for who, run in (("py", run_py), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
+        r = run("video", str(video), "--out", str(tmp_path / "p.csv"), "--model", str(path))
+        _one_line(who, r, 7)
+        assert "contradicts the declared input size 128x128" in r.stderr, who
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_full_stdout_same_exit_code(cpp_build: Path, standin_model: Path,
+                                    tmp_path: Path) -> None:
+    video = _noise_clip(tmp_path)
+    for who, cmd in (("py", [sys.executable, "-c", *PY_CLI]),
+                     ("cpp", [str(cpp_build / "asgpose-cli")])):
+        with open("/dev/full", "w") as full:
+            r = subprocess.run([*cmd, "video", str(video), "--model", str(standin_model)],
+                               stdout=full, stderr=subprocess.PIPE, text=True, timeout=600,
+                               env=_env())
+        _one_line(who, r, 9)
+        assert "cannot write to stdout" in r.stderr, who
+
+
+full_disk = reliability.full_disk  # a tiny tmpfs filled up (root), else a file-size limit
+
+
+@pytest.mark.parametrize("output", ["csv", "annotated .avi", "annotated .mp4"])
+def test_full_disk_same_exit_code(cpp_build: Path, standin_model: Path, tmp_path: Path,
+                                  full_disk, output: str) -> None:
+    """No temporary file is left, and a video OpenCV could not write is not committed."""
+    d, kw = full_disk
+    if kw:
+        pytest.skip("needs a really full disk (a tmpfs, as root); the size limit kills C++")
+    video = _noise_clip(tmp_path)
+    for who, run in (("py", run_py), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
+        opts = (["--out", str(d / "p.csv")] if output == "csv" else
+                ["--out", str(tmp_path / f"{who}.csv"), "--annotate",
+                 str(d / f"a{output.split()[-1]}")])
+        r = run("video", str(video), "--model", str(standin_model), *opts)
+        _one_line(who, r, 9)
+        assert reliability._files(d) == [], who
+
+
+def test_closed_stdout_ends_both_quietly(cpp_build: Path, standin_model: Path,
+                                         tmp_path: Path) -> None:
+    """`video V | head`: exit 141 (128 + SIGPIPE) without a message, in both clients."""
+    video = _noise_clip(tmp_path, frames=600)
+    for who, cmd in (("py", [sys.executable, "-c", *PY_CLI]),
+                     ("cpp", [str(cpp_build / "asgpose-cli")])):
+        proc = subprocess.Popen([*cmd, "video", str(video), "--model", str(standin_model),
+                                 "--threads", "1"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=_env())
+        assert proc.stdout.readline().startswith("frame,"), who
+        proc.stdout.readline()
+        proc.stdout.close()
+        err = proc.stderr.read()
+        assert proc.wait(timeout=600) == 141, (who, err)
+        assert err == "", who
 
 
 # ------------------------------------------------------------------ steady state

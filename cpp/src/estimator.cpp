@@ -7,6 +7,31 @@
 #include "asgpose/asgpose.hpp"
 
 namespace asgpose {
+namespace {
+
+// app/estimator.py input_size_from: asgpose.input_size, else the declared input's fixed S.
+// cv::dnn does not enforce declared shapes: a size they contradict would run the network on
+// the wrong crops and give wrong poses without an error (onnxruntime refuses such a run).
+int input_size_from(const Preprocessing& pp, const std::vector<int64_t>& shape,
+                    const std::string& path) {
+  const int64_t h = shape[2] > 0 ? shape[2] : -1, w = shape[3] > 0 ? shape[3] : -1;
+  if (!pp.from_metadata) {
+    if (h < kMinInputSize || h > kMaxInputSize)
+      throw Error(ExitCode::kModelInvalid,
+                  "pose model has no asgpose.input_size metadata and no fixed input size: " +
+                      path);
+    return static_cast<int>(h);
+  }
+  if ((h > 0 && h != pp.input_size) || (w > 0 && w != pp.input_size)) {
+    auto dim = [](int64_t d) { return d > 0 ? std::to_string(d) : std::string("?"); };
+    throw Error(ExitCode::kModelInvalid,
+                path + ": asgpose.input_size=" + std::to_string(pp.input_size) +
+                    " contradicts the declared input size " + dim(h) + "x" + dim(w));
+  }
+  return pp.input_size;
+}
+
+}  // namespace
 
 struct Estimator::Impl {
   Preprocessing pp;
@@ -35,19 +60,12 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     : impl_(std::make_unique<Impl>()) {
   if (!std::ifstream(onnx_path, std::ios::binary))
     throw Error(ExitCode::kModelInvalid, "pose model not found: " + onnx_path);
-  // app/estimator.py: asgpose.input_size, else the declared (B, 3, S, S) input's S.
   impl_->pp = preprocessing_from_metadata(read_onnx_metadata(onnx_path));
-  if (!impl_->pp.from_metadata) {
-    const auto shape = read_onnx_input_shape(onnx_path, "input");
-    if (shape.size() != 4)
-      throw Error(ExitCode::kModelInvalid,
-                  "expected one input 'input' (B, 3, S, S) in pose model " + onnx_path);
-    if (shape[2] < 16 || shape[2] > 4096)
-      throw Error(ExitCode::kModelInvalid,
-                  "pose model has no asgpose.input_size metadata and no fixed input size: " +
-                      onnx_path);
-    impl_->pp.input_size = static_cast<int>(shape[2]);
-  }
+  const auto shape = read_onnx_input_shape(onnx_path, "input");
+  if (shape.size() != 4)
+    throw Error(ExitCode::kModelInvalid,
+                "expected one input 'input' (B, 3, S, S) in pose model " + onnx_path);
+  impl_->pp.input_size = input_size_from(impl_->pp, shape, onnx_path);
   if (opt.input_size_override > 0) impl_->pp.input_size = opt.input_size_override;
   impl_->flip_average = opt.flip_average < 0 ? impl_->pp.flip_average : opt.flip_average != 0;
   try {

@@ -2,9 +2,13 @@
 // expose ModelProto.metadata_props, so we walk the protobuf wire format of the top-level message
 // ourselves. Only field 14 (repeated StringStringEntryProto {1: key, 2: value}) is decoded; every
 // other top-level field is skipped by its wire type, so the (large) graph is never loaded.
+#include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <fstream>
-#include <sstream>
 
 #include "asgpose/asgpose.hpp"
 
@@ -198,56 +202,79 @@ std::vector<int64_t> read_onnx_input_shape(const std::string& path, const std::s
 }
 
 namespace {
-std::array<float, 3> parse3(const std::string& key, const std::string& s) {
+std::string trimmed(const std::string& s) {
+  const auto b = s.find_first_not_of(" \t\r\n");
+  if (b == std::string::npos) return {};
+  return s.substr(b, s.find_last_not_of(" \t\r\n") - b + 1);
+}
+
+[[noreturn]] void bad_metadata(const std::string& key, const std::string& value,
+                               const std::string& what) {
+  throw Error(ExitCode::kModelInvalid,
+              "bad model metadata " + key + "='" + value + "' (" + what + ")");
+}
+
+// preprocess._floats: three comma-separated numbers, each parsed whole (std::stof would take
+// "0.5x" as 0.5), finite as float32 like the input they scale.
+std::array<float, 3> parse3(const std::string& key, const std::string& s, bool positive) {
+  const char* what = positive ? "3 positive numbers" : "3 finite numbers";
   std::array<float, 3> v{};
-  std::stringstream ss(s);
-  std::string item;
   int n = 0;
-  while (std::getline(ss, item, ',')) {
-    if (n == 3) break;
-    try {
-      v[n++] = std::stof(item);
-    } catch (const std::exception&) {
-      n = -1;
-      break;
-    }
+  for (size_t start = 0; start <= s.size();) {
+    const size_t comma = std::min(s.find(',', start), s.size());
+    if (n == 3) bad_metadata(key, s, what);
+    const std::string t = trimmed(s.substr(start, comma - start));
+    start = comma + 1;
+    char* end = nullptr;
+    errno = 0;
+    const float x = t.empty() ? 0.0f : std::strtof(t.c_str(), &end);
+    if (t.empty() || *end || errno == ERANGE || !std::isfinite(x) || (positive && !(x > 0)))
+      bad_metadata(key, s, what);
+    v[n++] = x;
   }
-  if (n != 3) throw Error(ExitCode::kModelInvalid, "bad model metadata " + key + "='" + s + "'");
+  if (n != 3) bad_metadata(key, s, what);
   return v;
 }
 }  // namespace
 
 Preprocessing preprocessing_from_metadata(const std::map<std::string, std::string>& meta) {
   Preprocessing pp;
+  // An empty value counts as absent, as in preprocess.spec_from_metadata.
   auto get = [&](const char* k) -> const std::string* {
     const auto it = meta.find(k);
-    return it == meta.end() ? nullptr : &it->second;
+    return it == meta.end() || it->second.empty() ? nullptr : &it->second;
   };
-  try {
-    if (const auto* v = get("asgpose.input_size")) {
-      pp.input_size = std::stoi(*v);
-      pp.from_metadata = true;
-    }
-    // asgpose.scale is informative: the Python runtime always uses 1/255, so do we.
-  } catch (const std::exception&) {
-    throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.input_size");
+  // app/estimator.py input_size_from: digits only, in [kMinInputSize, kMaxInputSize].
+  if (const auto* v = get("asgpose.input_size")) {
+    const std::string t = trimmed(*v);
+    const bool digits = !t.empty() && t.size() <= 5 &&
+                        t.find_first_not_of("0123456789") == std::string::npos;
+    const int size = digits ? std::stoi(t) : -1;
+    if (size < kMinInputSize || size > kMaxInputSize)
+      bad_metadata("asgpose.input_size", *v,
+                   "an integer in " + std::to_string(kMinInputSize) + ".." +
+                       std::to_string(kMaxInputSize));
+    pp.input_size = size;
+    pp.from_metadata = true;
   }
-  if (pp.from_metadata && (pp.input_size < 16 || pp.input_size > 4096))
-    throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.input_size");
-  if (const auto* v = get("asgpose.color_order")) {
-    if (*v != "rgb" && *v != "bgr")
-      throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.color_order='" + *v + "'");
-    pp.rgb = *v == "rgb";
+  // asgpose.scale is informative: the Python runtime always uses 1/255, so do we.
+  // preprocess.spec_from_metadata: the colour order compares case-insensitively.
+  if (const auto it = meta.find("asgpose.color_order"); it != meta.end()) {
+    std::string c = it->second;
+    for (char& ch : c) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+    if (c != "rgb" && c != "bgr")
+      throw Error(ExitCode::kModelInvalid,
+                  "bad model metadata asgpose.color_order='" + it->second + "'");
+    pp.rgb = c == "rgb";
   }
-  if (const auto* v = get("asgpose.mean")) pp.mean = parse3("asgpose.mean", *v);
-  if (const auto* v = get("asgpose.std")) pp.std = parse3("asgpose.std", *v);
-  for (float s : pp.std)
-    if (!(s > 0)) throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.std");
+  if (const auto* v = get("asgpose.mean")) pp.mean = parse3("asgpose.mean", *v, false);
+  if (const auto* v = get("asgpose.std")) pp.std = parse3("asgpose.std", *v, true);
   // preprocess.spec_from_metadata: "0" or "1", absent = off.
-  if (const auto* v = get("asgpose.flip_average")) {
-    if (*v != "0" && *v != "1")
-      throw Error(ExitCode::kModelInvalid, "bad model metadata asgpose.flip_average='" + *v + "'");
-    pp.flip_average = *v == "1";
+  if (const auto it = meta.find("asgpose.flip_average"); it != meta.end()) {
+    if (it->second != "0" && it->second != "1")
+      throw Error(ExitCode::kModelInvalid,
+                  "bad model metadata asgpose.flip_average='" + it->second + "'");
+    pp.flip_average = it->second == "1";
   }
   return pp;
 }

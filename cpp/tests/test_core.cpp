@@ -130,6 +130,34 @@ static void test_metadata() {
     bad_flip = e.code() == asgpose::ExitCode::kModelInvalid;
   }
   CHECK(bad_flip);
+  // app/estimator.py input_size_from / spec_from: each bad value is a model error (exit 7),
+  // an empty one counts as absent.
+  auto rejects = [&](const char* key, const std::string& v) {
+    auto m = meta;
+    m[key] = v;
+    try {
+      asgpose::preprocessing_from_metadata(m);
+    } catch (const asgpose::Error& e) {
+      return e.code() == asgpose::ExitCode::kModelInvalid;
+    }
+    return false;
+  };
+  for (const char* v : {"-5", "0", "15", "4097", "96x", "9.6e1", "abc"})
+    CHECK(rejects("asgpose.input_size", v));
+  for (const char* v : {"0,0,0", "0.2,-0.2,0.2", "nan,1,1", "inf,1,1", "1,1", "1,1,1,",
+                        "1,1,1,1", "0.2x,1,1", "1e40,1,1"})
+    CHECK(rejects("asgpose.std", v));
+  for (const char* v : {"nan,0,0", "0,0", "0,0,x"}) CHECK(rejects("asgpose.mean", v));
+  {
+    auto m = meta;
+    m["asgpose.input_size"] = " 112 ";
+    m["asgpose.std"] = "";
+    m["asgpose.color_order"] = "RGB";
+    const auto p2 = asgpose::preprocessing_from_metadata(m);
+    CHECK(p2.input_size == 112 && p2.from_metadata && p2.std[0] == 0.229f && p2.rgb);
+    m["asgpose.input_size"] = "";
+    CHECK(!asgpose::preprocessing_from_metadata(m).from_metadata);
+  }
   const auto shp = asgpose::read_onnx_input_shape(path, "input");
   CHECK(shp.size() == 4 && shp[0] == -1 && shp[1] == 3 && shp[2] == 96);
   // Truncated file: a model error, not a crash.
@@ -214,6 +242,9 @@ static void test_exit_codes() {
   CHECK(static_cast<int>(asgpose::ExitCode::kModelInvalid) == 7);
   CHECK(static_cast<int>(asgpose::ExitCode::kNoModel) == 8);
   CHECK(static_cast<int>(asgpose::ExitCode::kOutputUnwritable) == 9);
+  CHECK(static_cast<int>(asgpose::ExitCode::kInterrupted) == 130);
+  CHECK(static_cast<int>(asgpose::ExitCode::kBrokenPipe) == 141);
+  CHECK(static_cast<int>(asgpose::ExitCode::kTerminated) == 143);
 }
 
 int main() {

@@ -8,6 +8,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -15,6 +16,7 @@
 #include <atomic>
 #include <cerrno>
 #include <chrono>
+#include <climits>
 #include <csignal>
 #include <cmath>
 #include <cstdio>
@@ -217,6 +219,13 @@ struct Source {
   int total = 0;
   bool image = false;  // a still image: one frame at time 0 (app/sources.py ImageFiles)
 
+  // app/sources.py input_files: the local files read (outputs must not replace them).
+  std::vector<std::string> input_files() const {
+    if (!files.empty()) return files;
+    if (live || path.empty() || !url_scheme(path).empty()) return {};
+    return {path};
+  }
+
   void check_complete() const {
     const int n = frames_read, h = header_frames;
     if (n == 0) {
@@ -327,8 +336,9 @@ void open_source(const std::string& spec, Source& src) {
   if (::stat(path.c_str(), &st) != 0)
     throw Error(ExitCode::kInputUnreadable, "input not found: " + path);
   if (S_ISDIR(st.st_mode)) {
-    // A folder of recordings: its video files in name order, one stream.
-    if (::access(path.c_str(), R_OK) != 0)
+    // A folder of recordings: its video files in name order, one stream. Listing it needs
+    // search permission too (app/sources.py _check_file).
+    if (::access(path.c_str(), R_OK | X_OK) != 0)
       throw Error(ExitCode::kInputUnreadable, "input not readable: " + path);
     cv::glob(path + "/*", src.files, false);
     std::vector<std::string> videos;
@@ -415,12 +425,12 @@ struct AtomicFile {
   }
   // One write (and flush) per frame: an interruption never splits a frame.
   void write(const std::string& s) {
-    if (std::fwrite(s.data(), 1, s.size(), f) != s.size() || std::fflush(f) != 0)
-      throw Error(ExitCode::kOutputUnwritable, "cannot write " + path + ": " + std::strerror(errno));
+    if (failed) return;
+    if (std::fwrite(s.data(), 1, s.size(), f) != s.size() || std::fflush(f) != 0) fail();
   }
   void commit() {
     if (to_stdout) {
-      std::fflush(f);
+      if (!failed && std::fflush(f) != 0) fail();
       return;
     }
     const bool ok = std::fflush(f) == 0 && ::fsync(fileno(f)) == 0;
@@ -437,7 +447,73 @@ struct AtomicFile {
       std::remove(tmp.c_str());
     }
   }
+
+ private:
+  bool failed = false;  // stdout only: nothing more is written after a failure
+  // app/sinks.py StdoutSink._emit: a closed pipe ends the run quietly (kBrokenPipe), any
+  // other failure (a full disk) is kOutputUnwritable.
+  [[noreturn]] void fail() {
+    const int err = errno;
+    if (!to_stdout)
+      throw Error(ExitCode::kOutputUnwritable, "cannot write " + path + ": " + std::strerror(err));
+    failed = true;
+    // What is still buffered would fail again when exit() flushes stdout.
+    std::setvbuf(f, nullptr, _IONBF, 0);
+    const int devnull = ::open("/dev/null", O_WRONLY);
+    if (devnull >= 0) {
+      ::dup2(devnull, fileno(f));
+      ::close(devnull);
+    }
+    if (err == EPIPE) throw Error(ExitCode::kBrokenPipe, "stdout closed by its reader");
+    throw Error(ExitCode::kOutputUnwritable, std::string("cannot write to stdout: ") +
+                                                 std::strerror(err));
+  }
 };
+
+// app/sinks.py same_file: one inode (hard links, symlinks, ./x), or, for a path that does
+// not exist yet, the same resolved path (its folder resolved).
+std::string resolved(const std::string& p) {
+  char buf[PATH_MAX];
+  if (::realpath(p.c_str(), buf)) return buf;
+  if (::realpath(parent_dir(p).c_str(), buf)) return std::string(buf) + "/" + base_name(p);
+  return p;
+}
+
+bool same_file(const std::string& a, const std::string& b) {
+  struct stat sa{}, sb{};
+  if (::stat(a.c_str(), &sa) == 0 && ::stat(b.c_str(), &sb) == 0)
+    return sa.st_dev == sb.st_dev && sa.st_ino == sb.st_ino;
+  return resolved(a) == resolved(b);
+}
+
+// app/sinks.py check_outputs: an output moved onto an input would destroy it, onto another
+// output it would lose that one.
+void check_outputs(const std::vector<std::string>& inputs,
+                   const std::vector<std::string>& outputs) {
+  std::vector<std::string> outs;
+  for (const auto& o : outputs)
+    if (!o.empty()) outs.push_back(o);
+  for (size_t k = 0; k < outs.size(); ++k) {
+    for (const auto& in : inputs)
+      if (same_file(outs[k], in))
+        throw Error(ExitCode::kOutputUnwritable, "output would overwrite the input: " + outs[k]);
+    for (size_t j = 0; j < k; ++j)
+      if (same_file(outs[k], outs[j]))
+        throw Error(ExitCode::kOutputUnwritable,
+                    "two outputs are the same file: " + outs[j] + " and " + outs[k]);
+  }
+}
+
+// app/annotate.py frames_in: the frame count a video file declares, -1 if it does not open.
+int frames_in(const std::string& p) {
+  cv::VideoCapture cap;
+  try {
+    if (!cap.open(p, cv::CAP_FFMPEG)) return -1;
+  } catch (const cv::Exception&) {
+    return -1;
+  }
+  return static_cast<int>(cap.get(cv::CAP_PROP_FRAME_COUNT));
+}
 
 // app/annotate.py AnnotatedVideoSink: codec by extension, writer opened on the first frame.
 struct AnnotatedVideo {
@@ -473,6 +549,15 @@ struct AnnotatedVideo {
       std::remove(tmp.c_str());
       tmp.clear();
       return;
+    }
+    // app/annotate.py: OpenCV's writers ignore failed writes (a full disk); a file that does
+    // not read back with the frames written (one of slack: .mkv derives its count from the
+    // duration) is not committed.
+    if (frames_in(tmp) < std::max(1, frames - 1)) {
+      std::remove(tmp.c_str());
+      tmp.clear();
+      throw Error(ExitCode::kOutputUnwritable,
+                  "cannot write video " + path + ": the file is incomplete (disk full?)");
     }
     if (std::rename(tmp.c_str(), path.c_str()) != 0) {
       std::remove(tmp.c_str());
@@ -545,9 +630,8 @@ int print_config() {
 
 int run(const Args& a) {
   if (a.input.empty() && a.out == "config") return print_config();
-  // Checks in the Python CLI's order: source, model, detector, then the outputs.
-  Source src;
-  open_source(a.input, src);
+  // Checks in the Python CLI's order (app/cli.py _run_stream): the model path, the source,
+  // outputs that would replace an input, the models themselves, then the outputs.
   asgpose::PipelineOptions po;
   po.pose_model = a.model;
   if (po.pose_model.empty()) {
@@ -561,6 +645,9 @@ int run(const Args& a) {
     if (!S_ISREG(st.st_mode) || ::access(po.pose_model.c_str(), R_OK) != 0)
       throw Error(ExitCode::kModelInvalid, "model not readable: " + po.pose_model);
   }
+  Source src;
+  open_source(a.input, src);
+  check_outputs(src.input_files(), {a.out, a.annotate, a.times});
   po.detector_model = a.detector.empty()
                           ? find_data("face_detection_yunet_2023mar.onnx", ASGPOSE_YUNET_BUILD,
                                       ASGPOSE_YUNET_INSTALL)
@@ -603,7 +690,8 @@ int run(const Args& a) {
   };
   double total_ms = 0;
   const auto start = Clock::now();
-  while (!g_signal.load()) {
+  int stopped_by = 0;  // the signal that ended the loop (SIGPIPE: stdout's reader left)
+  while (!(stopped_by = g_signal.load())) {
     auto t0 = Clock::now();
     int index = 0;
     double t = 0;
@@ -623,7 +711,14 @@ int run(const Args& a) {
       append_row(line, index, t, &p, fmt);
       rows += line;
     }
-    csv.write(rows);
+    try {
+      csv.write(rows);
+    } catch (const Error& e) {
+      if (e.code() != ExitCode::kBrokenPipe) throw;
+      // app/sinks.py StdoutClosed: stop as on a signal, keeping the finished frames.
+      stopped_by = SIGPIPE;
+      break;
+    }
     if (video) {
       draw(frame, poses);
       video->write(frame);
@@ -639,11 +734,12 @@ int run(const Args& a) {
     }
   }
   total_ms = ms(start);
-  if (const int sig = g_signal.load()) {
+  if (const int sig = stopped_by) {
     // Like the Python CLI (keep_partial): the finished frames become the output.
-    csv.commit();
+    if (sig != SIGPIPE) csv.commit();
     if (times) times->commit();
     if (video) video->commit();
+    if (sig == SIGPIPE) throw Error(ExitCode::kBrokenPipe, "stdout closed by its reader");
     throw Error(sig == SIGTERM ? ExitCode::kTerminated : ExitCode::kInterrupted,
                 "interrupted by signal " + std::to_string(sig) + " after " + std::to_string(n) +
                     " frames (partial output kept)");
@@ -665,9 +761,14 @@ int main(int argc, char** argv) {
   cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
+  // A closed stdout pipe becomes EPIPE on the write (handled like the Python runtime: the
+  // other outputs keep the finished frames), not a kill by SIGPIPE.
+  std::signal(SIGPIPE, SIG_IGN);
   try {
     return run(parse(argc, argv));
   } catch (const Error& e) {
+    // app/cli.py: the reader has what it wanted; end quietly, as a tool SIGPIPE stops.
+    if (e.code() == ExitCode::kBrokenPipe) return static_cast<int>(e.code());
     std::cerr << "asgpose-cli: error: " << e.what()
               << (e.code() == ExitCode::kUsage ? " (see asgpose-cli --help)" : "") << "\n";
     return static_cast<int>(e.code());

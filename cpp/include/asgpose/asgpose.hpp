@@ -30,10 +30,11 @@ enum class ExitCode : int {
   kInputCorrupt = 4,      // the video opens but its frames cannot be decoded
   kInputEmpty = 5,        // a valid container with no frame at all
   kUnsupportedUrl = 6,    // a URL scheme the runtime does not read
-  kModelInvalid = 7,      // model file missing, not ONNX, wrong inputs/outputs
+  kModelInvalid = 7,      // model file missing, not ONNX, wrong inputs/outputs, bad metadata
   kNoModel = 8,           // no --model and no default model shipped
-  kOutputUnwritable = 9,  // an output path cannot be written
+  kOutputUnwritable = 9,  // an output path cannot be written, or is an input / another output
   kInterrupted = 130,     // SIGINT
+  kBrokenPipe = 141,      // stdout's reader went away (`| head`): 128 + SIGPIPE, no message
   kTerminated = 143,      // SIGTERM
 };
 
@@ -88,6 +89,9 @@ enum class CropMethod { kFloat, kWarpAffine };
 void crop(const cv::Mat& image, const cv::Vec4d& box, int size, cv::Mat& out,
           CropMethod method = CropMethod::kFloat);
 }  // namespace crop
+
+// Accepted crop sides S (asgpose.input_size or the declared input), as app/estimator.py.
+constexpr int kMinInputSize = 16, kMaxInputSize = 4096;
 
 // What the pose network expects; read from the ONNX metadata_props (asgpose.* keys).
 struct Preprocessing {
