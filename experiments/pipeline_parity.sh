@@ -7,7 +7,7 @@
 # synth/val_v4_128 (1,000, --split val). Each run: configs/default_cpu.yaml with those roots,
 # 4 epochs of 12,000 samples (warm-up 200 steps), the real-face monitor when ../shared has it.
 # Runs go to WORK/runs/parity_{sample,batch}_sSEED; compare their metrics.jsonl's last lines
-# (python experiments/pipeline_parity_report.py WORK).
+# (python experiments/runs_report.py WORK/runs/parity_*).
 set -euo pipefail
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 WORK=$1; shift

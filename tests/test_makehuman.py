@@ -17,12 +17,23 @@ def assets():
     return load_assets(str(shared_path("assets", "makehuman")))
 
 
+NEUTRAL_META = {"hair": "short02", "eye_color": "brown_eye", "neck": "fade"}
+
+
 @pytest.fixture(scope="module")
 def neutral(assets):
-    """The base mesh with no morph, no expression."""
-    meta = {"skin": assets.skins[0], "hair": "short02", "eyebrows": assets.eyebrows[0],
-            "eye_color": "brown_eye", "neck": "fade"}
-    return assets.build({}, meta)
+    """The base mesh with no morph, no expression (current engine version: canonical frame)."""
+    return assets.build({}, {**NEUTRAL_META, "skin": assets.skins[0],
+                             "eyebrows": assets.eyebrows[0]})
+
+
+@pytest.fixture(scope="module")
+def neutral_v4(assets):
+    """The same in engine VERSION 4's recipe: MakeHuman's own axes, the gnathion as chin."""
+    from asgpose.synth.makehuman import RECIPES
+
+    return assets.build({}, {**NEUTRAL_META, "skin": assets.skins[0],
+                             "eyebrows": assets.eyebrows[0]}, recipe=RECIPES["4"])
 
 
 def test_fit_proxy_scales_offsets_with_the_mesh():
@@ -60,11 +71,13 @@ def test_mesh_is_cropped_to_head_and_neck(assets, neutral):
     assert neutral.vertex_alpha[neutral.landmarks["chin"]] == 1.0
 
 
-def test_eyes_sit_in_the_eye_sockets(assets, neutral):
+def test_eyes_sit_in_the_eye_sockets(assets, neutral_v4):
     """Fitted eyeballs fill the base mesh's eye helpers (x, y extent and the cornea, 1 mm).
 
-    The low-poly eye is only the front of the ball, so compare extents, not centroids.
+    The low-poly eye is only the front of the ball, so compare extents, not centroids; in
+    MakeHuman's own axes, those of the helpers.
     """
+    neutral = neutral_v4
     eye_f = neutral.faces[neutral.face_material == [m.kind for m in neutral.materials].index("eye")]
     ev = neutral.vertices[np.unique(eye_f)].astype(np.float64)
     z = np.load(Path(assets.root) / "3dobjs" / "base.npz")
@@ -117,7 +130,9 @@ def test_textures_loaded(neutral):
     assert hair[fringe][:, :3].mean() > 0.5 * hair[solid > 0][:, :3].mean()
 
 
-def test_landmarks_by_geometry(neutral):
+def test_landmarks_by_geometry(neutral_v4):
+    """In MakeHuman's own axes (VERSION 4's frame: the mesh is exactly symmetric there)."""
+    neutral = neutral_v4
     lm = neutral.landmarks_head()
     skin = np.unique(neutral.faces[neutral.face_material == 0])
     v = neutral.vertices[skin]
@@ -199,6 +214,20 @@ def _point(inst, name: str) -> np.ndarray:
     return inst.vertices[inst.face_points[AFLW21_NAMES.index(name)]].astype(np.float64)
 
 
+def test_chin_and_nose_base_points_of_the_base_mesh(assets, neutral_v4):
+    """VERSION 5's chin point (menton) lies 2-3 mm below the 45-degree gnathion and behind
+    it; the subnasale, a named pair of the head-frame fit, is the deepest point of the
+    profile between nose tip and upper lip."""
+    v = neutral_v4.vertices.astype(np.float64)  # y down, z back
+    chin, menton = v[assets.named_vertex("chin")], v[assets.named_vertex("menton")]
+    assert 0.002 < menton[1] - chin[1] < 0.003 and menton[2] > chin[2]
+    assert abs(menton[0]) < 1e-4
+    tip, sub = v[assets.named_vertex("nose_tip")], v[assets.named_vertex("subnasale")]
+    mouth = v[assets.named_vertex("mouth_center")]
+    assert tip[1] < sub[1] < mouth[1] and sub[2] > tip[2] + 0.01
+    assert abs(sub[0]) < 1e-4
+
+
 def test_frame_pitch_offset_tilts_the_canonical_head(assets):
     """frame_pitch_deg = 10: the head at R = I is the default head at pitch +10 (looks up)."""
     from asgpose import geometry
@@ -232,14 +261,18 @@ def test_faded_faces_do_not_write_depth(assets, neck):
     assert (a[(kinds == "skin") & ~blended] == 1.0).all()
 
 
-def test_brow_points_lie_on_the_brows(neutral):
+def test_brow_points_lie_on_the_brows(neutral_v4):
     """The AFLW brow points are the ends and top of the drawn brow, not the forehead.
 
     Known answer: the frontal layout of AFLW's own labels (medians over the |yaw| < 12 faces of
     aflw-yaw-val, in units of the brows-to-chin box height): eye centres 0.17 below the box
     top, nose tip 0.48, mouth centre 0.70. The first landmark finder put the brow centres high
     on the forehead (eyes at 0.45), which framed every synthetic crop on the forehead.
+    Checked in VERSION 4's recipe: VERSION 5 lowers the chin point by 2.4 mm (nose tip at
+    0.426 on this head), and those medians mix every pitch (their eye-based nose ratio, 0.37,
+    is that of real faces looking about 7 deg down), so they are no target for proportions.
     """
+    neutral = neutral_v4
     kinds = [m.kind for m in neutral.materials]
     lm = dict(zip(AFLW21_NAMES, neutral.vertices[neutral.face_points].astype(np.float64),
                   strict=True))

@@ -120,9 +120,21 @@ def test_cli_synth_writes_a_dataset(tmp_path):
     assert len(list((tmp_path / "d").rglob("*.jpg"))) == 6
 
 
+def test_cli_engine_version_flag(tmp_path):
+    import json
+
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d"),
+                                    "--procedural", "--engine-version", "3"])
+    assert r.exit_code == 2 and "--engine-version" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d4"), "--size",
+                                    "32", "--procedural", "--engine-version", "4"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "d4" / "manifest.json").read_text())["version"] == "4"
+
+
 def test_yunet_finds_the_faces_of_the_committed_sample_clip():
     if not SAMPLE_CLIP.exists():
-        pytest.skip("samples/synth_clip.mp4 is absent")
+        pytest.fail("samples/synth_clip.mp4 is committed to the repository but missing")
     from asgapp.detector import YuNet, iou_matrix
 
     det = YuNet(threads=1)

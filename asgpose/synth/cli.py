@@ -17,6 +17,19 @@ from asgpose.cli_errors import fail, guard
 ASSETS_ENV = "ASGPOSE_ASSETS"
 ASSETS_HELP = f"MakeHuman assets folder (default ${ASSETS_ENV})"
 PROCEDURAL_HELP = "procedural test head instead of MakeHuman (smoke tests only, not for training)"
+ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = MakeHuman's head "
+               "axes as the label frame, before the canonical face frame of 5)")
+
+
+def check_engine_version(version: str | None) -> str:
+    """``--engine-version`` (None: the current one), or a one-line error."""
+    from asgpose.synth.engine import ENGINE_VERSIONS, VERSION
+
+    if version is None:
+        return VERSION
+    if version not in ENGINE_VERSIONS:
+        fail(f"--engine-version must be one of {', '.join(ENGINE_VERSIONS)}, not {version!r}")
+    return version
 
 
 #: Ctrl-C during rendering: finished shards are on disk and the next run skips them.
@@ -65,6 +78,8 @@ def synth(
     shard_size: Annotated[int, typer.Option("--shard-size", help="images per shard folder")
                           ] = 1000,
     procedural: Annotated[bool, typer.Option("--procedural", help=PROCEDURAL_HELP)] = False,
+    engine_version: Annotated[str | None, typer.Option("--engine-version", help=ENGINE_HELP)
+                              ] = None,
 ) -> None:
     """Render a synthetic training set of labelled face crops (resumable, deterministic)."""
     from asgpose.synth.engine import SPLIT_TAGS, DatasetSpec, ManifestMismatch, write_dataset
@@ -81,9 +96,10 @@ def synth(
         fail("--shard-size must be >= 1")
     if out.exists() and not out.is_dir():
         fail(f"--out {out} exists and is not a folder")
+    version = check_engine_version(engine_version)
     assets_dir = resolve_assets(assets, procedural)
     spec = DatasetSpec(n=n, seed=seed, size=size, split=split, shard_size=shard_size,
-                       assets=assets_dir)
+                       assets=assets_dir, version=version)
     from tqdm import tqdm
 
     with tqdm(total=n, unit="img", desc="synth") as bar:
@@ -103,6 +119,8 @@ def synth_video(
     gt: Annotated[Path | None, typer.Option("--gt", help="ground-truth CSV (default: OUT .csv)")
                   ] = None,
     procedural: Annotated[bool, typer.Option("--procedural", help=PROCEDURAL_HELP)] = False,
+    engine_version: Annotated[str | None, typer.Option("--engine-version", help=ENGINE_HELP)
+                              ] = None,
 ) -> None:
     """Render a synthetic video with smooth head motion and its per-frame ground-truth CSV."""
     from asgpose.synth.video import make_video
@@ -116,13 +134,14 @@ def synth_video(
         fail("--fps must be in 1..120")
     if out.suffix.lower() != ".mp4":
         fail("--out must end in .mp4")
+    version = check_engine_version(engine_version)
     assets_dir = resolve_assets(assets, procedural)
     from tqdm import tqdm
 
     total = max(int(round(seconds * fps)), 1)
     with tqdm(total=total, unit="frame", desc="synth-video") as bar:
         csv_path = guard(lambda: make_video(out, seconds, fps, wh, people, seed, assets_dir, gt,
-                                            progress=bar.update),
+                                            progress=bar.update, engine_version=version),
                          (RuntimeError, ValueError, OSError), bar)
     typer.echo(f"wrote {out} and {csv_path}")
 

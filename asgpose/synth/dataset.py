@@ -9,6 +9,9 @@ so an epoch needs no disk. Both datasets yield ``(x, R)``: ``x`` ``(3, S, S)`` f
   ``SAMPLES_PER_IDENTITY`` consecutive samples (head cache hits), blocks in a per-epoch shuffled
   order. ``set_epoch(e)`` moves to fresh samples each epoch (index space ``[e * n, (e+1) * n)``).
 
+Both take ``version``: the engine version of the heads (``engine.ENGINE_VERSIONS``; default the
+current one).
+
 Shuffling a :class:`SynthDataset` index by index defeats the head cache (every item would build
 a new head, ~100 ms): prefer :class:`SynthStream`, or sample whole identity blocks. The samples
 are already in random poses, so block order is the only order that matters. DataLoader workers:
@@ -26,7 +29,7 @@ import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from asgpose.preprocess import to_input
-from asgpose.synth.engine import SAMPLES_PER_IDENTITY, HeadSource, render_sample
+from asgpose.synth.engine import SAMPLES_PER_IDENTITY, VERSION, HeadSource, render_sample
 
 
 def _tensors(index: int, seed: int, size: int, split: str, heads: HeadSource
@@ -40,9 +43,9 @@ class SynthDataset(Dataset):
     """Map-style: ``ds[i]`` renders sample ``offset + i`` of ``(seed, split)``."""
 
     def __init__(self, n: int, seed: int = 0, size: int = 128, split: str = "train",
-                 assets: str | Path | None = None, offset: int = 0):
+                 assets: str | Path | None = None, offset: int = 0, version: str = VERSION):
         self.n, self.seed, self.size, self.split = int(n), int(seed), int(size), split
-        self.assets, self.offset = assets, int(offset)
+        self.assets, self.offset, self.version = assets, int(offset), version
         self._heads: HeadSource | None = None
 
     def __len__(self) -> int:
@@ -52,7 +55,7 @@ class SynthDataset(Dataset):
         if not 0 <= i < self.n:
             raise IndexError(i)
         if self._heads is None:  # built lazily: one cache per worker process
-            self._heads = HeadSource(self.assets)
+            self._heads = HeadSource(self.assets, version=self.version)
         return _tensors(self.offset + int(i), self.seed, self.size, self.split, self._heads)
 
 
@@ -60,9 +63,10 @@ class SynthStream(IterableDataset):
     """Iterable: ``n`` samples per epoch (``n=None``: endless), split across DataLoader workers."""
 
     def __init__(self, n: int | None = None, seed: int = 0, size: int = 128, split: str = "train",
-                 assets: str | Path | None = None, shuffle_blocks: bool = True):
+                 assets: str | Path | None = None, shuffle_blocks: bool = True,
+                 version: str = VERSION):
         self.n, self.seed, self.size, self.split = n, int(seed), int(size), split
-        self.assets, self.shuffle_blocks = assets, shuffle_blocks
+        self.assets, self.shuffle_blocks, self.version = assets, shuffle_blocks, version
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -93,7 +97,7 @@ class SynthStream(IterableDataset):
         cv2.setNumThreads(1)  # one render per worker process; no oversubscription
         info = get_worker_info()
         wid, nw = (0, 1) if info is None else (info.id, info.num_workers)
-        heads = HeadSource(self.assets)
+        heads = HeadSource(self.assets, version=self.version)
         for block in self._blocks(wid, nw):
             for i in block:
                 yield _tensors(i, self.seed, self.size, self.split, heads)

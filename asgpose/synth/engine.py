@@ -38,7 +38,14 @@ from asgpose.atomic import csv_text, write_text_atomic
 from asgpose.synth import backgrounds, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
-VERSION = "4"
+#: 5: the label frame is the canonical face's, fitted per identity (``head_frame``); the chin
+#: point is the lowest front point of the chin; identities are biased toward the canonical
+#: face's proportions (``makehuman.RECIPES``).
+VERSION = "5"
+#: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
+#: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
+#: occluders and effects are drawn alike, and the procedural test head is the same.
+ENGINE_VERSIONS = ("4", "5")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
@@ -74,15 +81,27 @@ def sample_rng(seed: int, index: int, split: str = "train") -> np.random.Generat
     return np.random.Generator(np.random.PCG64(sample_seed_sequence(seed, index, split)))
 
 
+def check_version(version: str) -> str:
+    """``version`` as a str, or ValueError when this code cannot render it."""
+    version = str(version)
+    if version not in ENGINE_VERSIONS:
+        raise ValueError(f"engine version must be one of {', '.join(ENGINE_VERSIONS)}, "
+                         f"not {version!r}")
+    return version
+
+
 class HeadSource:
     """Head identities by number, with a small per-process LRU cache.
 
     ``assets``: a MakeHuman assets folder, or None for the renderer's procedural test head.
+    ``version``: the engine version whose heads to build (:data:`ENGINE_VERSIONS`).
     """
 
-    def __init__(self, assets: str | Path | None = None, cache_size: int = 8):
+    def __init__(self, assets: str | Path | None = None, cache_size: int = 8,
+                 version: str = VERSION):
         # A str, always: load_assets caches per argument value (a Path would load again).
         self.assets = None if assets is None else str(assets)
+        self.version = check_version(version)
         self.cache_size = cache_size
         self._cache: OrderedDict[tuple, object] = OrderedDict()
         self._mh = None
@@ -93,11 +112,12 @@ class HeadSource:
             from asgpose.synth.mesh import procedural_head
 
             return procedural_head(int(ss.generate_state(1)[0] % (2 ** 31)))
-        if self._mh is None:
-            from asgpose.synth.makehuman import load_assets
+        from asgpose.synth.makehuman import RECIPES, load_assets
 
+        if self._mh is None:
             self._mh = load_assets(self.assets)
-        return self._mh.sample(np.random.Generator(np.random.PCG64(ss)))
+        return self._mh.sample(np.random.Generator(np.random.PCG64(ss)),
+                               recipe=RECIPES[self.version])
 
     def get(self, seed: int, identity: int, split: str = "train"):
         key = (int(seed), int(identity), split)
@@ -268,9 +288,9 @@ def _json_text(obj: dict) -> str:
 _WORKER: dict = {}
 
 
-def _init_worker(assets: str | None, threads: int = 1) -> None:
+def _init_worker(assets: str | None, threads: int = 1, version: str = VERSION) -> None:
     cv2.setNumThreads(threads)
-    _WORKER["heads"] = HeadSource(assets)
+    _WORKER["heads"] = HeadSource(assets, version=version)
     if assets is not None:
         from asgpose.synth.makehuman import load_assets
 
@@ -301,14 +321,21 @@ class DatasetSpec:
     shard_size: int = SHARD_SIZE
     jpeg_quality: int = 95
     assets: str | None = None
+    version: str = VERSION  #: engine version (ENGINE_VERSIONS)
 
     def manifest(self) -> dict:
         n_shards = (self.n + self.shard_size - 1) // self.shard_size
-        return {"n": self.n, "seed": self.seed, "size": self.size, "split": self.split,
-                "shard_size": self.shard_size, "jpeg_quality": self.jpeg_quality,
-                "version": VERSION, "assets_hash": assets_fingerprint(self.assets),
-                "shards": [shard_name(k) for k in range(n_shards)],
-                "format": "csv", "labels": "shard_XXXXX/labels.csv"}
+        man = {"n": self.n, "seed": self.seed, "size": self.size, "split": self.split,
+               "shard_size": self.shard_size, "jpeg_quality": self.jpeg_quality,
+               "version": check_version(self.version),
+               "assets_hash": assets_fingerprint(self.assets),
+               "shards": [shard_name(k) for k in range(n_shards)],
+               "format": "csv", "labels": "shard_XXXXX/labels.csv"}
+        if self.version != "4":
+            # An earlier, reverted VERSION 5 (a farther camera, EXPERIMENTS.md "The v5 run")
+            # wrote manifests without this key: resuming one of those folders must fail.
+            man["head_frame"] = "canonical"
+        return man
 
 
 class ManifestMismatch(ValueError):
@@ -370,7 +397,7 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
             os.replace(final / "labels.csv.part", final / "labels.csv")
 
     if workers <= 1 or len(tasks) <= 1:
-        _init_worker(spec.assets, threads=max(cv2.getNumThreads(), 1))
+        _init_worker(spec.assets, threads=max(cv2.getNumThreads(), 1), version=spec.version)
         for k, t in tasks:
             finish(k, _render_chunk(t))
     else:
@@ -380,7 +407,8 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
         # deadlock the children. Each worker loads the assets once (about a second); the
         # renderer's numba kernels come from numba's on-disk cache.
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(spec.assets,)) as pool:
+        with ctx.Pool(workers, initializer=_init_worker,
+                      initargs=(spec.assets, 1, spec.version)) as pool:
             it = pool.imap_unordered(_tagged_chunk, tasks)
             for k, r in it:
                 finish(k, r)

@@ -6,20 +6,23 @@ parsing, landmark vertex ids, texture cache). :meth:`MakeHumanAssets.sample` the
 15-30 ms (apply morphs, fit proxies, assemble arrays), plus once per texture file its loading.
 
 MakeHuman's frame: x = subject's left, y up, z forward (the face looks toward +z), decimetres.
-The head frame of the renderer (``mesh`` module) is ``(x, -y, -z) * 0.1`` about the head centre
-(optionally tilted by ``frame_pitch_deg``).
+The head frame of the renderer (``mesh`` module) is ``(x, -y, -z) * 0.1`` about the head centre,
+turned into the canonical face's frame fitted to the identity (engine VERSION 5,
+:mod:`asgpose.synth.head_frame`; VERSION 4 keeps MakeHuman's axes: :data:`RECIPES`), and
+optionally tilted by ``frame_pitch_deg``.
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from asgpose import geometry
+from asgpose.synth import head_frame
 from asgpose.synth.mesh import (
     AFLW21_NAMES,
     LANDMARK_NAMES,
@@ -36,6 +39,12 @@ NECK_CUT_Y, NECK_TOP_Y, NECK_RADIUS, NECK_Z = 5.4, 6.0, 0.56, 0.22
 NECK_FADE_DM = 0.4
 #: Skin faces below this height (dm) are drawn two-sided (the inside seen through the neck).
 LOW_SKIN_Y = 6.4
+#: Tangent angle (deg below the horizontal) that finds VERSION 5's chin point, the lowest
+#: front point of the chin that profiles still show (:func:`_chin_point`). 45 finds the
+#: gnathion, the chin point of VERSION 4 and before, 4 mm above the chin's lowest front point
+#: (10 deg) on the base mesh; 20 finds a point 2.4 mm below the gnathion that stays visible up
+#: to |yaw| 80, where AFLW still marks the chin (10 and 15 deg: hidden from 70 and 80 deg).
+MENTON_TANGENT_DEG = 20.0
 #: Opacity (0-255) of the eyelash film.
 LASH_ALPHA = 150
 TARGET_SCALE = 1e-3  # int16 target offsets -> decimetres
@@ -55,6 +64,43 @@ EXPRESSION_UNITS = (
     "nose-right-dilatation",
 )
 _TEX_EXT = (".png", ".jpg")
+
+
+@dataclass(frozen=True)
+class HeadRecipe:
+    """What one engine VERSION asks of a MakeHuman head, beyond the random draws (which every
+    version makes alike, so a version's identities are the same people, reshaped).
+
+    ``canonical_frame``: the label frame is the canonical face's (per identity,
+    :func:`asgpose.synth.head_frame.canonical_from_makehuman`); False keeps MakeHuman's axes.
+    ``chin``: the named landmark that is the ``chin`` face point ("chin": the 45-degree
+    gnathion; "menton": low on the front of the chin, toward where MediaPipe's and AFLW's chin
+    points lie). ``bias``: shape-target weights added to every identity (face proportions).
+    """
+
+    canonical_frame: bool = True
+    chin: str = "menton"
+    bias: dict[str, float] = field(default_factory=dict)
+
+
+#: VERSION 5's shape-target offsets: the sampled identities' mid-face is long for the
+#: canonical face (the reference for the mean: MediaPipe's model, no real image). In the
+#: canonical frame, with VERSION 5's chin point, frontal renders of val identities had
+#: (nose tip - eye line) / (chin - eye line) 0.360 against the canonical's 0.312, (mouth -
+#: eye line) / (chin - eye line) 0.656 against 0.573, and (chin - eye line) / outer eye corner
+#: distance 1.30 against 1.35: the nose and the mouth sit low, the chin is a little short.
+#: These raise the nose 3 mm and the mouth 6 mm and lengthen the chin 5 mm, which brings all
+#: three to the canonical's (solved on 40 val identities; ``experiments/face_proportions.py``).
+PROPORTION_BIAS = {"chin/chin-height-incr": 0.22, "nose/nose-trans-up": 1.0,
+                   "mouth/mouth-trans-up": 1.0}
+
+#: Head recipe per engine VERSION (``asgpose.synth.engine.VERSION``).
+RECIPES: dict[str, HeadRecipe] = {
+    "4": HeadRecipe(canonical_frame=False, chin="chin"),
+    "5": HeadRecipe(bias=PROPORTION_BIAS),
+}
+#: The recipe of the current engine VERSION.
+CURRENT_RECIPE_VERSION = "5"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -247,10 +293,10 @@ class MakeHumanAssets:
 
     def __init__(self, assets_dir: str | Path, texture_size: int = 512,
                  eyes: str = "low-poly", frame_pitch_deg: float = 0.0) -> None:
-        """``frame_pitch_deg``: tilt of the canonical head (R = I) against MakeHuman's own
-        upright axes, project sign (+ = the canonical head looks up). 0 keeps MakeHuman's
-        axes, which put the ear axis and the lower orbit rims level within a few degrees
-        (the Frankfurt horizontal); a dataset whose "frontal" differs needs this offset.
+        """``frame_pitch_deg``: an extra tilt of the head at R = I, project sign (+ = it looks
+        up), after the recipe's frame (:class:`HeadRecipe`: the canonical face's in VERSION 5;
+        MakeHuman's upright axes in VERSION 4, which put the ear axis and the lower orbit rims
+        level within a few degrees, the Frankfurt horizontal). 0 in the engine.
         """
         root = Path(assets_dir).expanduser()
         self.frame_pitch_deg = float(frame_pitch_deg)
@@ -388,25 +434,18 @@ class MakeHumanAssets:
         return c
 
     def sample_weights(self, rng: np.random.Generator, morph_scale: float = 1.0,
-                       expression: bool = True) -> tuple[dict[str, float], dict]:
-        """Random macro (gender, age, race, muscle, weight), shape and expression weights."""
+                       expression: bool = True, bias: dict[str, float] | None = None
+                       ) -> tuple[dict[str, float], dict]:
+        """Random macro (gender, age, race, muscle, weight), shape and expression weights.
+
+        ``bias``: target weights added after the draws (the same draws with or without it).
+        """
         gender = float(rng.uniform(0.0, 1.0))
         age = float(rng.uniform(0.35, 1.0))  # ~17 to 90 years (MakeHuman's age scale)
         muscle = float(rng.uniform(0.2, 0.8))
         weight = float(rng.uniform(0.15, 0.85))
         race = rng.dirichlet(np.full(3, 0.6))
-        w: dict[str, float] = {}
-        gw = {"female": 1.0 - gender, "male": gender}
-        aw = _age_weights(age)
-        mw = _tri_weights(muscle, "muscle")
-        ww = _tri_weights(weight, "weight")
-        for g, a_ in gw.items():
-            for a, b_ in aw.items():
-                for r, rw in zip(RACES, race, strict=True):
-                    _add(w, f"macrodetails/{r}-{g}-{a}", rw * a_ * b_)
-                for m, c_ in mw.items():
-                    for x, d_ in ww.items():
-                        _add(w, f"macrodetails/universal-{g}-{a}-{m}-{x}", a_ * b_ * c_ * d_)
+        w = macro_weights(gender, age, muscle, weight, race)
         # Face shape: a handful of small local targets (pairs like -incr/-decr are exclusive).
         k = int(rng.integers(6, 16))
         for name in rng.choice(self.shape_targets, size=min(k, len(self.shape_targets)),
@@ -419,6 +458,8 @@ class MakeHumanAssets:
                 expr[str(unit)] = s
                 for r, rw in zip(RACES, race, strict=True):
                     _add(w, f"expression/units/{r}/{unit}", rw * s)
+        for name, value in (bias or {}).items():
+            _add(w, name, value)
         meta = {"gender": gender, "age": age, "muscle": muscle, "weight": weight,
                 "race": [float(x) for x in race], "expression": expr}
         return w, meta
@@ -427,13 +468,15 @@ class MakeHumanAssets:
                expression: bool = True, hair: str | None = None, skin: str | None = None,
                eyebrows: str | None = None, eye_color: str | None = None,
                neck: str = "fade", collar_color: tuple[float, float, float] | None = None,
-               ) -> HeadInstance:
+               recipe: HeadRecipe | None = None) -> HeadInstance:
         """A random identity. ``hair="none"`` for bald; names as in ``self.hairs`` etc.
 
         ``neck``: ``"fade"`` (the neck fades out toward the cut) or ``"collar"`` (the lower neck
-        takes ``collar_color``, a random shirt colour by default, then fades).
+        takes ``collar_color``, a random shirt colour by default, then fades). ``recipe``: the
+        engine version's (:data:`RECIPES`; default the current one).
         """
-        weights, meta = self.sample_weights(rng, morph_scale, expression)
+        recipe = RECIPES[CURRENT_RECIPE_VERSION] if recipe is None else recipe
+        weights, meta = self.sample_weights(rng, morph_scale, expression, recipe.bias)
         skin = skin or str(rng.choice(self.skins))
         hair = hair or str(rng.choice(self.hairs + ["none"]))
         eyebrows = eyebrows or (str(rng.choice(self.eyebrows)) if self.eyebrows else None)
@@ -443,11 +486,17 @@ class MakeHumanAssets:
         meta.update(skin=skin, hair=hair, eyebrows=eyebrows, eye_color=eye_color, neck=neck,
                     skin_specular=float(rng.uniform(0.05, 0.25)),
                     skin_shininess=float(rng.uniform(8.0, 30.0)))
-        return self.build(weights, meta, collar_color)
+        return self.build(weights, meta, collar_color, recipe)
 
     def build(self, weights: dict[str, float], meta: dict,
-              collar_color: tuple[float, float, float] | None = None) -> HeadInstance:
-        """Assemble the instance for given target weights and choices (see :meth:`sample`)."""
+              collar_color: tuple[float, float, float] | None = None,
+              recipe: HeadRecipe | None = None) -> HeadInstance:
+        """Assemble the instance for given target weights and choices (see :meth:`sample`).
+
+        ``recipe``: its frame and chin point (its ``bias`` is for :meth:`sample`: ``weights``
+        are used as given). Default: the current engine version's.
+        """
+        recipe = RECIPES[CURRENT_RECIPE_VERSION] if recipe is None else recipe
         S = self.texture_size
         c_used = self.morph(weights)
         full = np.zeros((len(self.remap), 3))  # proxies index the full base mesh
@@ -549,7 +598,13 @@ class MakeHumanAssets:
         extra = [centre, full[lm["eye_center_r"]], full[lm["eye_center_l"]]]
         parts_v.append(np.asarray(extra))
         verts_mh = np.concatenate(parts_v)
-        verts = _to_head_frame(verts_mh, centre) @ self._Q0.T
+        if recipe.canonical_frame:
+            # The identity's own canonical fit (its morphs turn the face: 1.9 deg of pitch
+            # from identity to identity), after the frame_pitch_deg tilt.
+            M = self._Q0.astype(np.float64) @ head_frame.canonical_from_makehuman(weights)
+            verts = (_to_head_frame(verts_mh, centre).astype(np.float64) @ M.T).astype(np.float32)
+        else:  # VERSION 4: MakeHuman's axes, float32 as ever (its renders stay byte-identical)
+            verts = _to_head_frame(verts_mh, centre) @ self._Q0.T
         faces = np.concatenate(parts_f).astype(np.int32)
         uvs = np.concatenate(parts_uv).astype(np.float32)
         fmat = np.concatenate(mat_ids).astype(np.int32)
@@ -564,6 +619,7 @@ class MakeHumanAssets:
         first_extra = V - len(extra)
         for k, name in enumerate(extra_names):
             ids[name] = first_extra + k
+        ids["chin"] = ids[recipe.chin]
 
         # Neck fade / collar (base-mesh heights, so morphs do not move the band).
         alpha = np.ones(V, np.float32)
@@ -590,6 +646,7 @@ class MakeHumanAssets:
             raise RuntimeError(f"landmarks not found: {missing}")
         meta = dict(meta)
         meta["weights"] = {k: round(float(v), 4) for k, v in weights.items() if v}
+        meta["frame"] = "canonical" if recipe.canonical_frame else "makehuman"
         return HeadInstance(
             vertices=verts, normals=normals, faces=faces, uvs=uvs, face_material=fmat,
             vertex_alpha=alpha, vertex_color=vcol, materials=materials,
@@ -598,6 +655,11 @@ class MakeHumanAssets:
             name=f"mh:{meta.get('skin')}:{meta.get('hair')}:{meta.get('eyebrows')}",
             meta=meta,
         )
+
+    def named_vertex(self, name: str) -> int:
+        """Vertex id, in every instance this builds, of a named base landmark
+        (``base_landmarks["named"]``: eye corners, nose tip, subnasale, menton, ...)."""
+        return int(self.remap[self.base_landmarks["named"][name]])
 
     def face_kind_vertex_mask(self) -> np.ndarray:
         """Vertices of teeth and tongue (never faded). ``(n_render_verts,)`` bool."""
@@ -649,6 +711,32 @@ def _boundary_edges(faces: np.ndarray, uvs: np.ndarray) -> tuple[np.ndarray, np.
     _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     once = count[inv.ravel()] == 1
     return e[once], euv[once].astype(np.float32)
+
+
+def macro_weights(gender: float, age: float, muscle: float, weight: float,
+                  race: np.ndarray | tuple[float, float, float]) -> dict[str, float]:
+    """MakeHuman's macro sliders (each in [0, 1]; ``race``: african, asian, caucasian shares
+    summing to 1) -> macrodetails target weights, as MakeHuman blends them."""
+    w: dict[str, float] = {}
+    gw = {"female": 1.0 - gender, "male": gender}
+    aw = _age_weights(age)
+    mw = _tri_weights(muscle, "muscle")
+    ww = _tri_weights(weight, "weight")
+    for g, a_ in gw.items():
+        for a, b_ in aw.items():
+            for r, rw in zip(RACES, race, strict=True):
+                _add(w, f"macrodetails/{r}-{g}-{a}", rw * a_ * b_)
+            for m, c_ in mw.items():
+                for x, d_ in ww.items():
+                    _add(w, f"macrodetails/universal-{g}-{a}-{m}-{x}", a_ * b_ * c_ * d_)
+    return w
+
+
+#: MakeHuman's default human (every slider at its default: gender 0.5, age 0.5 = 25 years,
+#: muscle and weight 0.5, the three races 1/3 each): the reference of the head frame's
+#: per-identity table (``head_frame``), near the middle of the sampled identities.
+DEFAULT_HUMAN = {"gender": 0.5, "age": 0.5, "muscle": 0.5, "weight": 0.5,
+                 "race": (1 / 3, 1 / 3, 1 / 3)}
 
 
 def _add(w: dict[str, float], key: str, value: float) -> None:
@@ -719,6 +807,9 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
       (the head centre is their midpoint);
     - nose tip: most forward vertex of the head;
     - chin: the midline point touched by a 45-degree down-forward tangent (gnathion);
+      ``menton``: the one touched by a :data:`MENTON_TANGENT_DEG` tangent, low on the front
+      of the chin (engine VERSION 5's chin face point, 2.4 mm lower on the base mesh);
+    - ``subnasale``: the deepest point of the midline profile between nose tip and upper lip;
     - brows: from where the eyebrow proxies ``brows`` sit (:func:`_brow_landmarks`);
     - eye centres: the eye-helper vertex nearest the front centre of the eyeball.
     """
@@ -738,6 +829,8 @@ def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
                  & (z[head_v] > 0.9)]
     named["chin"] = int(mid[np.argmax(z[mid] - y[mid])])
     named["mouth_center"] = _mouth_center(coord, head_v, named)
+    named["menton"] = _chin_point(coord, mid, MENTON_TANGENT_DEG)
+    named["subnasale"] = _subnasale(coord, head_v, named)
     named.update(_brow_landmarks(coord, head_v, brows))
     ears = {}
     for side, p in (("l", "l"), ("r", "r")):
@@ -784,6 +877,35 @@ def _brow_landmarks(coord: np.ndarray, head_v: np.ndarray,
         target = np.mean(pts, axis=0)
         named[k] = int(head_v[np.argmin(((coord[head_v] - target) ** 2).sum(axis=1))])
     return named
+
+
+def _chin_point(coord: np.ndarray, mid: np.ndarray, tangent_deg: float) -> int:
+    """The vertex of ``mid`` (midline chin candidates) touched by a line tilted
+    ``tangent_deg`` down-forward from the horizontal, coming up from below: 45 gives the
+    gnathion, small angles the lowest front point of the chin."""
+    a = np.deg2rad(tangent_deg)
+    return int(mid[np.argmax(coord[mid, 2] * np.sin(a) - coord[mid, 1] * np.cos(a))])
+
+
+def _subnasale(coord: np.ndarray, head_v: np.ndarray, named: dict[str, int]) -> int:
+    """The deepest (most backward) point of the outer midline profile between the nose tip
+    and the front of the upper lip: where the nose meets the lip.
+
+    Outer profile: no other midline vertex lies more than 3 mm in front of it within 2 mm
+    of height (the insides of the lips and nostrils are on the midline too, 9 to 30 mm
+    behind the skin; the profile itself is smooth at that scale).
+    """
+    y_tip, y_mouth = coord[named["nose_tip"], 1], coord[named["mouth_center"], 1]
+    cand = head_v[(np.abs(coord[head_v, 0]) < 1e-3) & (coord[head_v, 2] > 0.9)]
+    y, z = coord[cand, 1], coord[cand, 2]
+    near = np.abs(y[:, None] - y[None, :]) < 0.02
+    outer = ~(near & (z[None, :] > z[:, None] + 0.03)).any(axis=1)
+    band = outer & (y < y_tip) & (y > y_mouth)
+    # Stop at the front of the upper lip: the most forward outer point of the band's
+    # lower half.
+    low = band & (y < 0.5 * (y_tip + y_mouth))
+    band &= y > y[low][np.argmax(z[low])]
+    return int(cand[band][np.argmin(z[band])])
 
 
 def _mouth_center(coord: np.ndarray, head_v: np.ndarray, named: dict[str, int]) -> int:

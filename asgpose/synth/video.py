@@ -115,19 +115,21 @@ def plan_video(seconds: float, fps: float, size: tuple[int, int], people: int, s
 def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
                size: tuple[int, int] = (640, 480), people: int = 1, seed: int = 0,
                assets: str | Path | None = None, gt_csv: str | Path | None = None,
-               noise: float = 2.0, progress: Callable[[int], None] | None = None) -> Path:
+               noise: float = 2.0, progress: Callable[[int], None] | None = None,
+               engine_version: str | None = None) -> Path:
     """Render the clip to ``out`` (mp4v) and its ground truth to ``gt_csv`` (default: .csv next).
 
-    Both files are written atomically. Returns the CSV path.
+    Both files are written atomically. Returns the CSV path. ``engine_version``: whose heads
+    (and so whose label frame) to render (``engine.ENGINE_VERSIONS``; default the current).
     """
-    from asgpose.synth.engine import HeadSource
+    from asgpose.synth.engine import VERSION, HeadSource
     from asgpose.synth.render import render_head
 
     if people not in (1, 2):
         raise ValueError(f"--people must be 1 or 2, not {people}")
     out = Path(out)
     gt = out.with_suffix(".csv") if gt_csv is None else Path(gt_csv)
-    src = HeadSource(assets)
+    src = HeadSource(assets, version=VERSION if engine_version is None else engine_version)
     # Identities from the "test" seed space (never the training or validation identities).
     heads = [src.get(seed, VIDEO_TAG * 16 + k, "test") for k in range(people)]
     plan = plan_video(seconds, fps, size, people, seed, heads)

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The same short recipe trained on two render sets (issue 22's evidence): compare them on real
+# validation only (aflw-yaw-val yaw by bin, pitch and roll against the peer file).
+#
+#   experiments/renders_ab.sh WORK TAG [TAG...]      e.g. WORK v4 v5
+#
+# For each TAG: WORK/synth/train_TAG_128 (12,000 renders: asgpose synth --n 12000 --seed 0
+# [--engine-version N]) and WORK/synth/val_TAG_128 (1,000, --split val). Recipe: as
+# experiments/pipeline_parity.sh (configs/default_cpu.yaml, 4 epochs of 12,000, warm-up 200,
+# seed 0, packed pipeline), into WORK/runs/ab_TAG. The real-face monitor logs yaw and the
+# peer's pitch offset every epoch; the last epoch's figures are the comparison
+# (python experiments/runs_report.py WORK/runs/ab_*).
+set -euo pipefail
+REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+WORK=$1; shift
+PY=${ASGPOSE_PYTHON:-python}
+AFLW=$REPO/../shared/data/aflw-yaw-val
+[[ -d $AFLW ]] || { echo "error: needs $AFLW (real validation)" >&2; exit 2; }
+mon="data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]"
+for tag in "$@"; do
+  out=$WORK/runs/ab_$tag
+  [[ -f $out/metrics.jsonl ]] && [[ $(wc -l <"$out/metrics.jsonl") -ge 4 ]] && continue
+  rm -rf "$out"
+  "$PY" -m asgpose.cli train --config "$REPO/configs/default_cpu.yaml" --out "$out" --no-progress \
+    --set "data.train=[{format: csv, root: $WORK/synth/train_${tag}_128}]" \
+    --set "data.val={format: csv, root: $WORK/synth/val_${tag}_128}" \
+    --set "$mon" --set seed=0 --set data.pipeline=batch \
+    --set epochs=4 --set epoch_samples=12000 --set warmup_steps=200
+done

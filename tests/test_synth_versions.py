@@ -1,0 +1,109 @@
+"""Engine versions: VERSION 4 still renders byte for byte; VERSION 5 changes only the heads.
+
+The hashes were computed from the code before VERSION 5 existed (commit 5c03147, engine
+VERSION "4" then the default), with numpy 2 / numba / OpenCV 5.1 of this project's venv: a
+different toolchain may round differently, and then the hashes must be recomputed from that
+commit, not from the current code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from asgpose.synth import engine
+from asgpose.synth.engine import DatasetSpec, HeadSource, render_sample, write_dataset
+
+#: (split, seed, index, size) -> sha256 of the image bytes + the label (float64, little end.).
+V4_STILLS = {
+    ("train", 0, 0, 64): "70bff033417420cefbe09291e1ef27340949d3960b4ce77b1bf8c61be415579d",
+    ("train", 0, 5, 64): "5076d069c66850f08a7ce87d448b3bbd099dbed682bf50ccc39e09473c396643",
+    ("train", 0, 40, 64): "b38ded1f73577b99f927404977d5d9c4c3dc8b136d9ae2dd1c86980525a78642",
+    ("val", 3, 7, 96): "6400c9503aeb9da45542a448a6e535a2d64a9d84bf29051fb3cc0d912ea8b396",
+}
+#: sha256 of vertices + normals + face point ids + landmarks of VERSION 4 heads.
+V4_HEADS = {
+    "sample_rng11": "3474a893ea09a36cbe9f430213cda62286208effd93a23cbf12bff4618d61f4a",
+    "neutral": "4506706b5e31de29952507f79caab7b9379684900d8a9737c96b6e453f20bce6",
+    "video_head": "59b777436c716c3966067ef389017bbe2fefca3371bc5f41f7048231cb735039",
+}
+#: labels.csv of DatasetSpec(n=4, seed=1, size=32, shard_size=4), and the ground truth of
+#: make_video(seconds=0.3, fps=10, size=(96, 72), seed=2) (the JPEG and mp4 bytes depend on
+#: the codec libraries, so they are left out).
+V4_LABELS = "9312afabfee6483a53491da3afebb373c42cd522eeb0acf238a2392a23096c87"
+V4_VIDEO_GT = "d6e8aaab194a6e85f255d2fe31eaed1c645916fba71178c3b9cf2a30d5a3b4e9"
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _sha(*parts: bytes) -> str:
+    return hashlib.sha256(b"".join(parts)).hexdigest()
+
+
+def _head_hash(inst) -> str:
+    return _sha(inst.vertices.tobytes(), inst.normals.tobytes(), inst.face_points.tobytes(),
+                str(sorted(inst.landmarks.items())).encode())
+
+
+def test_version4_stills_are_byte_identical(makehuman_dir):
+    heads = HeadSource(str(makehuman_dir), version="4")
+    for (split, seed, index, size), want in V4_STILLS.items():
+        s = render_sample(index, seed, size, split, heads=heads)
+        assert _sha(s.image.tobytes(), s.R.astype("<f8").tobytes()) == want, (split, index)
+
+
+def test_version4_heads_dataset_and_video_labels_are_identical(makehuman_dir, tmp_path):
+    from asgpose.synth.makehuman import RECIPES, load_assets
+    from asgpose.synth.video import VIDEO_TAG, make_video
+
+    mh = load_assets(str(makehuman_dir))
+    v4 = RECIPES["4"]
+    meta = {"skin": mh.skins[0], "hair": "short02", "eyebrows": mh.eyebrows[0],
+            "eye_color": "brown_eye", "neck": "fade"}
+    got = {"sample_rng11": _head_hash(mh.sample(np.random.default_rng(11), recipe=v4)),
+           "neutral": _head_hash(mh.build({}, meta, recipe=v4)),
+           "video_head": _head_hash(HeadSource(str(makehuman_dir), version="4")
+                                    .get(2, VIDEO_TAG * 16, "test"))}
+    assert got == V4_HEADS
+    man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
+                                                    assets=str(makehuman_dir), version="4"))
+    assert man["version"] == "4" and "head_frame" not in man
+    assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
+    gt = make_video(tmp_path / "v.mp4", seconds=0.3, fps=10, size=(96, 72), seed=2,
+                    assets=str(makehuman_dir), engine_version="4")
+    assert _sha(gt.read_bytes()) == V4_VIDEO_GT
+
+
+def test_version5_is_the_default_and_changes_only_the_heads(makehuman_dir):
+    assert engine.VERSION == "5" and set(engine.ENGINE_VERSIONS) == {"4", "5"}
+    a = render_sample(3, 0, 48, heads=HeadSource(str(makehuman_dir), version="4"))
+    b = render_sample(3, 0, 48, heads=HeadSource(str(makehuman_dir)))
+    assert not np.array_equal(a.image, b.image)
+    # Same pose, framing choice and effects: the draws do not depend on the version.
+    assert np.array_equal(a.R, b.R) and a.meta["framing"] == b.meta["framing"]
+    assert a.meta["head"] == b.meta["head"]
+    # The procedural test head is the same in every version.
+    p4 = render_sample(3, 0, 32, heads=HeadSource(None, version="4"))
+    p5 = render_sample(3, 0, 32, heads=HeadSource(None, version="5"))
+    assert np.array_equal(p4.image, p5.image)
+    with pytest.raises(ValueError, match="engine version"):
+        HeadSource(None, version="3")
+
+
+def test_version5_manifest_refuses_the_old_version5_folders(tmp_path):
+    """A reverted VERSION 5 (the farther camera of EXPERIMENTS.md's v5 run) wrote manifests
+    with version "5" too; resuming such a folder must fail, not mix two renderers."""
+    import json
+
+    spec = DatasetSpec(n=2, seed=0, size=32, shard_size=2)
+    old = {k: v for k, v in spec.manifest().items() if k != "head_frame"}
+    (tmp_path / "manifest.json").write_text(json.dumps({**old, "complete": True}))
+    with pytest.raises(engine.ManifestMismatch, match="head_frame"):
+        write_dataset(tmp_path, spec)
