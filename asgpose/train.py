@@ -398,6 +398,11 @@ def train(cfg: dict[str, Any] | Config, out_dir: str | Path, resume: bool = Fals
         model.load_state_dict(ckpt["state_dict"])
     elif t.init_from:
         warm_start(model, t.init_from)
+        if _is_main():
+            import hashlib
+
+            digest = hashlib.sha256(Path(t.init_from).read_bytes()).hexdigest()
+            print(f"warm start: weights of {t.init_from} (sha256 {digest})", flush=True)
     ema = WeightEma(model, float(t.ema_decay)) if t.ema_decay else None
     if ckpt is not None:
         if ema is not None and "ema" in ckpt:

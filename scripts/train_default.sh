@@ -21,7 +21,8 @@
 #
 # Environment: ASGPOSE_ASSETS (MakeHuman CC0 assets; default ../shared/assets/makehuman),
 # ASGPOSE_AFLW_YAW (real yaw-only validation set, research-only, monitored never trained on;
-# default ../shared/data/aflw-yaw-val, skipped when absent), N_TRAIN, RENDER_WORKERS, DATA_TAG,
+# default ../shared/data/aflw-yaw-val, skipped when absent), CONFIG (the recipe, default
+# configs/default_cpu.yaml; relative to the repo), N_TRAIN, RENDER_WORKERS, DATA_TAG,
 # TRAIN_SET (space-separated trainer overrides, e.g. TRAIN_SET="epochs=20": on a resume they
 # change the run's own config, so a run is lengthened with it).
 set -euo pipefail
@@ -37,6 +38,7 @@ SIZE=128
 RENDER_WORKERS=${RENDER_WORKERS:-2}
 DATA_TAG=${DATA_TAG:-v3}
 RUN=$WORK/runs/${RUN_NAME:-default_v6}
+CONFIG=$(cd "$REPO" && realpath "${CONFIG:-configs/default_cpu.yaml}")
 LOG=$WORK/logs/train_default.log
 PIDFILE=$WORK/train_default.pid
 LOCK=$WORK/train_default.lock
@@ -143,7 +145,7 @@ cmd_run() {
         fi
         log "resume training from $RUN/last.pt"
     else
-        args=(--config "$REPO/configs/default_cpu.yaml")
+        args=(--config "$CONFIG")
         if [[ -d $AFLW ]]; then
             args+=(--set "data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), \
 name: aflw-yaw}]")
