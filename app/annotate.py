@@ -7,7 +7,6 @@ Written with ``mp4v`` (``.mp4``) or ``MJPG`` (``.avi``), atomically like the CSV
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
@@ -17,7 +16,7 @@ from asgpose import geometry
 
 from .errors import AppError, ExitCode
 from .results import FrameResult
-from .sinks import open_atomic
+from .sinks import Sink, reserve_output, write_error
 
 CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mov": "mp4v", ".mkv": "MJPG"}
 #: BGR colours of the drawn axes: left red, down green, forward blue.
@@ -63,19 +62,25 @@ def frames_in(path: str | Path) -> int:
         cap.release()
 
 
-class AnnotatedVideoSink:
-    """Writes annotated frames; the writer opens on the first frame (its size)."""
+class AnnotatedVideoSink(Sink):
+    """Writes annotated frames; the writer opens on the first frame (its size).
+
+    ``partial``: on an interruption, commit the finished frames (:class:`asgapp.sinks.Sink`).
+    """
 
     needs_image = True
 
-    def __init__(self, path: str | Path, fps: float) -> None:
+    def __init__(self, path: str | Path, fps: float, partial: bool = False) -> None:
         path = Path(path)
         ext = path.suffix.lower()
         if ext not in CODECS:
             raise AppError(ExitCode.OUTPUT_UNWRITABLE,
                            f"annotated video must end in {', '.join(CODECS)}: {path}")
-        self.path, self.tmp, fd = open_atomic(path, suffix=ext)
-        os.close(fd)
+        self.path = path
+        # The temporary file keeps the extension: OpenCV picks the container by it.
+        self.staged = reserve_output(path, suffix=ext)
+        self.staged.close_fd()
+        self.partial = partial
         self.fourcc = cv2.VideoWriter_fourcc(*CODECS[ext])
         self.fps = float(fps) if fps > 0 else 30.0
         self.writer: cv2.VideoWriter | None = None
@@ -87,7 +92,7 @@ class AnnotatedVideoSink:
             return
         if self.writer is None:
             h, w = res.image.shape[:2]
-            self.writer = cv2.VideoWriter(str(self.tmp), self.fourcc, self.fps, (w, h))
+            self.writer = cv2.VideoWriter(str(self.staged.tmp), self.fourcc, self.fps, (w, h))
             if not self.writer.isOpened():
                 raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"cannot write video {self.path}")
             self.size = (w, h)
@@ -98,7 +103,7 @@ class AnnotatedVideoSink:
         self.writer.write(img)
         self.frames += 1
 
-    def close(self, partial: bool = False) -> None:
+    def close(self) -> None:
         if self._done:
             return
         self._done = True
@@ -111,22 +116,18 @@ class AnnotatedVideoSink:
         # OpenCV's writers ignore failed writes (a full disk): a file that does not read back
         # with the frames written is not committed. One frame of slack: containers without a
         # frame count (.mkv) declare one from the duration.
-        if frames_in(self.tmp) < max(1, self.frames - 1):
+        if frames_in(self.staged.tmp) < max(1, self.frames - 1):
             self.abort()
             raise AppError(ExitCode.OUTPUT_UNWRITABLE,
                            f"cannot write video {self.path}: the file is incomplete (disk full?)")
         try:
-            os.replace(self.tmp, self.path)
+            self.staged.commit()
         except OSError as e:
-            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
-                           f"cannot write {self.path}: {e.strerror or e}") from e
+            raise write_error(self.path, e) from e
 
     def abort(self) -> None:
         self._done = True
         if self.writer is not None:
             self.writer.release()
             self.writer = None
-        try:
-            os.unlink(self.tmp)
-        except FileNotFoundError:
-            pass
+        self.staged.discard()

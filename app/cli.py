@@ -21,6 +21,7 @@ from typing import Annotated  # noqa: E402
 import typer  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402
 
+from .detector import DET_SIZE  # noqa: E402
 from .errors import AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
 
 # click's base exception, from click or from the copy newer typer releases vendor.
@@ -138,7 +139,7 @@ OutCsvOpt = Annotated[Path | None, typer.Option(
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
 
 
-def _options(model, det_size=640, threads=0, max_faces=0, smooth=False, every=1,
+def _options(model, det_size=DET_SIZE, threads=0, max_faces=0, smooth=False, every=1,
              flip_average=None):
     from .runner import Options, resolve_model
 
@@ -158,42 +159,22 @@ def _progress(total: int, enabled: bool | None, unit: str = "frame"):
 def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max_faces: int,
                 smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
                 quiet: bool, flip_average: bool | None = None) -> None:
+    from . import runner
     from .annotate import AnnotatedVideoSink
-    from .runner import build_parts, make_pipeline
     from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import open_source
 
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average)
     source = open_source(source_spec)
     check_outputs(source.input_files, [out, annotate])
-    parts = build_parts(opts)
-    fps = getattr(source, "fps", 30.0)
-    sinks = []
-    try:
-        sinks.append(CsvSink(out) if out is not None else StdoutSink())
-        if annotate is not None:
-            sinks.append(AnnotatedVideoSink(annotate, fps))
-    except AppError:
-        for s in sinks:
-            s.abort()
-        raise
-    bar = None
-    try:
-        pipe = make_pipeline(opts, parts, sinks, fps)
-        bar = _progress(len(source) if hasattr(source, "__len__") else 0, progress)
-        stats = pipe.run(source, on_frame=lambda _r: bar.update(1))
-    except AppError:
-        for s in sinks:
-            s.abort()
-        raise
-    except (Interrupted, KeyboardInterrupt):
-        # The pipeline commits on interruption; this covers a signal before it started.
-        for s in sinks:
-            s.close(partial=True)
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
+    parts = runner.build_parts(opts)
+    # partial=True: Ctrl-C / SIGTERM / a closed stdout keep the finished frames.
+    sinks = [functools.partial(CsvSink, out, partial=True) if out is not None else StdoutSink]
+    if annotate is not None:
+        sinks.append(functools.partial(AnnotatedVideoSink, annotate, runner.source_fps(source),
+                                       partial=True))
+    with _progress(len(source) if hasattr(source, "__len__") else 0, progress) as bar:
+        stats = runner.run(opts, parts, source, sinks, on_frame=lambda _r: bar.update(1))
     if not quiet:
         where = f" -> {out}" if out is not None else ""
         _say(f"asgapp: {stats.summary()}{where}")
@@ -211,7 +192,7 @@ def video(
     max_faces: MaxFacesOpt = 0,
     smooth: SmoothOpt = False,
     every: EveryOpt = 1,
-    det_size: DetSizeOpt = 640,
+    det_size: DetSizeOpt = DET_SIZE,
     threads: ThreadsOpt = 0,
     flip_average: FlipOpt = None,
     progress: ProgressOpt = None,
@@ -232,7 +213,7 @@ def webcam(
     max_faces: MaxFacesOpt = 0,
     smooth: SmoothOpt = True,
     every: EveryOpt = 1,
-    det_size: DetSizeOpt = 640,
+    det_size: DetSizeOpt = DET_SIZE,
     threads: ThreadsOpt = 0,
     flip_average: FlipOpt = None,
     quiet: QuietOpt = False,
@@ -249,21 +230,22 @@ def image(
     out: OutCsvOpt = None,
     model: ModelOpt = None,
     max_faces: MaxFacesOpt = 0,
-    det_size: DetSizeOpt = 640,
+    det_size: DetSizeOpt = DET_SIZE,
     threads: ThreadsOpt = 0,
     flip_average: FlipOpt = None,
 ) -> None:
     """Poses of the faces in still images: the CSV schema with a leading 'image' column."""
-    from .runner import build_parts, make_pipeline
+    from . import runner
     from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import ImageFiles
 
     opts = _options(model, det_size, threads, max_faces, flip_average=flip_average)
     source = ImageFiles(list(images))
     check_outputs(source.input_files, [out])
-    parts = build_parts(opts)
-    sink = CsvSink(out, prefix_column="image") if out is not None else StdoutSink("image")
-    stats = make_pipeline(opts, parts, [sink], 1.0).run(source)
+    parts = runner.build_parts(opts)
+    sink = (functools.partial(CsvSink, out, prefix_column="image", partial=True)
+            if out is not None else functools.partial(StdoutSink, "image"))
+    stats = runner.run(opts, parts, source, [sink])
     if out is not None:
         _say(f"asgapp: {stats.frames} images, {stats.faces} faces -> {out}")
 
@@ -280,7 +262,7 @@ def batch(
     max_faces: MaxFacesOpt = 0,
     smooth: SmoothOpt = False,
     every: EveryOpt = 1,
-    det_size: DetSizeOpt = 640,
+    det_size: DetSizeOpt = DET_SIZE,
     threads: Annotated[int, typer.Option(
         "--threads", min=0, help="onnxruntime threads per model per worker (0: cores / "
                                  "workers).")] = 0,
@@ -289,73 +271,19 @@ def batch(
 ) -> None:
     """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""
     from . import batch as batch_mod
-    from .runner import build_parts
-    from .sources import _check_file
 
-    _check_file(in_dir)
-    if not in_dir.is_dir():
-        raise AppError(ExitCode.INPUT_UNREADABLE, f"not a folder: {in_dir}")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise AppError(ExitCode.OUTPUT_UNWRITABLE,
-                       f"cannot create {out_dir}: {e.strerror or e}") from e
-    if not os.access(out_dir, os.W_OK | os.X_OK):
-        raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output folder not writable: {out_dir}")
-    jobs = batch_mod.plan(in_dir, out_dir)
-    if not jobs:
-        raise AppError(ExitCode.INPUT_UNREADABLE, f"no video files in folder: {in_dir}")
-    todo = [j for j in jobs if not j.out.exists()]
-    skipped = len(jobs) - len(todo)
-    opts = _options(model, det_size, threads or batch_mod.default_threads(workers), max_faces,
-                    smooth, every, flip_average)
-    # Load once here: a broken model is one error, not one per file.
-    from .estimator import PoseEstimator
+    planned = batch_mod.prepare(in_dir, out_dir)
+    opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average)
 
-    PoseEstimator(opts.model, threads=1)
-    failed: list[tuple[str, int, str]] = []
-    frames = 0
-    bar = _progress(len(todo), progress, unit="file")
+    with _progress(len(planned.todo), progress, unit="file") as bar:
+        def on_file(r: batch_mod.FileResult) -> None:
+            if r.code:
+                _say(f"asgapp: {r.name}: {r.message}")
+            bar.update(1)
 
-    def tally(name: str, code: int, msg: str, n: int) -> None:
-        nonlocal frames
-        frames += n
-        if code:
-            failed.append((name, code, msg))
-            _say(f"asgapp: {name}: {msg}")
-        bar.update(1)
-
-    try:
-        if workers == 1 or len(todo) <= 1:
-            batch_mod._opts = opts
-            batch_mod._parts = None
-            for j in todo:
-                if batch_mod._parts is None:
-                    batch_mod._parts = build_parts(opts)
-                name, code, msg, n, _ = batch_mod.work(j)
-                if code in (ExitCode.INTERRUPTED, ExitCode.TERMINATED):
-                    raise Interrupted(code - 128)
-                tally(name, code, msg, n)
-        else:
-            import multiprocessing as mp
-
-            pool = mp.get_context("spawn").Pool(min(workers, len(todo)), batch_mod.worker_init,
-                                                (opts, os.getpid()))
-            try:
-                for name, code, msg, n, _ in pool.imap_unordered(batch_mod.work, todo):
-                    tally(name, code, msg, n)
-                pool.close()
-            except BaseException:
-                pool.terminate()
-                raise
-            finally:
-                pool.join()
-    finally:
-        bar.close()
-    done = len(todo) - len(failed)
-    _say(f"asgapp: batch: {len(jobs)} files: {done} done, {skipped} skipped (finished before), "
-         f"{len(failed)} failed; {frames} frames -> {out_dir}")
-    if failed:
+        summary = batch_mod.run(planned, opts, workers, on_file)
+    _say(f"asgapp: batch: {summary.line()}")
+    if summary.failures:
         raise typer.Exit(int(ExitCode.BATCH_FAILURES))
 
 

@@ -8,7 +8,7 @@ expected left/down/front vectors. The preprocessing is read from the model's
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -49,6 +49,15 @@ def postprocess(matrix: np.ndarray) -> Poses:
     R = geometry.nearest_rotation(M)
     conf = np.linalg.norm(M, axis=-2).mean(axis=-1)
     return Poses(R, geometry.matrix_to_euler_deg(R), conf)
+
+
+def flip_averaged(run: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
+    """Test-time flip averaging of any network ``run`` (``(B, 3, S, S)`` -> raw ``(B, 3, 3)``):
+    one batch of 2B, the mirrored inputs being the width axis reversed, averaged by
+    :func:`asgpose.geometry.flip_average`."""
+    out = run(np.concatenate([x, np.ascontiguousarray(x[..., ::-1])]))
+    k = len(x)
+    return geometry.flip_average(out[:k], out[k:])
 
 
 #: Accepted crop sides S (``asgpose.input_size`` or the declared input), as in the C++ client.
@@ -179,15 +188,20 @@ class PoseEstimator:
         """``(K, S, S, 3)`` BGR crops -> raw ``(K, 3, 3)`` matrix output."""
         if len(crops_bgr) == 0:
             return np.zeros((0, 3, 3))
-        x = preprocess.to_network_input(crops_bgr, self.spec)
-        if not self.flip_average:
-            return self._run(x)
-        # One batch of 2K: the mirrored crops are the width axis reversed.
-        out = self._run(np.concatenate([x, np.ascontiguousarray(x[..., ::-1])]))
-        k = len(x)
-        return geometry.flip_average(out[:k], out[k:])
+        return self.forward(self.to_input(crops_bgr))
+
+    def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
+        """BGR crops -> network input, in this model's colour order and statistics."""
+        return preprocess.to_network_input(crops_bgr, self.spec)
+
+    def forward(self, x: np.ndarray, flip_average: bool | None = None) -> np.ndarray:
+        """Network input ``(K, 3, S, S)`` -> raw ``(K, 3, 3)``, flip-averaged when
+        ``flip_average`` (None: ``self.flip_average``) says so."""
+        flip = self.flip_average if flip_average is None else flip_average
+        return flip_averaged(self._run, x) if flip else self._run(x)
 
     def _run(self, x: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(x, np.float32)
         if self.max_batch == 1:
             return np.concatenate([self.session.run(["matrix"], {"input": x[i:i + 1]})[0]
                                    for i in range(len(x))])

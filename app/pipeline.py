@@ -1,7 +1,8 @@
 """Compose source -> detector -> crop/pose -> tracker -> smoother -> sinks.
 
 The parts never import each other; this module passes plain arrays between them
-(supervision style), times every stage, and owns the commit/abort policy of the sinks.
+(supervision style) and times every stage. It only writes to the sinks: whether they commit
+or discard is their owner's (``asgapp.runner.run``, through the sinks' context managers).
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import Interrupted
 from .prefetch import iter_ahead
 from .results import FrameResult
 
@@ -26,7 +26,6 @@ class Stats:
     detected_frames: int = 0
     wall_s: float = 0.0
     stage_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
-    interrupted: bool = False
 
     @property
     def fps(self) -> float:
@@ -38,9 +37,8 @@ class Stats:
 
     def summary(self) -> str:
         ms = " ".join(f"{k} {v:.1f}" for k, v in self.stage_ms().items())
-        state = " (interrupted)" if self.interrupted else ""
         return (f"{self.frames} frames, {self.faces} faces, {self.fps:.1f} FPS in "
-                f"{self.wall_s:.1f} s{state}; ms/frame: {ms}")
+                f"{self.wall_s:.1f} s; ms/frame: {ms}")
 
 
 class Pipeline:
@@ -49,12 +47,11 @@ class Pipeline:
     ``detector(image) -> obj`` with ``.boxes`` ``(K, 4)``, ``.scores`` ``(K,)`` best first;
     ``estimator(image, boxes) -> obj`` with ``.R``, ``.euler_deg``, ``.confidence``;
     ``tracker.update(boxes, scores)`` / ``tracker.hold()`` -> ids, boxes, scores, removed;
-    ``smoother(ids, R, t)`` and ``smoother.forget(ids)``; sinks ``write/close/abort``.
+    ``smoother(ids, R, t)`` and ``smoother.forget(ids)``; sinks ``write(result)``.
     """
 
     def __init__(self, detector, estimator, tracker, smoother=None, sinks: Iterable = (),
-                 max_faces: int = 0, detect_every: int = 1,
-                 keep_partial: bool = True, detect_ahead: bool = False) -> None:
+                 max_faces: int = 0, detect_every: int = 1, detect_ahead: bool = False) -> None:
         self.detector = detector
         self.estimator = estimator
         self.tracker = tracker
@@ -62,7 +59,6 @@ class Pipeline:
         self.sinks = list(sinks)
         self.max_faces = int(max_faces)
         self.detect_every = max(1, int(detect_every))
-        self.keep_partial = keep_partial
         #: Run the detector one frame ahead in a thread (overlaps detection with pose).
         #: Results are identical: detection depends on the frame only.
         self.detect_ahead = detect_ahead
@@ -114,40 +110,25 @@ class Pipeline:
             ) -> Stats:
         stats = Stats()
         start = time.perf_counter()
-        ok = False
-        try:
-            it = self._detected(source, stats) if self.detect_ahead else \
-                ((f, None) for f in source)
-            while True:
-                t0 = time.perf_counter()
-                try:
-                    frame, det = next(it)
-                except StopIteration:
-                    break
-                stats.stage_s["decode"] += time.perf_counter() - t0
-                res = self.process(frame, stats, det)
-                t1 = time.perf_counter()
-                for s in self.sinks:
-                    s.write(res)
-                stats.stage_s["write"] += time.perf_counter() - t1
-                stats.frames += 1
-                stats.faces += len(res)
-                if on_frame is not None:
-                    on_frame(res)
-            ok = True
-        except (Interrupted, KeyboardInterrupt):
-            stats.interrupted = True
-            stats.wall_s = time.perf_counter() - start
-            if self.keep_partial:
-                self._close(partial=True)
-            else:
-                self._abort()
-            raise
-        finally:
-            if not ok and not stats.interrupted:
-                self._abort()
+        it = self._detected(source, stats) if self.detect_ahead else \
+            ((f, None) for f in source)
+        while True:
+            t0 = time.perf_counter()
+            try:
+                frame, det = next(it)
+            except StopIteration:
+                break
+            stats.stage_s["decode"] += time.perf_counter() - t0
+            res = self.process(frame, stats, det)
+            t1 = time.perf_counter()
+            for s in self.sinks:
+                s.write(res)
+            stats.stage_s["write"] += time.perf_counter() - t1
+            stats.frames += 1
+            stats.faces += len(res)
+            if on_frame is not None:
+                on_frame(res)
         stats.wall_s = time.perf_counter() - start
-        self._close(partial=False)
         return stats
 
     def _detected(self, source: Iterable, stats: Stats) -> Iterator:
@@ -167,17 +148,6 @@ class Pipeline:
                 yield frame, det
 
         return iter_ahead(work(), depth=2, join_s=5.0)
-
-    def _close(self, partial: bool) -> None:
-        for s in self.sinks:
-            s.close(partial=partial)
-
-    def _abort(self) -> None:
-        for s in self.sinks:
-            try:
-                s.abort()
-            except Exception:  # noqa: BLE001 - cleanup must not mask the real failure
-                pass
 
 
 def _euler_deg(R: np.ndarray) -> np.ndarray:

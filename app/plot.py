@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .errors import AppError, ExitCode
-from .sinks import check_outputs, open_atomic
+from .sinks import check_outputs, reserve_output, write_error
 
 #: BGR palette cycled over face ids.
 PALETTE = ((200, 90, 30), (40, 120, 230), (60, 170, 60), (50, 50, 200), (170, 90, 150),
@@ -162,17 +162,12 @@ def plot_csv(csv_path: str | Path, out_path: str | Path) -> int:
     ok, buf = cv2.imencode(".png", img)
     if not ok:
         raise AppError(ExitCode.INTERNAL, "PNG encoding failed")
-    path, tmp, fd = open_atomic(out_path, suffix=".png")
+    out = reserve_output(out_path, suffix=".png")
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with out, out.open("wb") as fh:
             fh.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException as e:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(e, OSError):
-            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
-                           f"cannot write {path}: {e.strerror or e}") from e
-        raise
+    except OSError as e:
+        raise write_error(out_path, e) from e
     return len(series)
 
 

@@ -1,13 +1,29 @@
-"""Builds the parts from command-line options and runs them (used by the CLI and batch)."""
+"""Builds the parts from command-line options and runs them (used by the CLI and batch).
+
+:func:`run` is the one owner of the sinks' outcome: every command goes through it.
+"""
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from contextlib import ExitStack
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from .detector import DET_SIZE, MIN_FACE, SCORE_THRESHOLD
 from .errors import AppError, ExitCode
+
+if TYPE_CHECKING:
+    from .detector import YuNet
+    from .estimator import PoseEstimator
+    from .pipeline import Pipeline, Stats
+    from .results import FrameResult
+    from .sinks import Sink
+
+    Parts = tuple[YuNet, PoseEstimator]
 
 NO_MODEL_MESSAGE = "the default model is missing from this installation; pass --model PATH"
 
@@ -15,7 +31,7 @@ NO_MODEL_MESSAGE = "the default model is missing from this installation; pass --
 @dataclass
 class Options:
     model: Path
-    det_size: int = 640
+    det_size: int = DET_SIZE
     threads: int = 0
     max_faces: int = 0
     smooth: bool = False
@@ -23,8 +39,8 @@ class Options:
     #: Average each face's pose with its mirrored crop's (PoseEstimator.flip_average);
     #: None: the model's own default (asgpose.flip_average).
     flip_average: bool | None = None
-    min_face: float = 16.0
-    score_threshold: float = 0.6
+    min_face: float = MIN_FACE
+    score_threshold: float = SCORE_THRESHOLD
     #: Detector in its own thread, one frame ahead (same results, better use of 2+ cores).
     detect_ahead: bool = True
 
@@ -46,7 +62,7 @@ def resolve_model(model: str | Path | None) -> Path:
     return p
 
 
-def build_parts(opts: Options):
+def build_parts(opts: Options) -> Parts:
     """(detector, estimator) sessions; the slow part, shared by the files of one worker."""
     from .detector import YuNet
     from .estimator import PoseEstimator
@@ -57,7 +73,7 @@ def build_parts(opts: Options):
     return detector, estimator
 
 
-def make_pipeline(opts: Options, parts, sinks, fps: float, keep_partial: bool = True):
+def make_pipeline(opts: Options, parts: Parts, sinks: list[Sink], fps: float) -> Pipeline:
     from .pipeline import Pipeline
     from .smoothing import TrackSmoother
     from .tracker import IoUTracker
@@ -66,14 +82,37 @@ def make_pipeline(opts: Options, parts, sinks, fps: float, keep_partial: bool = 
     return Pipeline(detector, estimator, IoUTracker(),
                     TrackSmoother(fps=fps) if opts.smooth else None, sinks,
                     max_faces=opts.max_faces, detect_every=opts.every,
-                    keep_partial=keep_partial, detect_ahead=opts.detect_ahead)
+                    detect_ahead=opts.detect_ahead)
 
 
-def run_video_to_csv(opts: Options, parts, src_path: Path, out_csv: Path,
+def run(opts: Options, parts: Parts, source: Iterable, sinks: Iterable[Callable[[], Sink]],
+        on_frame: Callable[[FrameResult], None] | None = None) -> Stats:
+    """Run ``source`` into the sinks that the ``sinks`` callables open, in order. Returns the
+    pipeline's Stats.
+
+    One ExitStack owns the sinks (:class:`asgapp.sinks.Sink` context managers): a clean end
+    commits them (the last opened first); an error, including a sink that fails to open or
+    to commit, discards the rest; an interruption commits those opened with ``partial=True``.
+    Callables rather than sinks, so that a sink is owned from the moment it exists.
+    """
+    with ExitStack() as stack:
+        opened = [stack.enter_context(open_sink()) for open_sink in sinks]
+        return make_pipeline(opts, parts, opened, source_fps(source)).run(source, on_frame)
+
+
+def source_fps(source: Iterable) -> float:
+    """The frame rate a source declares (live sources and image lists may not)."""
+    from .sources import FALLBACK_FPS
+
+    return getattr(source, "fps", FALLBACK_FPS)
+
+
+def run_video_to_csv(opts: Options, parts: Parts, src_path: Path, out_csv: Path,
                      keep_partial: bool = True,
-                     before_commit: Callable[[], None] | None = None):
+                     before_commit: Callable[[], None] | None = None) -> Stats:
     """One video file -> one CSV. Returns the pipeline's Stats.
 
+    ``keep_partial``: commit the finished frames on an interruption (``CsvSink(partial=)``);
     ``before_commit``: :class:`asgapp.sinks.CsvSink`'s last check before the rename.
     """
     from .sinks import CsvSink, check_outputs
@@ -81,13 +120,5 @@ def run_video_to_csv(opts: Options, parts, src_path: Path, out_csv: Path,
 
     source = open_source(str(src_path))
     check_outputs(source.input_files, [out_csv])
-    sink = CsvSink(out_csv, before_commit=before_commit)
-    try:
-        pipe = make_pipeline(opts, parts, [sink], getattr(source, "fps", 30.0), keep_partial)
-        return pipe.run(source)
-    except BaseException:
-        # Also covers a signal between opening the sink and the pipeline's own handling;
-        # a no-op when the pipeline already committed or removed the file.
-        if not keep_partial:
-            sink.abort()
-        raise
+    return run(opts, parts, source,
+               [partial(CsvSink, out_csv, before_commit=before_commit, partial=keep_partial)])

@@ -1,21 +1,27 @@
 """Result sinks. The CSV sink writes ``docs/PIPELINE.md``'s schema atomically.
 
-The CSV is written to a hidden temporary file next to the target, flushed after every
-frame, and moved onto the target with ``os.replace`` on close. Interrupted runs close
-with ``partial=True``: the finished frames become the output, always whole frames.
+Sinks are context managers (:class:`Sink`): ``with CsvSink(path) as sink: sink.write(res)``
+commits on a clean exit and discards on an exception. An interruption (SIGINT/SIGTERM as
+:class:`~asgapp.errors.Interrupted`, Ctrl-C, a closed stdout) commits the finished frames of
+a sink opened with ``partial=True`` (what ``asgapp video`` does) and discards the others
+(``asgapp batch``). The CSV is written to a hidden temporary file next to the target
+(:class:`asgpose.atomic.TempSibling`), flushed after every frame, so a partial result is
+always whole frames.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from types import TracebackType
 from typing import IO
 
 import numpy as np
 
-from .errors import AppError, ExitCode, StdoutClosed
+from asgpose.atomic import TempSibling
+
+from .errors import AppError, ExitCode, Interrupted, StdoutClosed
 from .results import FrameResult
 
 COLUMNS = ("frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw", "pitch",
@@ -43,25 +49,27 @@ def format_rows(res: FrameResult) -> list[str]:
     return lines
 
 
-def open_atomic(path: str | Path, suffix: str = ".tmp") -> tuple[Path, Path, int]:
-    """Reserve a temporary sibling of ``path``; raise OUTPUT_UNWRITABLE if impossible."""
+def reserve_output(path: str | Path, suffix: str = ".tmp") -> TempSibling:
+    """:class:`asgpose.atomic.TempSibling` of ``path``; OUTPUT_UNWRITABLE if impossible."""
     path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
         raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output path is a directory: {path}")
-    if not parent.is_dir():
-        raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output folder does not exist: {parent}")
+    if not path.parent.is_dir():
+        raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output folder does not exist: {path.parent}")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=parent)
+        tmp = TempSibling(path, suffix)
     except OSError as e:
         raise AppError(ExitCode.OUTPUT_UNWRITABLE,
-                       f"cannot write to {parent}: {e.strerror or e}") from e
+                       f"cannot write to {path.parent}: {e.strerror or e}") from e
     if path.exists() and not os.access(path, os.W_OK):
-        os.close(fd)
-        os.unlink(tmp)
+        tmp.discard()
         raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output not writable: {path}")
-    os.chmod(tmp, 0o666 & ~_umask())
-    return path, Path(tmp), fd
+    return tmp
+
+
+def write_error(path: str | Path, e: OSError) -> AppError:
+    """The runtime's error for a failed write or commit of ``path``."""
+    return AppError(ExitCode.OUTPUT_UNWRITABLE, f"cannot write {path}: {e.strerror or e}")
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -92,31 +100,61 @@ def check_outputs(inputs: Iterable[str | Path], outputs: Iterable[str | Path | N
                                f"two outputs are the same file: {other} and {out}")
 
 
-class CsvSink:
-    """``write(result)`` per frame; ``close(partial=False)`` commits, ``abort()`` discards.
+#: Endings that keep a ``partial=True`` sink's finished frames (StdoutClosed is one).
+INTERRUPTIONS = (Interrupted, KeyboardInterrupt)
+
+
+class Sink:
+    """What a sink is to its owner: ``write(result)`` per frame, ``close()`` commits,
+    ``abort()`` discards, and, as a context manager, the one policy of which of the two an
+    ending gets (the module docstring). ``partial``: commit on an interruption too."""
+
+    needs_image = False
+    partial = False
+
+    def write(self, res: FrameResult) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Sink:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is None or (self.partial and issubclass(exc_type, INTERRUPTIONS)):
+            self.close()
+        else:
+            self.abort()
+
+
+class CsvSink(Sink):
+    """The poses CSV at ``path``, committed by rename (``close``) or discarded (``abort``).
 
     ``prefix_column``: an extra first column (``image`` for the image command) filled from
     ``FrameResult.origin``. ``before_commit``: called just before the rename; whatever it
     raises discards the file instead (a batch worker whose parent died commits nothing).
     """
 
-    needs_image = False
-
     def __init__(self, path: str | Path, prefix_column: str | None = None,
-                 before_commit: Callable[[], None] | None = None) -> None:
-        self.path, self.tmp, fd = open_atomic(path)
+                 before_commit: Callable[[], None] | None = None, partial: bool = False) -> None:
+        self.path = Path(path)
+        self.staged = reserve_output(self.path)
         self.prefix_column = prefix_column
         self.before_commit = before_commit
+        self.partial = partial
         self.frames = 0
         self.rows = 0
         self.fh: IO[str] | None = None
         try:
-            self.fh = os.fdopen(fd, "w", newline="\n", encoding="utf-8")
+            self.fh = self.staged.open("w", newline="\n", encoding="utf-8")
             # A full disk fails here already: nobody else holds the temporary file yet.
             self._write([_header(prefix_column)])
         except BaseException:
-            if self.fh is None:
-                os.close(fd)
             self.abort()
             raise
 
@@ -126,8 +164,7 @@ class CsvSink:
             self.fh.write("".join(line + "\n" for line in lines))
             self.fh.flush()
         except OSError as e:
-            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
-                           f"cannot write {self.path}: {e.strerror or e}") from e
+            raise write_error(self.path, e) from e
 
     def write(self, res: FrameResult) -> None:
         lines = _lines(res, self.prefix_column)
@@ -136,8 +173,8 @@ class CsvSink:
         self.frames += 1
         self.rows += len(lines)
 
-    def close(self, partial: bool = False) -> None:
-        """Commit. ``partial`` only documents intent: the file holds whole frames either way."""
+    def close(self) -> None:
+        """Commit: fsync, ``before_commit``, rename. Whatever fails discards the file."""
         if self.fh is None:
             return
         fh, self.fh = self.fh, None
@@ -149,36 +186,28 @@ class CsvSink:
                 _close_quietly(fh)
             if self.before_commit is not None:
                 self.before_commit()
-            os.replace(self.tmp, self.path)
+            self.staged.commit()
         except OSError as e:
-            self._unlink()
-            raise AppError(ExitCode.OUTPUT_UNWRITABLE,
-                           f"cannot write {self.path}: {e.strerror or e}") from e
+            self.staged.discard()
+            raise write_error(self.path, e) from e
         except BaseException:
-            self._unlink()
+            self.staged.discard()
             raise
 
     def abort(self) -> None:
         if self.fh is not None:
             fh, self.fh = self.fh, None
             _close_quietly(fh)
-        self._unlink()
-
-    def _unlink(self) -> None:
-        try:
-            os.unlink(self.tmp)
-        except FileNotFoundError:
-            pass
+        self.staged.discard()
 
 
-class StdoutSink:
+class StdoutSink(Sink):
     """The same CSV streamed to stdout (``--out`` omitted), flushed per frame.
 
     A reader that closes the pipe (``| head``) raises :class:`StdoutClosed`; any other write
     failure (``> /dev/full``) is OUTPUT_UNWRITABLE. After either, the sink writes nothing more.
+    What it wrote is out already: ``close`` and ``abort`` only flush.
     """
-
-    needs_image = False
 
     def __init__(self, prefix_column: str | None = None, stream: IO[str] | None = None) -> None:
         import sys
@@ -208,7 +237,7 @@ class StdoutSink:
         self._emit("".join(line + "\n" for line in lines))
         self.frames += 1
 
-    def close(self, partial: bool = False) -> None:
+    def close(self) -> None:
         self._emit("")
 
     def abort(self) -> None:
@@ -258,12 +287,6 @@ def _csv_field(text: str) -> str:
     if any(c in text for c in ',"\n\r'):
         return '"' + text.replace('"', '""') + '"'
     return text
-
-
-def _umask() -> int:
-    m = os.umask(0)
-    os.umask(m)
-    return m
 
 
 def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:

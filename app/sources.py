@@ -48,7 +48,8 @@ class Frame:
     origin: str = ""
 
 
-def _check_file(path: Path) -> None:
+def check_input(path: Path) -> None:
+    """INPUT_UNREADABLE unless ``path`` exists and can be read (a folder: listed)."""
     if not path.exists():
         raise AppError(ExitCode.INPUT_UNREADABLE, f"input not found: {path}")
     # A folder is read by listing it: that needs search permission too.
@@ -80,7 +81,7 @@ class VideoFile:
                 raise AppError(ExitCode.INPUT_UNREADABLE, f"cannot open {url}")
         else:
             self.path = Path(path)
-            _check_file(self.path)
+            check_input(self.path)
             if self.path.is_dir():
                 raise AppError(ExitCode.INPUT_UNREADABLE, f"not a video file: {self.path}")
             if self.path.stat().st_size == 0:
@@ -146,7 +147,7 @@ class VideoFolder:
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
-        _check_file(self.folder)
+        check_input(self.folder)
         self.files = sorted(p for p in self.folder.iterdir()
                             if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
         if not self.files:
@@ -181,7 +182,7 @@ class ImageFiles:
         if not self.paths:
             raise AppError(ExitCode.INPUT_UNREADABLE, "no image given")
         for p in self.paths:
-            _check_file(p)
+            check_input(p)
             if p.is_dir():
                 raise AppError(ExitCode.INPUT_UNREADABLE, f"not an image file: {p}")
 
@@ -322,7 +323,7 @@ def open_source(spec: str | int | list[str], prefetch: bool = True):
         else:
             return LiveCapture(spec)
     path = Path(spec)
-    _check_file(path)
+    check_input(path)
     if path.is_dir():
         src = VideoFolder(path)
     elif path.suffix.lower() in IMAGE_EXTENSIONS:

@@ -5,7 +5,9 @@ YuNet detection framed by :func:`asgpose.crop.crop_box_from_detection`) ->
 :func:`asgpose.crop.crop` -> :func:`asgpose.preprocess.to_input` -> model ``matrix`` ->
 :func:`asgpose.geometry.nearest_rotation`.
 Checkpoint and ONNX share every step but the forward pass, so their figures agree to the
-export's numerical precision.
+export's numerical precision. An ONNX file runs through the runtime's own estimator
+(``asgapp.estimator``) and flip averaging, imported when needed: ``asgpose`` imports without
+``asgapp``, and ``asgapp`` never imports this module.
 
 Torch is imported only for checkpoints.
 """
@@ -66,41 +68,34 @@ def read_dataset(fmt: str, root: str | Path) -> list:
 
 
 class OnnxPredictor:
-    """An exported model through onnxruntime. ``predict`` ``(B,3,S,S)`` -> ``(B,3,3)`` raw."""
+    """An exported model exactly as the runtime runs it: :class:`asgapp.estimator.PoseEstimator`
+    (session, contract and metadata checks, preprocessing). ``predict`` ``(B,3,S,S)`` ->
+    ``(B,3,3)`` raw; ``flip_average`` is the file's default, applied by :func:`as_run`."""
 
     def __init__(self, path: str | Path, threads: int = 0):
-        import onnxruntime as ort
-
+        try:
+            from asgapp.errors import AppError
+            from asgapp.estimator import PoseEstimator
+        except ImportError as e:
+            raise EvalError("ONNX evaluation runs the runtime's estimator (asgapp.estimator), "
+                            "which is not available") from e
         path = Path(path)
-        so = ort.SessionOptions()
-        if threads:
-            so.intra_op_num_threads = threads
-            so.inter_op_num_threads = 1
         try:
-            self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-        except Exception as e:  # noqa: BLE001 - onnxruntime raises its own types
-            raise EvalError(f"cannot load ONNX model {path}: {' '.join(str(e).split())[:300]}") \
-                from e
-        outs = [o.name for o in self.session.get_outputs()]
-        ins = [i.name for i in self.session.get_inputs()]
-        if "matrix" not in outs or ins != ["input"]:
-            raise EvalError(f"{path}: not an asgpose model (inputs {ins}, outputs {outs})")
-        meta = self.session.get_modelmeta().custom_metadata_map
-        try:
-            self.input_size = int(meta["asgpose.input_size"]) if "asgpose.input_size" in meta \
-                else None
-            # The model's own colour order, statistics and flip default, as asgapp reads them.
-            self.spec = preprocess.spec_from_metadata(meta)
-            self.flip_average = self.spec.flip_average
-        except ValueError as e:
-            raise EvalError(f"{path}: bad asgpose metadata ({e})") from e
+            # Unflipped here: FlipAveraged does it, for checkpoints alike.
+            self.estimator = PoseEstimator(path, threads=threads, flip_average=False)
+        except AppError as e:
+            raise EvalError(e.message) from e
+        self.session = self.estimator.session
+        self.input_size = self.estimator.input_size
+        self.spec = self.estimator.spec
+        self.flip_average = self.spec.flip_average
         self.description = f"onnx:{path.name}"
 
     def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
-        return preprocess.to_network_input(crops_bgr, self.spec)
+        return self.estimator.to_input(crops_bgr)
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        return self.session.run(["matrix"], {"input": np.ascontiguousarray(x, np.float32)})[0]
+        return self.estimator.forward(x, flip_average=False)
 
 
 class TorchPredictor:
@@ -133,8 +128,8 @@ class TorchPredictor:
 
 
 class FlipAveraged:
-    """Any predictor, run on the batch and its mirror, raw matrices averaged
-    (:func:`asgpose.geometry.flip_average`, as ``asgapp --flip-average`` does)."""
+    """Any predictor, run on the batch and its mirror, raw matrices averaged: the runtime's
+    :func:`asgapp.estimator.flip_averaged`, as ``asgapp --flip-average`` runs it."""
 
     def __init__(self, inner: OnnxPredictor | TorchPredictor):
         self.inner = inner
@@ -145,8 +140,9 @@ class FlipAveraged:
         return self.inner.to_input(crops_bgr)
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        return geometry.flip_average(self.inner.predict(x),
-                                     self.inner.predict(np.ascontiguousarray(x[..., ::-1])))
+        from asgapp.estimator import flip_averaged
+
+        return flip_averaged(self.inner.predict, x)
 
 
 def as_run(predictor, flip_average: bool | None = None):
@@ -389,9 +385,10 @@ def evaluate_with_rows(predictor, records: Sequence, size: int | None = None,
     size = int(size or predictor.input_size or 0)
     if size <= 0:
         raise EvalError("the model does not say its input size; pass --size")
-    if isinstance(predictor, OnnxPredictor) and predictor.input_size not in (None, size):
+    model = predictor.inner if isinstance(predictor, FlipAveraged) else predictor
+    if isinstance(model, OnnxPredictor) and model.input_size != size:
         raise EvalError(f"--size {size}: this ONNX model was exported for "
-                        f"{predictor.input_size} px")
+                        f"{model.input_size} px")
     M, found = predict_records(predictor, records, size, crop, batch_size, progress)
     result, rows = summarize(records, M, found, crop)
     result["input_size"] = size

@@ -27,29 +27,30 @@ set(ASGPOSE_YUNET_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/face_detecti
 set(ASGPOSE_MODEL_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/../app/models/asgpose_default.onnx")
 set(ASGPOSE_DATADIR "${CMAKE_INSTALL_DATADIR}/asgpose")
 
-# The crop framing constants live in asgpose/crop.py (calibrated there); read them so the two
-# clients cannot drift apart. tests/test_cpp_parity.py checks the compiled values as well.
-set(ASGPOSE_DETECTION_SCALE 1.6)
-set(ASGPOSE_DETECTION_SHIFT_X 0.0)
-set(ASGPOSE_DETECTION_SHIFT_Y 0.0)
-set(_crop_py "${CMAKE_CURRENT_SOURCE_DIR}/../asgpose/crop.py")
-if(EXISTS "${_crop_py}")
-  file(STRINGS "${_crop_py}" _scale REGEX "^DETECTION_SCALE *=")
-  file(STRINGS "${_crop_py}" _shift REGEX "^DETECTION_SHIFT *=")
-  set(_num "[-+]?[0-9]*\\.?[0-9]+([eE][-+]?[0-9]+)?")
-  if(_scale MATCHES "= *(${_num}) *(#.*)?$")
-    set(ASGPOSE_DETECTION_SCALE ${CMAKE_MATCH_1})
-  else()
-    message(FATAL_ERROR "cannot read DETECTION_SCALE from ${_crop_py}: '${_scale}'")
-  endif()
-  if(_shift MATCHES "= *\\( *(${_num}) *, *(${_num}) *\\)")
-    set(ASGPOSE_DETECTION_SHIFT_X ${CMAKE_MATCH_1})
-    set(ASGPOSE_DETECTION_SHIFT_Y ${CMAKE_MATCH_3})
-  else()
-    message(FATAL_ERROR "cannot read DETECTION_SHIFT from ${_crop_py}: '${_shift}'")
-  endif()
-  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${_crop_py}")
+# The crop framing constants live in asgpose/crop.py (calibrated there) and nowhere else: they
+# are read from it, with no copy here that could drift. tests/test_cpp_parity.py checks the
+# compiled values as well. A build outside the repository names the file with ASGPOSE_CROP_PY.
+set(ASGPOSE_CROP_PY "${CMAKE_CURRENT_SOURCE_DIR}/../asgpose/crop.py" CACHE FILEPATH
+    "asgpose/crop.py, the source of the crop constants")
+if(NOT EXISTS "${ASGPOSE_CROP_PY}")
+  message(FATAL_ERROR "asgpose: the crop constants come from asgpose/crop.py, not found at "
+                      "'${ASGPOSE_CROP_PY}' (build from the repository or set ASGPOSE_CROP_PY)")
 endif()
+file(STRINGS "${ASGPOSE_CROP_PY}" _scale REGEX "^DETECTION_SCALE *=")
+file(STRINGS "${ASGPOSE_CROP_PY}" _shift REGEX "^DETECTION_SHIFT *=")
+set(_num "[-+]?[0-9]*\\.?[0-9]+([eE][-+]?[0-9]+)?")
+if(_scale MATCHES "= *(${_num}) *(#.*)?$")
+  set(ASGPOSE_DETECTION_SCALE ${CMAKE_MATCH_1})
+else()
+  message(FATAL_ERROR "cannot read DETECTION_SCALE from ${ASGPOSE_CROP_PY}: '${_scale}'")
+endif()
+if(_shift MATCHES "= *\\( *(${_num}) *, *(${_num}) *\\)")
+  set(ASGPOSE_DETECTION_SHIFT_X ${CMAKE_MATCH_1})
+  set(ASGPOSE_DETECTION_SHIFT_Y ${CMAKE_MATCH_3})
+else()
+  message(FATAL_ERROR "cannot read DETECTION_SHIFT from ${ASGPOSE_CROP_PY}: '${_shift}'")
+endif()
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${ASGPOSE_CROP_PY}")
 message(STATUS "asgpose: crop scale ${ASGPOSE_DETECTION_SCALE}, shift (${ASGPOSE_DETECTION_SHIFT_X}, ${ASGPOSE_DETECTION_SHIFT_Y})")
 configure_file(cmake/crop_constants.hpp.in "${CMAKE_CURRENT_BINARY_DIR}/include/asgpose/crop_constants.hpp" @ONLY)
 

@@ -78,7 +78,9 @@ def main() -> None:
 
     asgapp.ortsession.ALLOW_SPINNING = args.spinning
 
-    from asgapp.runner import Options, build_parts, make_pipeline
+    from functools import partial
+
+    from asgapp.runner import Options, build_parts, run
     from asgapp.sinks import CsvSink
     from asgapp.sources import open_source
 
@@ -100,10 +102,9 @@ def main() -> None:
             parts = build_parts(opts)
             best = None
             for _ in range(args.repeat):
-                sink = CsvSink(tmp / "poses.csv")
                 source = open_source(str(clip))
                 c0 = time.process_time()
-                stats = make_pipeline(opts, parts, [sink], source.fps).run(source)
+                stats = run(opts, parts, source, [partial(CsvSink, tmp / "poses.csv")])
                 stats.cpu_ms = 1000 * (time.process_time() - c0) / max(stats.frames, 1)
                 if best is None or stats.fps > best.fps:
                     best = stats

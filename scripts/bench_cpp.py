@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +38,7 @@ def python_pipeline(video: Path, model: Path, threads: int, frames: int) -> dict
     parts = runner.build_parts(opts)
     src = open_source(str(video), prefetch=False)
     with tempfile.TemporaryDirectory() as tmp:
-        sink = CsvSink(Path(tmp) / "p.csv")
-        pipe = runner.make_pipeline(opts, parts, [sink], src.fps)
-        stats = pipe.run(_take(src, frames))
+        stats = runner.run(opts, parts, _take(src, frames), [partial(CsvSink, Path(tmp) / "p.csv")])
     out = {"fps": stats.fps}
     out.update({f"{k}_ms": v for k, v in stats.stage_ms().items()})
     return out

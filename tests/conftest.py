@@ -1,4 +1,5 @@
-"""Shared test fixtures. ``../shared`` (research-only data, CC0 assets) is optional."""
+"""Shared test fixtures. ``../shared`` (research-only data, CC0 assets) is optional; the
+files the repository commits (models, the sample clip) are not."""
 
 from __future__ import annotations
 
@@ -16,6 +17,15 @@ def shared_path(*parts: str) -> Path:
     p = SHARED.joinpath(*parts)
     if not p.exists():
         pytest.skip(f"needs {p} (../shared data pack is absent)")
+    return p
+
+
+def committed_path(*parts: str) -> Path:
+    """A file the repository commits (``app/models/*.onnx``, ``samples/synth_clip.*``): its
+    absence is a broken checkout or installation, so the test fails rather than skips."""
+    p = REPO.joinpath(*parts)
+    if not p.exists():
+        pytest.fail(f"{p.relative_to(REPO)} is committed to the repository but missing")
     return p
 
 

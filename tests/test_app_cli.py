@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from asgapp.detector import SCORE_THRESHOLD
 from asgapp.errors import ExitCode
 from asgapp.sinks import COLUMNS
 
@@ -57,7 +58,7 @@ def check_schema(header: list[str], rows: list[list[str]]) -> None:
         if r[2]:
             R = np.array([float(v) for v in r[11:20]]).reshape(3, 3)
             assert np.allclose(R @ R.T, np.eye(3), atol=1e-5)
-            assert float(r[20]) > 0 and 0.6 <= float(r[7]) <= 1.0
+            assert float(r[20]) > 0 and SCORE_THRESHOLD <= float(r[7]) <= 1.0
         else:
             assert all(v == "" for v in r[3:])
 
@@ -306,6 +307,28 @@ def test_batch_resumes(model, tmp_path):
     header, rows = read(out / "b.csv")
     check_schema(header, rows)
     assert len(rows) == 6
+
+
+def test_batch_api_returns_a_summary(model, tmp_path):
+    """``batch.prepare`` + ``batch.run``, what the CLI calls, in this process."""
+    from asgapp import batch
+    from asgapp.runner import Options
+
+    rng = np.random.default_rng(3)
+    vids = tmp_path / "in"
+    vids.mkdir()
+    write_video(vids / "a.avi", [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)
+                                 for _ in range(5)])
+    (vids / "c.avi").write_text("broken")
+    opts = Options(model=model, threads=1)
+    seen = []
+    s = batch.run(batch.prepare(vids, tmp_path / "out"), opts, on_file=seen.append)
+    assert (s.files, s.done, s.skipped, s.frames) == (2, 1, 0, 5) and s.fps > 0
+    assert [f.name for f in s.failures] == ["c.avi"] and s.failures[0].code > 0
+    assert sorted(r.name for r in seen) == ["a.avi", "c.avi"]
+    assert "2 files: 1 done, 0 skipped (finished before), 1 failed; 5 frames" in s.line()
+    again = batch.run(batch.prepare(vids, tmp_path / "out"), opts)
+    assert (again.done, again.skipped, len(again.failures)) == (0, 1, 1)
 
 
 def test_plot_writes_png(model, noise_video, tmp_path):

@@ -1,4 +1,4 @@
-"""End-to-end accuracy on the rendered sample clip; needs the shipped model (skips until then)."""
+"""End-to-end accuracy of the shipped model on the committed sample clip (both must exist)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,8 @@ from asgapp.estimator import default_model_path
 
 from asgpose import geometry
 from tests.app_support import run_cli
+from tests.conftest import committed_path
 
-REPO = Path(__file__).resolve().parents[1]
-CLIP = REPO / "samples" / "synth_clip.mp4"
-TRUTH = REPO / "samples" / "synth_clip.csv"
 #: Mean absolute Euler error, degrees, that the shipped model must reach on its own renders.
 #: The clip's poses are moderate; a model that meets the synthetic-val bar (2.5) is well under
 #: this, while a ResNet-18 after one pass over 16k renders measured 9.2 (and fails).
@@ -47,13 +45,18 @@ KEYS = ("r00", "r01", "r02", "r10", "r11", "r12", "r20", "r21", "r22")
 @pytest.mark.slow
 def test_sample_clip_mae(tmp_path):
     # ASGPOSE_E2E_MODEL lets a candidate model be checked before it is shipped.
-    model = Path(os.environ.get("ASGPOSE_E2E_MODEL", default_model_path()))
-    if not model.is_file():
-        pytest.skip("no shipped model yet (asgapp/models/asgpose_default.onnx)")
+    if "ASGPOSE_E2E_MODEL" in os.environ:
+        model = Path(os.environ["ASGPOSE_E2E_MODEL"])
+        assert model.is_file(), f"ASGPOSE_E2E_MODEL={model} is not a file"
+    else:
+        model = default_model_path()
+        assert model.is_file(), f"the shipped model is missing: {model}"
+    clip = committed_path("samples", "synth_clip.mp4")
+    truth_csv = committed_path("samples", "synth_clip.csv")
     out = tmp_path / "p.csv"
-    p = run_cli("video", str(CLIP), "--out", str(out), "--model", str(model), timeout=600)
+    p = run_cli("video", str(clip), "--out", str(out), "--model", str(model), timeout=600)
     assert p.returncode == 0, p.stderr
-    truth, pred = _rows(TRUTH), _rows(out)
+    truth, pred = _rows(truth_csv), _rows(out)
     assert sorted(pred) == sorted(truth), "one row group per frame, every frame"
     pairs, ids = [], {}
     n_truth = sum(len(v) for v in truth.values())

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from functools import partial
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from asgapp import runner
 from asgapp.errors import AppError, ExitCode, Interrupted
 from asgapp.pipeline import Pipeline
-from asgapp.sinks import CsvSink, read_csv
+from asgapp.sinks import CsvSink, Sink, read_csv
 from asgapp.sources import Frame
 from asgapp.tracker import IoUTracker
 
@@ -45,20 +48,25 @@ def frames(n: int, fail_at: int | None = None):
         yield Frame(k, k / 10, np.full((60, 160, 3), k, np.uint8))
 
 
-class ListSink:
-    needs_image = False
-
-    def __init__(self):
-        self.results, self.closed, self.aborted = [], None, False
+class ListSink(Sink):
+    def __init__(self, partial=False):
+        self.results, self.closed, self.aborted = [], False, False
+        self.partial = partial
 
     def write(self, res):
         self.results.append(res)
 
-    def close(self, partial=False):
-        self.closed = partial
+    def close(self):
+        self.closed = True
 
     def abort(self):
         self.aborted = True
+
+
+def run_owned(sinks, source, ahead=False):
+    """``asgapp.runner.run`` on the fake parts: the sinks' owner, as every command uses it."""
+    opts = runner.Options(model=Path("unused.onnx"), detect_ahead=ahead)
+    return runner.run(opts, (FakeDetector(), fake_estimator), source, sinks)
 
 
 def run(every=1, ahead=False, n=8):
@@ -78,7 +86,8 @@ def test_detection_every_n_holds_boxes_and_poses_every_frame():
     assert sink.results[2].boxes[0, 0] == 10
     assert sink.results[2].euler_deg[0, 1] == pytest.approx(10)
     assert sink.results[4].face_ids.tolist() == [1, 2]
-    assert sink.closed is False
+    # The pipeline only writes: committing is the owner's.
+    assert not sink.closed and not sink.aborted
 
 
 def test_detect_ahead_gives_identical_results():
@@ -98,24 +107,55 @@ def test_max_faces_keeps_the_best():
 
 @pytest.mark.parametrize("ahead", [False, True])
 def test_errors_abort_sinks_and_interrupts_keep_them(tmp_path, ahead):
-    sink = ListSink()
-    pipe = Pipeline(FakeDetector(), fake_estimator, IoUTracker(), None, [sink],
-                    detect_ahead=ahead)
+    sink = ListSink(partial=True)
     with pytest.raises(AppError):
-        pipe.run(frames(8, fail_at=4))
-    assert sink.aborted and sink.closed is None
-
-    out = tmp_path / "p.csv"
-    csv_sink = CsvSink(out)
+        run_owned([lambda: sink], frames(8, fail_at=4), ahead)
+    assert sink.aborted and not sink.closed
 
     def interrupted():
         yield from frames(3)
         raise Interrupted(2)
 
-    pipe = Pipeline(FakeDetector(), fake_estimator, IoUTracker(), None, [csv_sink],
-                    detect_ahead=ahead)
+    kept, dropped = ListSink(partial=True), ListSink()
     with pytest.raises(Interrupted):
-        pipe.run(interrupted())
+        run_owned([lambda: kept, lambda: dropped], interrupted(), ahead)
+    assert kept.closed and not kept.aborted and dropped.aborted and not dropped.closed
+
+    out = tmp_path / "p.csv"
+    with pytest.raises(Interrupted):
+        run_owned([partial(CsvSink, out, partial=True)], interrupted(), ahead)
     header, rows = read_csv(out)
     assert [r["frame"] for r in rows] == ["0", "1", "2"]
     assert float(rows[1]["yaw"]) == pytest.approx(11.0, abs=1e-3)
+    with pytest.raises(Interrupted):
+        run_owned([partial(CsvSink, tmp_path / "q.csv")], interrupted(), ahead)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.csv"]
+
+
+def test_a_sink_that_cannot_open_discards_the_ones_before_it(tmp_path):
+    first = ListSink(partial=True)
+
+    def unwritable():
+        raise AppError(ExitCode.OUTPUT_UNWRITABLE, "no")
+
+    with pytest.raises(AppError):
+        run_owned([lambda: first, unwritable], frames(3))
+    assert first.aborted and not first.closed and first.results == []
+
+
+def test_a_clean_end_commits_every_sink(tmp_path):
+    a, b = ListSink(), ListSink()
+    stats = run_owned([lambda: a, lambda: b], frames(4))
+    assert a.closed and b.closed and not (a.aborted or b.aborted)
+    assert stats.frames == 4 and len(a.results) == 4
+
+
+def test_csv_sink_as_a_context_manager(tmp_path):
+    with CsvSink(tmp_path / "ok.csv") as sink:
+        pass
+    assert sink.frames == 0 and (tmp_path / "ok.csv").is_file()
+    with pytest.raises(RuntimeError), CsvSink(tmp_path / "bad.csv"):
+        raise RuntimeError("boom")
+    with pytest.raises(Interrupted), CsvSink(tmp_path / "cut.csv", partial=True):
+        raise Interrupted(15)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.csv", "ok.csv"]

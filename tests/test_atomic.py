@@ -44,3 +44,32 @@ def test_csv_text_round_trips(tmp_path):
     write_text_atomic(tmp_path / "t.csv", text)
     with open(tmp_path / "t.csv", newline="") as f:
         assert list(csv.DictReader(f)) == [{"a": "1", "b": "x,y"}, {"a": "2", "b": 'q"'}]
+
+
+def test_temp_sibling_commits_on_a_clean_exit_and_discards_on_an_error(tmp_path):
+    from asgpose.atomic import TempSibling
+
+    target = tmp_path / "v.avi"
+    with TempSibling(target, suffix=".avi") as t:
+        # Hidden, next to the target, keeping the suffix (writers pick formats by it).
+        assert t.tmp.parent == tmp_path and t.tmp.name.startswith(".v.avi.")
+        assert t.tmp.suffix == ".avi" and t.tmp.exists()
+        with t.open("wb") as fh:
+            fh.write(b"new")
+    assert target.read_bytes() == b"new" and [p.name for p in tmp_path.iterdir()] == ["v.avi"]
+    with pytest.raises(RuntimeError), TempSibling(target) as t:
+        t.close_fd()
+        t.tmp.write_bytes(b"half")
+        raise RuntimeError("disk full")
+    assert target.read_bytes() == b"new" and [p.name for p in tmp_path.iterdir()] == ["v.avi"]
+
+
+def test_temp_siblings_of_one_target_never_collide(tmp_path):
+    from asgpose.atomic import TempSibling
+
+    a, b = TempSibling(tmp_path / "x"), TempSibling(tmp_path / "x")
+    assert a.tmp != b.tmp
+    a.discard()
+    b.discard()
+    b.discard()  # idempotent
+    assert list(tmp_path.iterdir()) == []

@@ -22,7 +22,7 @@ import pytest
 
 from asgpose import geometry
 from tests import test_app_reliability as reliability
-from tests.conftest import REPO, shared_path
+from tests.conftest import REPO, committed_path, shared_path
 
 CPP = REPO / "cpp"
 HEADERS = (Path("/usr/include/opencv4/opencv2/dnn.hpp"), Path("/usr/include/eigen3/Eigen/Dense"))
@@ -253,9 +253,7 @@ def test_video_parity_single_face(cpp_build: Path, standin_model: Path, tmp_path
 
 
 def test_video_parity_synth_clip(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
-    video = REPO / "samples" / "synth_clip.mp4"
-    if not video.exists():
-        pytest.skip(f"{video} not rendered yet")
+    video = committed_path("samples", "synth_clip.mp4")
     both(cpp_build, tmp_path, video, standin_model)
 
 
@@ -320,10 +318,8 @@ def test_video_parity_folder_and_image(cpp_build: Path, standin_model: Path,
 def test_both_clients_default_to_the_shipped_model(cpp_build: Path, tmp_path: Path) -> None:
     """No --model: both find the packaged default model, and track the committed sample clip
     with the same faces, ids and angles (a trained model, not random weights)."""
-    shipped = REPO / "app" / "models" / "asgpose_default.onnx"
-    if not shipped.is_file():
-        pytest.fail(f"no shipped model at {shipped}")
-    video = REPO / "samples" / "synth_clip.mp4"
+    committed_path("app", "models", "asgpose_default.onnx")
+    video = committed_path("samples", "synth_clip.mp4")
     py_csv, cpp_csv = tmp_path / "py.csv", tmp_path / "cpp.csv"
     rp = run_py("video", str(video), "--out", str(py_csv))
     assert rp.returncode == 0, rp.stderr
@@ -502,13 +498,13 @@ def test_shipped_model_with_a_contradicting_input_size_is_refused(cpp_build: Pat
     C++ client ran it on 224-px crops (yaw -19.3 deg where the real model says -0.7)."""
     import onnx
 
-    model = onnx.load(str(REPO / "app" / "models" / "asgpose_default.onnx"))
+    model = onnx.load(str(committed_path("app", "models", "asgpose_default.onnx")))
     for prop in model.metadata_props:
         if prop.key == "asgpose.input_size":
             prop.value = "224"
     path = tmp_path / "restamped.onnx"
     onnx.save(model, str(path))
-    video = REPO / "samples" / "synth_clip.mp4"
+    video = committed_path("samples", "synth_clip.mp4")
     for who, run in (("py", run_py), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
         r = run("video", str(video), "--out", str(tmp_path / "p.csv"), "--model", str(path))
         _one_line(who, r, 7)
@@ -576,7 +572,7 @@ def test_steady_state_allocates_only_inside_cv_dnn(cpp_build: Path, standin_mode
     if not probe.exists():
         pytest.skip("alloc probe not built (sanitizer build)")
     video = shared_path("data", "videos", "facenet-pytorch", "video.mp4")  # several faces
-    yunet = REPO / "app" / "models" / "face_detection_yunet_2023mar.onnx"
+    yunet = committed_path("app", "models", "face_detection_yunet_2023mar.onnx")
     r = subprocess.run([str(probe), str(standin_model), str(yunet), str(video), "12"],
                        capture_output=True, text=True, check=True, timeout=120)
     line = next(x for x in r.stdout.splitlines() if x.startswith("per frame:"))
@@ -590,8 +586,8 @@ def test_flip_average_parity(cpp_build: Path, tmp_path: Path) -> None:
     """Flip averaging: both clients run the mirrored crop too and agree, with the flag and by
     default for the shipped model (its asgpose.flip_average is 1); --no-flip-average turns it
     off in both, and that moves the angles."""
-    video = REPO / "samples" / "synth_clip.mp4"
-    shipped = REPO / "app" / "models" / "asgpose_default.onnx"
+    video = committed_path("samples", "synth_clip.mp4")
+    shipped = committed_path("app", "models", "asgpose_default.onnx")
     d = both(cpp_build, tmp_path, video, shipped, "--flip-average")
     assert max(d["yaw"], d["pitch"], d["roll"]) < ANGLE_TOL
     flipped = tmp_path / "flipped.csv"

@@ -1,4 +1,5 @@
-"""The distribution installs unique import names and the runtime stays torch-free."""
+"""The distribution installs unique import names (the runtime's torch-free imports:
+test_app_imports.py)."""
 
 from __future__ import annotations
 
@@ -45,20 +46,3 @@ def test_wheel_has_no_generic_top_level_names(tmp_path):
     tops = {n.split("/")[0] for n in zipfile.ZipFile(whl).namelist()}
     tops = {t for t in tops if not t.endswith((".dist-info", ".data"))}
     assert tops == {"asgpose", "asgapp", "asgexport"}, tops
-
-
-def test_runtime_imports_no_torch():
-    mods = sorted(p.stem for p in (REPO / "app").glob("*.py") if p.stem != "__main__")
-    code = (
-        "import importlib, sys\n"
-        f"for m in {mods!r}:\n"
-        "    importlib.import_module('asgapp' if m == '__init__' else 'asgapp.' + m)\n"
-        "for m in ('asgpose.geometry', 'asgpose.crop', 'asgpose.preprocess', 'asgpose.lattice'):\n"
-        "    try:\n"
-        "        importlib.import_module(m)\n"
-        "    except ModuleNotFoundError:\n"
-        "        pass\n"
-        "bad = [m for m in sys.modules if m == 'torch' or m.startswith('torch.')]\n"
-        "assert not bad, bad[:5]\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
