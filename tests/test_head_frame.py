@@ -124,7 +124,7 @@ def test_canonical_fit_of_the_base_mesh(pack):
     assert hf.pose_in_canonical_deg(hf.canonical_fit_rotation({})) == pytest.approx(
         [pitch, yaw, roll], abs=0.3)
     # The canonical face laid on itself, turned by a known pose, gives that pose back.
-    from asgpose.synth.makehuman import read_obj
+    from asgpose.synth.mh_formats import read_obj
 
     faces = read_obj(shared_path("peers", "mediapipe", "canonical_face_model.obj")).faces
     for pose in ((5.0, 0.0, 0.0), (-4.0, 8.0, -3.0)):

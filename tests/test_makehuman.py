@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asgpose.synth.makehuman import Mhclo, fit_proxy, load_assets, read_mhclo, read_obj
+from asgpose.synth.makehuman import load_assets
 from asgpose.synth.mesh import AFLW21_NAMES, LANDMARK_NAMES
+from asgpose.synth.mh_formats import Mhclo, fit_proxy, read_mhclo, read_obj
 from tests.conftest import shared_path
 
 

@@ -160,33 +160,6 @@ def test_makehuman_sample_is_deterministic(makehuman_dir):
     assert a.image.std() > 10  # a picture, not a blank frame
 
 
-def test_on_the_fly_datasets_yield_network_inputs_and_labels():
-    import torch
-
-    from asgpose.preprocess import to_input
-    from asgpose.synth.dataset import SynthDataset, SynthStream
-
-    torch.set_num_threads(1)
-    ds = SynthDataset(n=3, seed=4, size=32, offset=40)
-    x, R = ds[1]
-    s = render_sample(41, seed=4, size=32, heads=HeadSource())
-    assert x.shape == (3, 32, 32) and x.dtype == torch.float32
-    assert torch.equal(x, torch.from_numpy(to_input(s.image)[0]))
-    assert torch.allclose(R, torch.from_numpy(s.R).float())
-    with pytest.raises(IndexError):
-        ds[3]
-    stream = SynthStream(n=70, seed=4, size=32)
-    # Two workers split the epoch into whole identity blocks, each sample exactly once.
-    seen = [i for w in range(2) for b in stream._blocks(w, 2) for i in b]
-    assert sorted(seen) == list(range(70))
-    stream.set_epoch(1)
-    assert sorted(i for w in range(2) for b in stream._blocks(w, 2) for i in b) == list(
-        range(70, 140))
-    loader = torch.utils.data.DataLoader(SynthStream(n=5, seed=4, size=32), batch_size=5)
-    xb, Rb = next(iter(loader))
-    assert xb.shape == (5, 3, 32, 32) and Rb.shape == (5, 3, 3)
-
-
 def test_crop_parts_outside_the_camera_frame_are_black():
     from asgpose.synth.camera import perspective_camera
 

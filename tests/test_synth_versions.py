@@ -107,3 +107,49 @@ def test_version5_manifest_refuses_the_old_version5_folders(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({**old, "complete": True}))
     with pytest.raises(engine.ManifestMismatch, match="head_frame"):
         write_dataset(tmp_path, spec)
+
+
+#: VERSION 5 (the default), the same stills, heads, dataset and clip as the V4_* hashes above,
+#: computed from commit ffee6cd (before issue 19 split makehuman.py and gave raster.py's passes
+#: 1 and 3 one scan), with the same toolchain.
+V5_STILLS = dict(zip(V4_STILLS, (
+    "c0ce964764ccd8ef73b044540873b87f81b6c9f3c5602c92cd350df7ddf7155e",
+    "6c742a2ea07431a288e13ce25b9dcd1ec1e2514ff8abe8560f7d37a70ee28087",
+    "5ed47327c5ea6f4b06ca46c7d608144781b4b46eb359c4c200c18c7c84fbcbcf",
+    "4dd460245319110d94642755290ce9ae834f5e820c35657da9ed15b956cd5a0a",
+), strict=True))
+V5_HEADS = dict(zip(V4_HEADS, (
+    "ac11e1a23479b2b6f7d0cc9b5d96f7440240bbcbface4dc99a6b19fa5578a587",
+    "7a6a0fc786c86ca0d478edd0f060f222f527a960bc67474331d18296ed100735",
+    "3062f50b1706b85efbb9c841bd04bdf856f9a10d3d13e6394257e88ed5388cc6",
+), strict=True))
+#: labels.csv holds the drawn poses only, and every version draws them alike: V4_LABELS again.
+V5_LABELS = V4_LABELS
+V5_VIDEO_GT = "579db7cf8845ec8c09d52dcf9d995f932a5d29c3298327df3c582bfd38888420"
+
+
+def test_version5_stills_heads_dataset_and_video_are_identical(makehuman_dir, tmp_path):
+    from asgpose.synth.makehuman import RECIPES, load_assets
+    from asgpose.synth.video import VIDEO_TAG, make_video
+
+    # VERSION 5 by name, not as the default: the hashes still hold once a later one is default.
+    assets, recipe = str(makehuman_dir), RECIPES["5"]
+    heads = HeadSource(assets, version="5")
+    samples = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads)
+               for key in V5_STILLS}
+    assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
+            for key, s in samples.items()} == V5_STILLS
+    mh = load_assets(assets)
+    bare = dict(skin=mh.skins[0], hair="short02", eyebrows=mh.eyebrows[0],
+                eye_color="brown_eye", neck="fade")
+    instances = {"sample_rng11": mh.sample(np.random.default_rng(11), recipe=recipe),
+                 "neutral": mh.build({}, bare, recipe=recipe),
+                 "video_head": heads.get(2, VIDEO_TAG * 16, "test")}
+    assert {name: _head_hash(inst) for name, inst in instances.items()} == V5_HEADS
+    spec = DatasetSpec(n=4, seed=1, size=32, shard_size=4, assets=assets, version="5")
+    manifest = write_dataset(tmp_path / "d", spec)
+    assert (manifest["version"], manifest["head_frame"]) == ("5", "canonical")
+    assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V5_LABELS
+    clip_gt = make_video(tmp_path / "v.mp4", seconds=0.3, fps=10, size=(96, 72), seed=2,
+                         assets=assets, engine_version="5")
+    assert _sha(clip_gt.read_bytes()) == V5_VIDEO_GT

@@ -61,6 +61,29 @@ def test_video_file_has_every_frame(clip):
         assert frame.shape == (240, 320, 3)
         n += 1
     assert n == 10
+    assert sorted(p.name for p in out.parent.iterdir()) == ["clip.csv", "clip.mp4"]  # no temp
+
+
+def test_a_failed_clip_leaves_no_file(tmp_path, monkeypatch):
+    """The video is staged next to its target under the target's extension (cv2.VideoWriter
+    picks the container by it) and removed when a frame fails; no CSV is written."""
+    opened = []
+    writer = cv2.VideoWriter
+
+    def spy(path, *args):
+        opened.append(Path(path))
+        return writer(path, *args)
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("frame failed")
+
+    monkeypatch.setattr(video.cv2, "VideoWriter", spy)
+    monkeypatch.setattr(video, "_render_frame", fail)
+    with pytest.raises(RuntimeError, match="frame failed"):
+        video.make_video(tmp_path / "v.mp4", seconds=0.2, fps=5, size=(32, 24))
+    assert opened[0].parent == tmp_path and opened[0].name.startswith(".v.mp4.")
+    assert opened[0].suffix == ".mp4"
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_people_keep_their_side_of_the_frame(clip):

@@ -34,6 +34,7 @@ import numpy as np
 
 from asgpose import geometry
 from asgpose.synth.head_frame_table import REFERENCE_POSE_DEG, REFERENCE_WEIGHTS, TURNS_DEG
+from asgpose.synth.mh_formats import read_obj
 
 #: Environment variable naming the canonical face OBJ (default: the data pack's copy).
 CANONICAL_ENV = "ASGPOSE_CANONICAL_FACE"
@@ -50,7 +51,7 @@ NOSE_BASE_ID = 2
 #: is a rule, it is the same rule on both meshes: nose tip = most forward nose point (4; after
 #: the dense fit MakeHuman's lies 3 mm from MediaPipe's "nose tip" 1), subnasale = deepest
 #: midline point between nose tip and upper lip, menton = low front point of the chin (152,
-#: the canonical's lowest vertex; MakeHuman's ``makehuman.MENTON_TANGENT_DEG`` point).
+#: the canonical's lowest vertex; MakeHuman's ``landmarks.MENTON_TANGENT_DEG`` point).
 NAMED_CORRESPONDENCES: tuple[tuple[str, int, str], ...] = (
     ("right eye, outer corner", 33, "right_eye_outer"),
     ("right eye, inner corner", 133, "right_eye_inner"),
@@ -235,9 +236,7 @@ def read_canonical_face(path: str | Path | None = None) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"canonical face model not found: {path} (set {CANONICAL_ENV})")
-    v = [[float(x) for x in line.split()[1:4]] for line in path.read_text().splitlines()
-         if line.startswith("v ")]
-    cm = np.asarray(v, np.float64)
+    cm = read_obj(path).vertices
     if cm.shape != (468, 3):
         raise ValueError(f"{path}: {cm.shape[0]} vertices, expected MediaPipe's 468")
     # y up, z out of the face, cm -> y down, z into the head, m.

@@ -2,8 +2,10 @@
 
 Everything that does not depend on the sampled identity is done once in
 :class:`MakeHumanAssets` (mesh crop, target tables restricted to the vertices in use, proxy
-parsing, landmark vertex ids, texture cache). :meth:`MakeHumanAssets.sample` then costs
-15-30 ms (apply morphs, fit proxies, assemble arrays), plus once per texture file its loading.
+parsing, landmark vertex ids). :meth:`MakeHumanAssets.sample` then costs 15-30 ms (draw the
+identity, apply morphs, fit proxies, assemble arrays), plus once per texture file its loading.
+The files are read by :mod:`asgpose.synth.mh_formats`, the textures loaded and made by
+:mod:`asgpose.synth.textures`, the landmark vertices found by :mod:`asgpose.synth.landmarks`.
 
 MakeHuman's frame: x = subject's left, y up, z forward (the face looks toward +z), decimetres.
 The head frame of the renderer (``mesh`` module) is ``(x, -y, -z) * 0.1`` about the head centre,
@@ -18,11 +20,11 @@ import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from asgpose import geometry
 from asgpose.synth import head_frame
+from asgpose.synth.landmarks import find_landmarks
 from asgpose.synth.mesh import (
     AFLW21_NAMES,
     LANDMARK_NAMES,
@@ -30,6 +32,8 @@ from asgpose.synth.mesh import (
     Material,
     vertex_normals,
 )
+from asgpose.synth.mh_formats import Mhclo, fit_proxy, group_names, read_mhclo, read_obj
+from asgpose.synth.textures import lash_texture, load_texture, mouth_texture
 
 #: Body vertices kept: above NECK_TOP_Y (dm; chin ~ 6.2, head top 8.5), or down to
 #: NECK_CUT_Y inside the neck column (radius NECK_RADIUS about x = 0, z = NECK_Z): the neck
@@ -39,14 +43,6 @@ NECK_CUT_Y, NECK_TOP_Y, NECK_RADIUS, NECK_Z = 5.4, 6.0, 0.56, 0.22
 NECK_FADE_DM = 0.4
 #: Skin faces below this height (dm) are drawn two-sided (the inside seen through the neck).
 LOW_SKIN_Y = 6.4
-#: Tangent angle (deg below the horizontal) that finds VERSION 5's chin point, the lowest
-#: front point of the chin that profiles still show (:func:`_chin_point`). 45 finds the
-#: gnathion, the chin point of VERSION 4 and before, 4 mm above the chin's lowest front point
-#: (10 deg) on the base mesh; 20 finds a point 2.4 mm below the gnathion that stays visible up
-#: to |yaw| 80, where AFLW still marks the chin (10 and 15 deg: hidden from 70 and 80 deg).
-MENTON_TANGENT_DEG = 20.0
-#: Opacity (0-255) of the eyelash film.
-LASH_ALPHA = 150
 TARGET_SCALE = 1e-3  # int16 target offsets -> decimetres
 DM = 0.1  # decimetres -> metres
 #: Shape-target groups sampled for identity (small random weights).
@@ -63,7 +59,6 @@ EXPRESSION_UNITS = (
     "mouth-upward-retraction", "nose-compression", "nose-left-dilatation",
     "nose-right-dilatation",
 )
-_TEX_EXT = (".png", ".jpg")
 
 
 @dataclass(frozen=True)
@@ -103,160 +98,9 @@ RECIPES: dict[str, HeadRecipe] = {
 CURRENT_RECIPE_VERSION = "5"
 
 
-# ---------------------------------------------------------------------------------------------
-# File formats
-
-
-@dataclass
-class ObjMesh:
-    """Wavefront OBJ as polygons: quads/triangles are split into triangles."""
-
-    vertices: np.ndarray  #: (N, 3) float64
-    texcoords: np.ndarray  #: (M, 2) float64, OBJ convention (v up)
-    faces: np.ndarray  #: (F, 3) int64 vertex ids
-    face_uvs: np.ndarray  #: (F, 3) int64 texcoord ids
-
-
-def read_obj(path: Path) -> ObjMesh:
-    """Minimal OBJ reader (v, vt, f with v/vt[/vn]); polygons fan-triangulated."""
-    verts, tcs, faces, fuvs = [], [], [], []
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for line in fh:
-            if line.startswith("v "):
-                verts.append([float(x) for x in line.split()[1:4]])
-            elif line.startswith("vt "):
-                tcs.append([float(x) for x in line.split()[1:3]])
-            elif line.startswith("f "):
-                items = [it.split("/") for it in line.split()[1:]]
-                vi = [int(it[0]) - 1 for it in items]
-                ti = [int(it[1]) - 1 if len(it) > 1 and it[1] else 0 for it in items]
-                for k in range(1, len(vi) - 1):
-                    if len({vi[0], vi[k], vi[k + 1]}) == 3:
-                        faces.append((vi[0], vi[k], vi[k + 1]))
-                        fuvs.append((ti[0], ti[k], ti[k + 1]))
-    return ObjMesh(np.asarray(verts, np.float64), np.asarray(tcs or [[0.0, 0.0]], np.float64),
-                   np.asarray(faces, np.int64).reshape(-1, 3),
-                   np.asarray(fuvs, np.int64).reshape(-1, 3))
-
-
-@dataclass
-class Mhclo:
-    """A proxy fitting: each proxy vertex = sum of 3 weighted base vertices + scaled offset."""
-
-    name: str
-    obj_file: str
-    refs: np.ndarray  #: (N, 3) int64 base vertex ids
-    weights: np.ndarray  #: (N, 3) float64
-    offsets: np.ndarray  #: (N, 3) float64, MakeHuman frame, in units of the reference scale
-    scales: dict[int, tuple[int, int, float]]  #: axis -> (vertex a, vertex b, reference distance)
-
-
-def read_mhclo(path: Path) -> Mhclo:
-    """Parse the header (``name``, ``obj_file``, ``x/y/z_scale``) and the ``verts`` block."""
-    name, obj_file = path.stem, path.stem + ".obj"
-    scales: dict[int, tuple[int, int, float]] = {}
-    refs, weights, offsets = [], [], []
-    in_verts = False
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for raw in fh:
-            line = raw.split("#", 1)[0].strip()
-            if not line:
-                continue
-            parts = line.split()
-            key = parts[0]
-            if key[0].isdigit() or key[0] == "-":
-                if not in_verts:
-                    continue  # numbers of another block (delete_verts ...)
-                if len(parts) >= 9:
-                    refs.append([int(p) for p in parts[:3]])
-                    weights.append([float(p) for p in parts[3:6]])
-                    offsets.append([float(p) for p in parts[6:9]])
-                else:  # a vertex glued to one base vertex
-                    refs.append([int(parts[0])] * 3)
-                    weights.append([1.0, 0.0, 0.0])
-                    offsets.append([0.0, 0.0, 0.0])
-                continue
-            if key in ("delete_verts", "weights", "vertexgroups", "end"):
-                in_verts = False
-            elif key == "verts":
-                in_verts = True
-            elif key == "name" and len(parts) > 1:
-                name = parts[1]
-            elif key == "obj_file" and len(parts) > 1:
-                obj_file = parts[1]
-            elif key in ("x_scale", "y_scale", "z_scale") and len(parts) >= 4:
-                scales["xyz".index(key[0])] = (int(parts[1]), int(parts[2]), float(parts[3]))
-    return Mhclo(name, obj_file, np.asarray(refs, np.int64), np.asarray(weights, np.float64),
-                 np.asarray(offsets, np.float64), scales)
-
-
-def fit_proxy(clo: Mhclo, coords: np.ndarray) -> np.ndarray:
-    """Proxy vertex positions on a (morphed) base mesh ``coords`` ``(V, 3)`` -> ``(N, 3)``.
-
-    Offsets were authored on a reference body: each axis is scaled by the current distance
-    between the header's two vertices over the reference distance (MakeHuman's rule), so
-    the proxy follows a wider/taller head.
-    """
-    scale = np.ones(3)
-    for axis, (a, b, ref) in clo.scales.items():
-        if ref > 0:
-            scale[axis] = abs(coords[a, axis] - coords[b, axis]) / ref
-    p = np.einsum("nk,nkd->nd", clo.weights, coords[clo.refs])
-    return p + clo.offsets * scale
-
-
 def _to_head_frame(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """MakeHuman dm (x left, y up, z forward) -> head frame metres (x left, y down, z back)."""
     return ((p - centre) * np.array([DM, -DM, -DM])).astype(np.float32)
-
-
-def bleed_colors(img: np.ndarray, iterations: int = 8) -> np.ndarray:
-    """Spread the colour of opaque texels into the transparent ones (alpha kept).
-
-    Hair and brow maps are black where transparent: bilinear lookups and the blended fringe
-    would otherwise darken every card edge.
-    """
-    out = img.copy()
-    mask = (img[..., 3] >= 128).astype(np.float32)
-    col = out[..., :3].astype(np.float32) * mask[..., None]
-    for _ in range(iterations):
-        num = cv2.blur(col, (3, 3))
-        den = cv2.blur(mask, (3, 3))
-        ring = (den > 0) & (mask == 0)
-        if not ring.any():
-            break
-        col[ring] = num[ring] / den[ring, None]
-        mask = np.where(ring, 1.0, mask).astype(np.float32)
-    keep = img[..., 3] >= 128
-    out[..., :3] = np.where(keep[..., None], img[..., :3],
-                            np.clip(col + 0.5, 0, 255).astype(np.uint8))
-    return out
-
-
-@functools.lru_cache(maxsize=64)
-def load_texture(path: str, size: int) -> np.ndarray:
-    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255."""
-    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FileNotFoundError(f"cannot read texture {path}")
-    if img.ndim == 2:
-        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    if img.dtype != np.uint8:
-        img = (img / 257).astype(np.uint8)
-    if img.shape[2] == 3:
-        img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    elif (img[..., 3] < 128).any():
-        img = bleed_colors(img)
-    if img.shape[:2] != (size, size):
-        interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
-        img = cv2.resize(img, (size, size), interpolation=interp)
-    img = np.ascontiguousarray(img)
-    img.setflags(write=False)
-    return img
-
-
-# ---------------------------------------------------------------------------------------------
-# Assets
 
 
 @dataclass
@@ -276,12 +120,6 @@ def _load_proxy(mhclo_path: Path, texture: Path | None) -> _Proxy:
     uv = obj.texcoords[obj.face_uvs].copy()
     uv[..., 1] = 1.0 - uv[..., 1]
     return _Proxy(clo, obj.faces, uv.astype(np.float32), str(texture) if texture else None)
-
-
-def _group_names(npz) -> list[str]:
-    s = npz["fgstr"].tobytes()
-    idx = list(npz["fgidx"]) + [len(s)]
-    return [s[idx[i]:idx[i + 1]].decode() for i in range(len(idx) - 1)]
 
 
 class MakeHumanAssets:
@@ -314,7 +152,7 @@ class MakeHumanAssets:
         fuvs = z["fuvs"].astype(np.int64)
         texco = z["texco"].astype(np.float64)
         group = z["group"].astype(np.int64)
-        names = _group_names(z)
+        names = group_names(z)
         gid = {n: i for i, n in enumerate(names)}
 
         # Head and neck of the body, plus teeth and tongue (seen when the mouth opens).
@@ -352,7 +190,7 @@ class MakeHumanAssets:
         # Landmarks on the base mesh (MakeHuman ids), found from geometry, targets and brows.
         self._targets_file = root / "targets.npz"
         tz = np.load(self._targets_file, allow_pickle=False)
-        self.base_landmarks = _find_landmarks(
+        self.base_landmarks = find_landmarks(
             coord, fvert, group, gid, tz, [self._proxy("eyebrows", b).clo for b in self.eyebrows])
         self.hairs = sorted(p.name for p in (root / "hair").glob("*")
                             if (p / f"{p.name}.mhclo").is_file() and _hair_texture(p))
@@ -515,12 +353,12 @@ class MakeHumanAssets:
         spec, shine = meta.get("skin_specular", 0.15), meta.get("skin_shininess", 20.0)
         materials = [
             Material(skin_tex, specular=spec, shininess=shine, kind="skin"),
-            Material(_mouth_texture(S), specular=0.3, shininess=30.0, cull=True, kind="other"),
+            Material(mouth_texture(S), specular=0.3, shininess=30.0, cull=True, kind="other"),
             Material(skin_tex, specular=spec, shininess=shine, cull=False,
                      back_color=(0.06, 0.06, 0.16), kind="skin"),
             # The helper eyelash fins as a translucent dark film: a lash line, not strands
             # (there is no eyelash texture in the assets).
-            Material(_lash_texture(S), specular=0.0, alpha_test=0.9, blend=True, cull=False,
+            Material(lash_texture(S), specular=0.0, alpha_test=0.9, blend=True, cull=False,
                      kind="lash"),
             # Neck cap: two-sided and lit on both sides (the fan folds over the uneven cut).
             Material(skin_tex, specular=0.0, cull=False, blend=True, kind="skin"),
@@ -676,7 +514,7 @@ def load_assets(assets_dir: str | Path, texture_size: int = 512,
 
 
 # ---------------------------------------------------------------------------------------------
-# Helpers
+# Mesh crop and identity sliders
 
 
 def _neck_keep(coord: np.ndarray) -> np.ndarray:
@@ -767,150 +605,3 @@ def _hair_texture(d: Path) -> Path | None:
         if "normal" not in p.stem and "spec" not in p.stem and "thumb" not in p.stem:
             return p
     return None
-
-
-@functools.lru_cache(maxsize=4)
-def _lash_texture(size: int) -> np.ndarray:
-    t = np.empty((size, size, 4), np.uint8)
-    t[:] = (18, 20, 24, LASH_ALPHA)
-    t.setflags(write=False)
-    return t
-
-
-@functools.lru_cache(maxsize=4)
-def _mouth_texture(size: int) -> np.ndarray:
-    """Flat colours: teeth (left half), tongue (right half)."""
-    t = np.empty((size, size, 4), np.uint8)
-    t[:, : size // 2] = (200, 215, 225, 255)
-    t[:, size // 2:] = (90, 90, 170, 255)
-    t.setflags(write=False)
-    return t
-
-
-def _target_peak(tz, name: str, coord: np.ndarray, side: int | None = None) -> int:
-    """Base vertex most displaced by target ``name`` (optionally on one side: sign of x)."""
-    idx = tz[f"targets/{name}.index"].astype(np.int64)
-    d = np.linalg.norm(tz[f"targets/{name}.vector"].astype(np.float64), axis=1)
-    if side is not None:
-        m = np.sign(coord[idx, 0]) == side
-        idx, d = idx[m], d[m]
-    return int(idx[np.argmax(d)])
-
-
-def _find_landmarks(coord: np.ndarray, fvert: np.ndarray, group: np.ndarray,
-                    gid: dict[str, int], tz, brows: list[Mhclo]) -> dict:
-    """Landmark vertex ids of the base mesh, from geometry and the targets that move them.
-
-    - eye corners: peaks of the eye-corner targets (corner1 = outer, corner2 = inner);
-    - mouth corners: peaks of ``mouth-angles-up``; nostril wings: peaks of ``nose-flaring``;
-    - ear points: peaks of ``ear-lobe``; ear centres: mean of the ``ear-scale`` regions
-      (the head centre is their midpoint);
-    - nose tip: most forward vertex of the head;
-    - chin: the midline point touched by a 45-degree down-forward tangent (gnathion);
-      ``menton``: the one touched by a :data:`MENTON_TANGENT_DEG` tangent, low on the front
-      of the chin (engine VERSION 5's chin face point, 2.4 mm lower on the base mesh);
-    - ``subnasale``: the deepest point of the midline profile between nose tip and upper lip;
-    - brows: from where the eyebrow proxies ``brows`` sit (:func:`_brow_landmarks`);
-    - eye centres: the eye-helper vertex nearest the front centre of the eyeball.
-    """
-    named: dict[str, int] = {}
-    x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
-    body_v = np.unique(fvert[group == gid["body"]])
-    head_v = body_v[y[body_v] > 6.0]
-    for side, s in (("left", 1), ("right", -1)):
-        p = side[0]
-        named[f"{side}_eye_outer"] = _target_peak(tz, f"eyes/{p}-eye-corner1-up", coord, s)
-        named[f"{side}_eye_inner"] = _target_peak(tz, f"eyes/{p}-eye-corner2-up", coord, s)
-        named[f"mouth_{side}"] = _target_peak(tz, "mouth/mouth-angles-up", coord, s)
-        named[f"nose_{side}"] = _target_peak(tz, "nose/nose-flaring-incr", coord, s)
-        named[f"{side}_ear"] = _target_peak(tz, f"ears/{p}-ear-lobe-incr", coord, s)
-    named["nose_tip"] = int(head_v[np.argmax(z[head_v])])
-    mid = head_v[(np.abs(x[head_v]) < 1e-3) & (y[head_v] < y[named["mouth_left"]])
-                 & (z[head_v] > 0.9)]
-    named["chin"] = int(mid[np.argmax(z[mid] - y[mid])])
-    named["mouth_center"] = _mouth_center(coord, head_v, named)
-    named["menton"] = _chin_point(coord, mid, MENTON_TANGENT_DEG)
-    named["subnasale"] = _subnasale(coord, head_v, named)
-    named.update(_brow_landmarks(coord, head_v, brows))
-    ears = {}
-    for side, p in (("l", "l"), ("r", "r")):
-        ears[f"ear_{side}"] = tz[f"targets/ears/{p}-ear-scale-incr.index"].astype(np.int64)
-    eye_c = {}
-    for side in ("l", "r"):
-        # The helper vertex nearest the front centre of the eyeball (the pupil).
-        hv = np.unique(fvert[group == gid[f"helper-{side}-eye"]])
-        lo, hi = coord[hv].min(axis=0), coord[hv].max(axis=0)
-        front = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
-        eye_c[f"eye_center_{side}"] = int(hv[np.argmin(((coord[hv] - front) ** 2).sum(1))])
-    ids = set(named.values()) | set(eye_c.values())
-    return {"named": named, "vertex_ids": sorted(ids), **ears, **eye_c}
-
-
-def _brow_landmarks(coord: np.ndarray, head_v: np.ndarray,
-                    brows: list[Mhclo]) -> dict[str, int]:
-    """Brow landmark vertex ids (of ``head_v``) from where the eyebrow proxies sit.
-
-    AFLW's brow points lie on the hair of the brow: its inner and outer ends and the top of
-    its middle. Each is the mean over all brow styles of the proxy's point, snapped to the
-    nearest skin vertex of the head. (The first finder took the extremes of the region that
-    the ``eyebrows-trans-up`` target moves; it spans the forehead, so the points landed on the
-    nose bridge and high on the forehead: frontal eye centres 0.43 of the landmark box below
-    its top against AFLW's 0.17, ``scripts/compare_domains.py``; every crop was centred on the
-    forehead.)
-    """
-    if not brows:
-        raise FileNotFoundError("no eyebrow proxy (eyebrows/NAME/NAME.mhclo + .png): the brow "
-                                "landmarks are placed from them")
-    ends: dict[str, list[np.ndarray]] = {}
-    for clo in brows:
-        p = fit_proxy(clo, coord)
-        for side, s in (("left", 1), ("right", -1)):
-            q = p[np.sign(p[:, 0]) == s]
-            ax = np.abs(q[:, 0])
-            xm = 0.5 * (ax.min() + ax.max())
-            mid = q[np.abs(ax - xm) < 0.15 * (ax.max() - ax.min())]
-            ends.setdefault(f"{side}_brow_inner", []).append(q[np.argmin(ax)])
-            ends.setdefault(f"{side}_brow_outer", []).append(q[np.argmax(ax)])
-            ends.setdefault(f"{side}_brow_center", []).append(mid[np.argmax(mid[:, 1])])
-    named = {}
-    for k, pts in ends.items():
-        target = np.mean(pts, axis=0)
-        named[k] = int(head_v[np.argmin(((coord[head_v] - target) ** 2).sum(axis=1))])
-    return named
-
-
-def _chin_point(coord: np.ndarray, mid: np.ndarray, tangent_deg: float) -> int:
-    """The vertex of ``mid`` (midline chin candidates) touched by a line tilted
-    ``tangent_deg`` down-forward from the horizontal, coming up from below: 45 gives the
-    gnathion, small angles the lowest front point of the chin."""
-    a = np.deg2rad(tangent_deg)
-    return int(mid[np.argmax(coord[mid, 2] * np.sin(a) - coord[mid, 1] * np.cos(a))])
-
-
-def _subnasale(coord: np.ndarray, head_v: np.ndarray, named: dict[str, int]) -> int:
-    """The deepest (most backward) point of the outer midline profile between the nose tip
-    and the front of the upper lip: where the nose meets the lip.
-
-    Outer profile: no other midline vertex lies more than 3 mm in front of it within 2 mm
-    of height (the insides of the lips and nostrils are on the midline too, 9 to 30 mm
-    behind the skin; the profile itself is smooth at that scale).
-    """
-    y_tip, y_mouth = coord[named["nose_tip"], 1], coord[named["mouth_center"], 1]
-    cand = head_v[(np.abs(coord[head_v, 0]) < 1e-3) & (coord[head_v, 2] > 0.9)]
-    y, z = coord[cand, 1], coord[cand, 2]
-    near = np.abs(y[:, None] - y[None, :]) < 0.02
-    outer = ~(near & (z[None, :] > z[:, None] + 0.03)).any(axis=1)
-    band = outer & (y < y_tip) & (y > y_mouth)
-    # Stop at the front of the upper lip: the most forward outer point of the band's
-    # lower half.
-    low = band & (y < 0.5 * (y_tip + y_mouth))
-    band &= y > y[low][np.argmax(z[low])]
-    return int(cand[band][np.argmin(z[band])])
-
-
-def _mouth_center(coord: np.ndarray, head_v: np.ndarray, named: dict[str, int]) -> int:
-    """Midline body vertex nearest the midpoint of the mouth corners, in front of the lips."""
-    target = 0.5 * (coord[named["mouth_left"]] + coord[named["mouth_right"]])
-    cand = head_v[np.abs(coord[head_v, 0]) < 1e-3]
-    d = np.abs(coord[cand, 1] - target[1]) - 0.5 * (coord[cand, 2] - target[2])
-    return int(cand[np.argmin(d)])

@@ -131,7 +131,7 @@ def random_effects(img: np.ndarray, rng: np.random.Generator, mask: np.ndarray |
     Returns the image and a dict of what was applied (for the sample's metadata). The blur and
     resolution losses were made rarer in engine VERSION 3: with training's own blur on top,
     the renders' 10th-percentile sharpness (variance of the Laplacian) was 31 against 280 on
-    real AFLW crops (``scripts/compare_domains.py``).
+    real AFLW crops (``experiments/compare_domains.py``).
     """
     info: dict = {}
     u = rng.random()

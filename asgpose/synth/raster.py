@@ -9,6 +9,10 @@ Three passes over one packed triangle list (see :func:`rasterize`):
 3. blending of the fractional alpha left below the alpha test (hair, brow edges) over pass 2,
    without depth writes.
 
+Passes 1 and 3 walk the faces alike (setup, culling, coverage, the depth test) and are one
+function, :func:`_scan_pass`, with the pass as a flag: they cannot drift apart on which pixels
+a face covers.
+
 :func:`occluded` ray-tests surface points against the same packed arrays (which face points an
 annotator would mark), without rendering.
 
@@ -214,7 +218,7 @@ def _top_left(a, b):
 
 @njit(cache=True, inline="always")
 def _edges(scr, i0, i1, i2, area):
-    """Coverage constants of a set-up triangle (passes 1 and 3 must agree on coverage).
+    """Coverage constants of a set-up triangle.
 
     -> (vertex xy ``(x0, y0, x1, y1, x2, y2)``, orientation sign ``sg``, ``sg / area``, the
     fill-rule flags of the three edges, the barycentric planes ``(A0, B0, C0, A1, B1, C1)``
@@ -271,25 +275,34 @@ def _lerp3(a, i0, i1, i2, w0, w1, w2):
     return x, y, z
 
 
-@njit(cache=True)
-def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, K, ortho, W, H,
-                   ldir, lcol, amb):
-    fx, fy, cx, cy = K[0], K[1], K[2], K[3]
-    scr = _project(verts, fx, fy, cx, cy, ortho)
-    F = faces.shape[0]
-    depth = np.full((H, W), -np.inf, np.float64)
-    fid = np.full((H, W), -1, np.int64)  # face id; back faces stored as -(f + 2)
-    bary = np.zeros((H, W, 2), np.float32)
+@njit(cache=True, inline="always")
+def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, ortho,
+               ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix):
+    """Pass 1 (``blend`` False) or pass 3 (True): each face of the pass set up, culled, its
+    covered pixels walked span by span and depth-tested; what a pixel nearer than the z-buffer
+    does is the pass's own.
 
-    # Pass 1: visibility. Front faces have negative screen area (y down flips the winding).
-    for f in range(F):
+    One function with a flag rather than a skeleton that calls a fragment function per pixel
+    (or is called per face): numba's inlining binds every array argument to a new reference,
+    and that reference counting per pixel or per face made the kernel 2.5 to 5 times slower.
+    Here the arrays cross once per pass. ``blend`` is a constant at both call sites of this
+    inlined function, so each copy compiles to its own pass alone (the kernel is as large and
+    as fast as with the two hand-written loops it replaces).
+    """
+    H, W = depth.shape
+    for f in range(faces.shape[0]):
         m = fmat[f]
-        if params[m, P_ATEST] <= 0.0 and params[m, P_BLEND] > 0.5:
-            continue
+        atest = params[m, P_ATEST]
+        if blend:
+            # Blended materials (alpha-tested ones too: their fringe below the test).
+            if params[m, P_BLEND] <= 0.5:
+                continue
+        elif atest <= 0.0 and params[m, P_BLEND] > 0.5:
+            continue  # only blended, never written to depth
         ok, area, xmin, xmax, ymin, ymax = _setup(scr, faces, f, W, H)
         if not ok:
             continue
-        back = area > 0.0
+        back = area > 0.0  # front faces have negative screen area (y down flips the winding)
         if back and params[m, P_CULL] > 0.5:
             continue
         i0 = faces[f, 0]
@@ -298,7 +311,6 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
         d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
         q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
         xy, sg, inv, tl, (A0, B0, C0, A1, B1, C1) = _edges(scr, i0, i1, i2, area)
-        atest = params[m, P_ATEST]
         for py in range(ymin, ymax + 1):
             b0 = A0 * xmin + B0 * py + C0
             b1 = A1 * xmin + B1 * py + C1
@@ -316,31 +328,69 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                 dk = b0 * d0 + b1 * d1 + b2 * d2
                 if dk <= depth[py, px]:
                     continue
+                # Perspective-correct barycentrics. Pass 1 takes w0 = 1 - w1 - w2, as pass 2
+                # rebuilds it from the stored pair; pass 3 normalises all three. They round
+                # apart in the last bit, and the renders are pinned byte for byte
+                # (tests/test_synth_versions.py), so each pass keeps its own.
                 w0 = b0 * q0
                 w1 = b1 * q1
                 w2 = b2 * q2
                 ws = w0 + w1 + w2
                 w1 /= ws
                 w2 /= ws
-                w0 = 1.0 - w1 - w2
-                if atest > 0.0:
-                    u, v = _face_uv(uvs, f, w0, w1, w2)
-                    if _alpha_at(tex, m, u, v) < atest:
-                        continue
-                depth[py, px] = dk
-                fid[py, px] = -(f + 2) if back else f
-                bary[py, px, 0] = w1
-                bary[py, px, 1] = w2
+                if not blend:  # pass 1: the alpha test, then depth, face id, barycentrics
+                    w0 = 1.0 - w1 - w2
+                    if atest > 0.0:
+                        u, v = _face_uv(uvs, f, w0, w1, w2)
+                        if _alpha_at(tex, m, u, v) < atest:
+                            continue
+                    depth[py, px] = dk
+                    fid[py, px] = -(f + 2) if back else f
+                    bary[py, px, 0] = w1
+                    bary[py, px, 1] = w2
+                    continue
+                # Pass 3: the texture's fractional alpha, shaded and blended over the colour.
+                w0 /= ws
+                u, v = _face_uv(uvs, f, w0, w1, w2)
+                ta = _alpha_at(tex, m, u, v)
+                if ta < BLEND_MIN or (atest > 0.0 and ta >= atest):
+                    continue
+                nx, ny, nz = _lerp3(normals, i0, i1, i2, w0, w1, w2)
+                X, Y, Z = _lerp3(verts, i0, i1, i2, w0, w1, w2)
+                for c in range(4):
+                    mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
+                _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol, amb,
+                       mix, rgba)
+                a = ta * (w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2])
+                color[py, px, 0] = a * rgba[0] + (1.0 - a) * color[py, px, 0]
+                color[py, px, 1] = a * rgba[1] + (1.0 - a) * color[py, px, 1]
+                color[py, px, 2] = a * rgba[2] + (1.0 - a) * color[py, px, 2]
+                alpha[py, px] = a + (1.0 - a) * alpha[py, px]
+
+
+@njit(cache=True)
+def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, K, ortho, W, H,
+                   ldir, lcol, amb):
+    fx, fy, cx, cy = K[0], K[1], K[2], K[3]
+    scr = _project(verts, fx, fy, cx, cy, ortho)
+    F = faces.shape[0]
+    depth = np.full((H, W), -np.inf, np.float64)
+    fid = np.full((H, W), -1, np.int64)  # face id; back faces stored as -(f + 2)
+    bary = np.zeros((H, W, 2), np.float32)
+    color = np.zeros((H, W, 3), np.float32)
+    alpha = np.zeros((H, W), np.float32)
+    rgba = np.empty(4, np.float64)
+    mix = np.zeros(4, np.float64)
+
+    # Pass 1: visibility (deferred shading: overdraw costs a depth compare).
+    _scan_pass(False, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex,
+               params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix)
 
     # Pass 2: shade visible pixels (premultiplied colour).
     mixed = np.zeros(F, np.bool_)  # faces with a colour mix on some vertex
     for f in range(F):
         mixed[f] = (vcol[faces[f, 0], 3] > 0.0 or vcol[faces[f, 1], 3] > 0.0
                     or vcol[faces[f, 2], 3] > 0.0)
-    color = np.zeros((H, W, 3), np.float32)
-    alpha = np.zeros((H, W), np.float32)
-    rgba = np.empty(4, np.float64)
-    mix = np.zeros(4, np.float64)
     for py in range(H):
         for px in range(W):
             g = fid[py, px]
@@ -374,62 +424,8 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
             alpha[py, px] = a
 
     # Pass 3: fractional alpha of blended materials, in front of the z-buffer, no depth write.
-    for f in range(F):
-        m = fmat[f]
-        if params[m, P_BLEND] <= 0.5:
-            continue
-        ok, area, xmin, xmax, ymin, ymax = _setup(scr, faces, f, W, H)
-        if not ok:
-            continue
-        back = area > 0.0
-        if back and params[m, P_CULL] > 0.5:
-            continue
-        i0 = faces[f, 0]
-        i1 = faces[f, 1]
-        i2 = faces[f, 2]
-        d0, d1, d2 = scr[i0, 2], scr[i1, 2], scr[i2, 2]
-        q0, q1, q2 = scr[i0, 3], scr[i1, 3], scr[i2, 3]
-        xy, sg, inv, tl, (A0, B0, C0, A1, B1, C1) = _edges(scr, i0, i1, i2, area)
-        atest = params[m, P_ATEST]
-        for py in range(ymin, ymax + 1):
-            b0 = A0 * xmin + B0 * py + C0
-            b1 = A1 * xmin + B1 * py + C1
-            inside = False
-            for px in range(xmin, xmax + 1):
-                if px > xmin:
-                    b0 += A0
-                    b1 += A1
-                out, b0, b1, b2 = _cover(b0, b1, px, py, xy, sg, inv, tl)
-                if out:
-                    if inside:
-                        break  # convex: the span is over
-                    continue
-                inside = True
-                dk = b0 * d0 + b1 * d1 + b2 * d2
-                if dk <= depth[py, px]:
-                    continue
-                w0 = b0 * q0
-                w1 = b1 * q1
-                w2 = b2 * q2
-                ws = w0 + w1 + w2
-                w0 /= ws
-                w1 /= ws
-                w2 /= ws
-                u, v = _face_uv(uvs, f, w0, w1, w2)
-                ta = _alpha_at(tex, m, u, v)
-                if ta < BLEND_MIN or (atest > 0.0 and ta >= atest):
-                    continue
-                nx, ny, nz = _lerp3(normals, i0, i1, i2, w0, w1, w2)
-                X, Y, Z = _lerp3(verts, i0, i1, i2, w0, w1, w2)
-                for c in range(4):
-                    mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
-                _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol,
-                       amb, mix, rgba)
-                a = ta * (w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2])
-                color[py, px, 0] = a * rgba[0] + (1.0 - a) * color[py, px, 0]
-                color[py, px, 1] = a * rgba[1] + (1.0 - a) * color[py, px, 1]
-                color[py, px, 2] = a * rgba[2] + (1.0 - a) * color[py, px, 2]
-                alpha[py, px] = a + (1.0 - a) * alpha[py, px]
+    _scan_pass(True, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex,
+               params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix)
     return color, alpha, depth, fid
 
 

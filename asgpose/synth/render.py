@@ -145,7 +145,7 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     than :data:`OCCLUSION_TOLERANCE`: the far eye behind the nose bridge, the far mouth corner
     behind the cheek, an ear under hair. No normal test: AFLW marks outline points (the nose
     tip and chin at profile, an ear lobe seen edge-on) that a normal test drops, and the box
-    of the marked points frames every crop (``scripts/compare_domains.py``, "visibility").
+    of the marked points frames every crop (``experiments/compare_domains.py``, "visibility").
     Needs no render, so a crop box can be framed before rendering. ``body``: as in
     :func:`posed_vertices` (a twisted neck can hide an ear lobe).
     """

@@ -63,7 +63,7 @@ def sample_lighting(rng: np.random.Generator) -> LightingParams:
 
     Ranges raised in engine VERSION 3: the centre of the renders' crops had a median grey level
     of 90 (10th percentile 42) against 130 (78) on real AFLW photos
-    (``scripts/compare_domains.py``).
+    (``experiments/compare_domains.py``).
     """
     ambient = rng.uniform(0.15, 0.6) * _tint(rng, 0.5)
     n = int(rng.choice([1, 2, 3], p=[0.35, 0.45, 0.2]))
@@ -87,7 +87,7 @@ def sample_lighting(rng: np.random.Generator) -> LightingParams:
 
 #: Camera-to-head distance range (m), sampled log-uniform. The yaw error depends on it: the v3
 #: model turned renders seen from 0.4 m 4.0 deg too far at |yaw| 30-60 and from 3 m 2.3 deg too
-#: little (scripts/bias_by_distance.py). Training on 0.5-4 m instead (engine VERSION 5, session
+#: little (experiments/bias_by_distance.py). Training on 0.5-4 m instead (engine VERSION 5, session
 #: 4) left that curve where it was and real yaw no better (EXPERIMENTS.md, "Recipe v5"), so the
 #: range stays, covering driver-monitoring cameras as well as photos.
 HEAD_DISTANCE_M = (0.35, 2.5)

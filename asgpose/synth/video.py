@@ -16,18 +16,21 @@ then ``face_id``:
 from __future__ import annotations
 
 import csv
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from asgpose import geometry
-from asgpose.atomic import csv_text, write_text_atomic
+from asgpose.atomic import TempSibling, csv_text, write_text_atomic
 from asgpose.crop import clip_box
 from asgpose.synth import backgrounds, poses, scene
+
+if TYPE_CHECKING:  # for annotations only: the renderer (numba) is imported when a frame is drawn
+    from asgpose.synth.render import Lighting
 
 GT_FIELDS = (["frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw", "pitch",
               "roll"] + [f"r{i}{j}" for i in range(3) for j in range(3)] + ["confidence"])
@@ -112,6 +115,30 @@ def plan_video(seconds: float, fps: float, size: tuple[int, int], people: int, s
     return VideoPlan(cam, persons, bg, light, rng)
 
 
+def _render_frame(plan: VideoPlan, f: int, lighting: Lighting, noise: float
+                  ) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """Frame ``f`` of the clip and each person's (face box, label); the sensor noise continues
+    ``plan.rng``, so frames must be drawn in order."""
+    from asgpose.synth.render import render_head
+
+    frame = plan.background
+    h, w = frame.shape[:2]
+    # Farthest first, so the nearer person is drawn over.
+    order = sorted(range(len(plan.people)), key=lambda k: -plan.people[k].centre[f, 2])
+    labels = {}
+    for k in order:
+        p = plan.people[k]
+        R = geometry.euler_deg_to_matrix(p.angles[f])
+        res = render_head(p.head, R, plan.camera, lighting, background=frame, t=p.centre[f],
+                          pose_frame="camera")
+        frame = res.image
+        labels[k] = (clip_box(res.face_box, (w, h)), res.R)
+    if noise > 0:
+        n = plan.rng.normal(0, noise, frame.shape).astype(np.float32)
+        frame = np.clip(frame.astype(np.float32) + n, 0, 255).astype(np.uint8)
+    return frame, labels
+
+
 def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
                size: tuple[int, int] = (640, 480), people: int = 1, seed: int = 0,
                assets: str | Path | None = None, gt_csv: str | Path | None = None,
@@ -123,7 +150,6 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
     (and so whose label frame) to render (``engine.ENGINE_VERSIONS``; default the current).
     """
     from asgpose.synth.engine import VERSION, HeadSource
-    from asgpose.synth.render import render_head
 
     if people not in (1, 2):
         raise ValueError(f"--people must be 1 or 2, not {people}")
@@ -134,43 +160,26 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
     heads = [src.get(seed, VIDEO_TAG * 16 + k, "test") for k in range(people)]
     plan = plan_video(seconds, fps, size, people, seed, heads)
     w, h = size
-    cam, persons, bg, rng = plan.camera, plan.people, plan.background, plan.rng
     lighting = plan.lighting.to_lighting()
-    T = len(persons[0].angles)
 
-    tmp_video = out.with_name(out.stem + ".tmp" + out.suffix)
     out.parent.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-    if not writer.isOpened():
-        raise RuntimeError(f"OpenCV cannot write mp4v video to {tmp_video}")
     rows = []
-    try:
-        for f in range(T):
-            frame = bg
-            # Farthest first, so the nearer person is drawn over.
-            order = sorted(range(people), key=lambda k: -persons[k].centre[f, 2])
-            labels = {}
-            for k in order:
-                p = persons[k]
-                R = geometry.euler_deg_to_matrix(p.angles[f])
-                res = render_head(p.head, R, cam, lighting, background=frame, t=p.centre[f],
-                                  pose_frame="camera")
-                frame = res.image
-                labels[k] = (clip_box(res.face_box, (w, h)), res.R)
-            if noise > 0:
-                n = rng.normal(0, noise, frame.shape).astype(np.float32)
-                frame = np.clip(frame.astype(np.float32) + n, 0, 255).astype(np.uint8)
-            writer.write(frame)
-            for k in range(people):
-                rows.append(_row(f, fps, k, *labels[k]))
-            if progress:
-                progress(1)
-    except BaseException:
-        writer.release()
-        tmp_video.unlink(missing_ok=True)
-        raise
-    writer.release()
-    os.replace(tmp_video, out)
+    # The temporary keeps the video's extension: cv2.VideoWriter picks the container by it.
+    with TempSibling(out, suffix=out.suffix) as staged:
+        staged.close_fd()  # the writer opens the file by name
+        writer = cv2.VideoWriter(str(staged.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
+                                 (w, h))
+        if not writer.isOpened():
+            raise RuntimeError(f"OpenCV cannot write mp4v video to {staged.tmp}")
+        try:
+            for f in range(len(plan.people[0].angles)):
+                frame, labels = _render_frame(plan, f, lighting, noise)
+                writer.write(frame)
+                rows += [_row(f, fps, k, *labels[k]) for k in range(people)]
+                if progress:
+                    progress(1)
+        finally:
+            writer.release()  # before the commit or discard: the container is finished here
     write_text_atomic(gt, csv_text(rows, GT_FIELDS))
     return gt
 

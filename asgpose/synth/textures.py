@@ -1,0 +1,80 @@
+"""Textures of the head materials: image files as cached BGRA arrays (transparent texels bled),
+and the flat procedural ones the assets lack (eyelash film, teeth and tongue).
+
+Every texture is ``(size, size, 4)`` uint8 BGRA and read-only: the caches hand out one array
+to every head instance that uses it.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import cv2
+import numpy as np
+
+#: Opacity (0-255) of the eyelash film.
+LASH_ALPHA = 150
+
+
+def bleed_colors(img: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """Spread the colour of opaque texels into the transparent ones (alpha kept).
+
+    Hair and brow maps are black where transparent: bilinear lookups and the blended fringe
+    would otherwise darken every card edge.
+    """
+    out = img.copy()
+    mask = (img[..., 3] >= 128).astype(np.float32)
+    col = out[..., :3].astype(np.float32) * mask[..., None]
+    for _ in range(iterations):
+        num = cv2.blur(col, (3, 3))
+        den = cv2.blur(mask, (3, 3))
+        ring = (den > 0) & (mask == 0)
+        if not ring.any():
+            break
+        col[ring] = num[ring] / den[ring, None]
+        mask = np.where(ring, 1.0, mask).astype(np.float32)
+    keep = img[..., 3] >= 128
+    out[..., :3] = np.where(keep[..., None], img[..., :3],
+                            np.clip(col + 0.5, 0, 255).astype(np.uint8))
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def load_texture(path: str, size: int) -> np.ndarray:
+    """BGRA uint8 ``(size, size, 4)``, cached. Missing alpha becomes 255."""
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FileNotFoundError(f"cannot read texture {path}")
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.dtype != np.uint8:
+        img = (img / 257).astype(np.uint8)
+    if img.shape[2] == 3:
+        img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    elif (img[..., 3] < 128).any():
+        img = bleed_colors(img)
+    if img.shape[:2] != (size, size):
+        interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
+        img = cv2.resize(img, (size, size), interpolation=interp)
+    img = np.ascontiguousarray(img)
+    img.setflags(write=False)
+    return img
+
+
+@functools.lru_cache(maxsize=4)
+def lash_texture(size: int) -> np.ndarray:
+    """The eyelash film: one dark colour at :data:`LASH_ALPHA` (the assets have no lash map)."""
+    t = np.empty((size, size, 4), np.uint8)
+    t[:] = (18, 20, 24, LASH_ALPHA)
+    t.setflags(write=False)
+    return t
+
+
+@functools.lru_cache(maxsize=4)
+def mouth_texture(size: int) -> np.ndarray:
+    """Flat colours: teeth (left half), tongue (right half)."""
+    t = np.empty((size, size, 4), np.uint8)
+    t[:, : size // 2] = (200, 215, 225, 255)
+    t[:, size // 2:] = (90, 90, 170, 255)
+    t.setflags(write=False)
+    return t
