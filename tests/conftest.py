@@ -37,3 +37,23 @@ def makehuman_dir() -> Path:
 @pytest.fixture(scope="session")
 def fixtures_dir() -> Path:
     return shared_path("data", "pose-fixtures")
+
+
+@pytest.fixture(scope="session")
+def standin_model(tmp_path_factory) -> Path:
+    """A tiny random-weight pose model with the real model's contract (tests.app_support)."""
+    from tests.app_support import make_standin_model
+
+    return make_standin_model(tmp_path_factory.mktemp("model") / "standin.onnx")
+
+
+@pytest.fixture(scope="session")
+def noise_clip(tmp_path_factory) -> Path:
+    """20 frames of 160x120 noise (no face) as an .avi."""
+    import numpy as np
+
+    from tests.app_support import write_video
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(20)]
+    return write_video(tmp_path_factory.mktemp("clip") / "clip.avi", frames)

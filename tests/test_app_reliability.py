@@ -27,15 +27,13 @@ SAMPLE_CSV = REPO / "samples" / "synth_clip.csv"
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory) -> Path:
-    return make_standin_model(tmp_path_factory.mktemp("model") / "standin.onnx")
+def model(standin_model: Path) -> Path:
+    return standin_model
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    rng = np.random.default_rng(0)
-    frames = [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(20)]
-    return write_video(tmp_path_factory.mktemp("clip") / "clip.avi", frames)
+def clip(noise_clip: Path) -> Path:
+    return noise_clip
 
 
 @pytest.fixture(scope="module")
