@@ -21,8 +21,9 @@ from typing import Annotated  # noqa: E402
 import typer  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402
 
+from .camera import DEFAULT_FOV_DEG  # noqa: E402
 from .detector import DET_SIZE  # noqa: E402
-from .errors import AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
+from .errors import EXIT_CODE_HELP, AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
 
 # click's base exception, from click or from the copy newer typer releases vendor.
 _ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
@@ -57,10 +58,30 @@ class _OneLineUsageErrors(TyperGroup):
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
+# The help must stand on its own: an installed wheel has no docs/ folder to point to.
 app = typer.Typer(cls=_OneLineUsageErrors, add_completion=False, no_args_is_help=True,
                   pretty_exceptions_enable=False,
                   help="Real-time head pose from video, camera, streams and images "
-                       "(asgpose ONNX models; no torch).")
+                       "(asgpose ONNX models; no torch). Also a Python API: "
+                       "asgapp.estimate(image), asgapp.open_video(path).",
+                  epilog="Exit codes: " + "; ".join(f"{int(c)} {text}"
+                                                    for c, text in EXIT_CODE_HELP.items()))
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        import asgapp
+
+        print(f"asgapp {asgapp.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: Annotated[bool, typer.Option(
+        "--version", callback=_print_version, is_eager=True,
+        help="Print the version and exit.")] = False) -> None:
+    """Real-time head pose from video, camera, streams and images (asgpose ONNX models; no
+    torch). Also a Python API: asgapp.estimate(image), asgapp.open_video(path)."""
 
 
 def _raise_interrupted(signum, _frame):
@@ -126,57 +147,114 @@ DetSizeOpt = Annotated[int, typer.Option(
 FlipOpt = Annotated[bool | None, typer.Option(
     "--flip-average/--no-flip-average",
     help="Also run each face mirrored and average the two poses: more pose-model time, a "
-         "little more accurate (docs/PIPELINE.md). Default: the model's asgpose.flip_average "
-         "(on for the shipped model).", show_default=False)]
+         "little more accurate. Default: the model's asgpose.flip_average metadata (on for "
+         "the shipped model).", show_default=False)]
 ThreadsOpt = Annotated[int, typer.Option(
     "--threads", min=0, help="onnxruntime threads per model (0: onnxruntime's default).")]
 ProgressOpt = Annotated[bool | None, typer.Option(
     "--progress/--no-progress", help="Progress bar (default: when stderr is a terminal).")]
 AnnotateOpt = Annotated[Path | None, typer.Option(
-    "--annotate", readable=False, help="Also write an annotated video (.mp4: mp4v, .avi: MJPG).")]
+    "--annotate", readable=False,
+    help="Also write an annotated video: .mp4/.mov (H.264 where this OpenCV can write it, "
+         "else MPEG-4 Part 2), .webm (VP9: plays in browsers), .avi/.mkv (MJPG).")]
+ProviderOpt = Annotated[str | None, typer.Option(
+    "--provider", help="onnxruntime execution providers, comma-separated, in order of "
+                       "preference: cpu, cuda, tensorrt, openvino, coreml, directml, ... or a "
+                       "full name (CUDAExecutionProvider). Default: cpu.")]
+FocalOpt = Annotated[float | None, typer.Option(
+    "--focal-px", min=1e-6, help="The camera's focal length in pixels, for the head "
+                                 "position columns (default: from --fov).")]
+FovOpt = Annotated[float, typer.Option(
+    "--fov", min=1.0, max=179.0, help="The camera's horizontal field of view in degrees, "
+                                      "when --focal-px is not given.")]
 OutCsvOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", readable=False, help="Poses CSV (default: stdout).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
 
 
 def _options(model, det_size=DET_SIZE, threads=0, max_faces=0, smooth=False, every=1,
-             flip_average=None):
+             flip_average=None, provider=None, focal_px=None, fov_deg=DEFAULT_FOV_DEG):
+    from .ortsession import resolve_providers
     from .runner import Options, resolve_model
 
+    # An unavailable provider is a command-line error: say so before opening anything.
+    resolve_providers(provider)
     return Options(model=resolve_model(model), det_size=det_size, threads=threads,
-                   max_faces=max_faces, smooth=smooth, every=every, flip_average=flip_average)
+                   max_faces=max_faces, smooth=smooth, every=every, flip_average=flip_average,
+                   provider=provider, focal_px=focal_px, fov_deg=fov_deg)
 
 
-def _progress(total: int, enabled: bool | None, unit: str = "frame"):
-    from tqdm import tqdm
+class _Progress:
+    """A progress bar on stderr (rich, which typer brings), or nothing."""
 
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    return tqdm(total=total or None, unit=unit, disable=not enabled, file=sys.stderr,
-                dynamic_ncols=True, leave=False)
+    def __init__(self, total: int, enabled: bool | None, unit: str) -> None:
+        if enabled is None:
+            enabled = sys.stderr.isatty()
+        self._bar = None
+        if enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(TextColumn(f"{unit}s"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TimeRemainingColumn(),
+                                 console=Console(stderr=True), transient=True)
+            self._task = self._bar.add_task(unit, total=total or None)
+
+    def __enter__(self) -> _Progress:
+        if self._bar is not None:
+            self._bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+    def update(self, n: int = 1) -> None:
+        if self._bar is not None:
+            self._bar.advance(self._task, n)
+
+
+def _progress(total: int, enabled: bool | None, unit: str = "frame") -> _Progress:
+    return _Progress(total, enabled, unit)
 
 
 def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max_faces: int,
                 smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
-                quiet: bool, flip_average: bool | None = None) -> None:
+                quiet: bool, flip_average: bool | None = None, provider: str | None = None,
+                focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG) -> None:
     from . import runner
     from .annotate import AnnotatedVideoSink
     from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import open_source
 
-    opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average)
+    opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
+                    focal_px, fov_deg)
     source = open_source(source_spec)
     check_outputs(source.input_files, [out, annotate])
     parts = runner.build_parts(opts)
     # partial=True: Ctrl-C / SIGTERM / a closed stdout keep the finished frames.
     sinks = [functools.partial(CsvSink, out, partial=True) if out is not None else StdoutSink]
+    video_sinks: list[AnnotatedVideoSink] = []
     if annotate is not None:
-        sinks.append(functools.partial(AnnotatedVideoSink, annotate, runner.source_fps(source),
-                                       partial=True))
+        def open_video_sink() -> AnnotatedVideoSink:
+            sink = AnnotatedVideoSink(annotate, runner.source_fps(source), partial=True)
+            video_sinks.append(sink)
+            return sink
+
+        sinks.append(open_video_sink)
     with _progress(len(source) if hasattr(source, "__len__") else 0, progress) as bar:
         stats = runner.run(opts, parts, source, sinks, on_frame=lambda _r: bar.update(1))
     if not quiet:
         where = f" -> {out}" if out is not None else ""
+        for v in video_sinks:
+            where += f", {v.path} ({v.codec})"
         _say(f"asgapp: {stats.summary()}{where}")
 
 
@@ -195,12 +273,18 @@ def video(
     det_size: DetSizeOpt = DET_SIZE,
     threads: ThreadsOpt = 0,
     flip_average: FlipOpt = None,
+    provider: ProviderOpt = None,
+    focal_px: FocalOpt = None,
+    fov: FovOpt = DEFAULT_FOV_DEG,
     progress: ProgressOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """Poses of every face in every frame of a video, as CSV (docs/PIPELINE.md schema)."""
+    """Poses of every face in every frame of a video, as CSV: one row per face per frame
+    (frame, time_s, face_id, box, det_score, yaw, pitch, roll, rotation matrix, confidence,
+    five landmarks, head position in metres; a frame without faces is one row with empty
+    pose fields). time_s is the container's timestamp of each frame."""
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
-                progress, quiet, flip_average)
+                progress, quiet, flip_average, provider, focal_px, fov)
 
 
 @app.command()
@@ -216,11 +300,14 @@ def webcam(
     det_size: DetSizeOpt = DET_SIZE,
     threads: ThreadsOpt = 0,
     flip_average: FlipOpt = None,
+    provider: ProviderOpt = None,
+    focal_px: FocalOpt = None,
+    fov: FovOpt = DEFAULT_FOV_DEG,
     quiet: QuietOpt = False,
 ) -> None:
     """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
     _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
-                False, quiet, flip_average)
+                False, quiet, flip_average, provider, focal_px, fov)
 
 
 @app.command()
@@ -233,13 +320,18 @@ def image(
     det_size: DetSizeOpt = DET_SIZE,
     threads: ThreadsOpt = 0,
     flip_average: FlipOpt = None,
+    provider: ProviderOpt = None,
+    focal_px: FocalOpt = None,
+    fov: FovOpt = DEFAULT_FOV_DEG,
 ) -> None:
-    """Poses of the faces in still images: the CSV schema with a leading 'image' column."""
+    """Poses of the faces in still images: the video command's CSV with a leading 'image'
+    column."""
     from . import runner
     from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import ImageFiles
 
-    opts = _options(model, det_size, threads, max_faces, flip_average=flip_average)
+    opts = _options(model, det_size, threads, max_faces, flip_average=flip_average,
+                    provider=provider, focal_px=focal_px, fov_deg=fov)
     source = ImageFiles(list(images))
     check_outputs(source.input_files, [out])
     parts = runner.build_parts(opts)
@@ -267,13 +359,17 @@ def batch(
         "--threads", min=0, help="onnxruntime threads per model per worker (0: cores / "
                                  "workers).")] = 0,
     flip_average: FlipOpt = None,
+    provider: ProviderOpt = None,
+    focal_px: FocalOpt = None,
+    fov: FovOpt = DEFAULT_FOV_DEG,
     progress: ProgressOpt = None,
 ) -> None:
     """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""
     from . import batch as batch_mod
 
     planned = batch_mod.prepare(in_dir, out_dir)
-    opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average)
+    opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
+                    focal_px, fov)
 
     with _progress(len(planned.todo), progress, unit="file") as bar:
         def on_file(r: batch_mod.FileResult) -> None:

@@ -10,6 +10,7 @@ on the right and bottom to a multiple of 32. The C++ client runs the same decode
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -19,7 +20,7 @@ import numpy as np
 
 from .errors import AppError, ExitCode
 from .onnxproto import free_io_shapes
-from .ortsession import session_options
+from .ortsession import check_providers, resolve_providers, session_options
 
 YUNET_FILE = "face_detection_yunet_2023mar.onnx"
 YUNET_SHA256 = "8f2383e4dd3cfbb4553ea8718107fc0423210dc964f9f4280604804ed2552fa4"
@@ -154,23 +155,27 @@ class YuNet:
     """Face detector. ``detect(frame_bgr)`` -> :class:`Detections`.
 
     ``det_size``: long side of the detector input (smaller is faster and misses small faces).
+    ``providers``: onnxruntime execution providers (``asgapp.ortsession.resolve_providers``;
+    None: the CPU).
     """
 
     def __init__(self, model_path: str | Path | None = None, det_size: int = DET_SIZE,
                  score_threshold: float = SCORE_THRESHOLD, iou_threshold: float = NMS_IOU,
                  min_face: float = MIN_FACE, threads: int = 0,
-                 spinning: bool | None = None) -> None:
+                 spinning: bool | None = None,
+                 providers: str | Sequence[str] | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path) if model_path else default_yunet_path()
+        provider_list = resolve_providers(providers)
         try:
             data = path.read_bytes()
             opts = session_options(threads, spinning)
-            self.session = ort.InferenceSession(
-                free_io_shapes(data), opts,
-                providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(free_io_shapes(data), opts,
+                                                providers=provider_list)
         except Exception as e:  # onnxruntime raises several unrelated types
             raise AppError(ExitCode.MODEL_INVALID, f"cannot load face detector {path}: {e}") from e
+        check_providers(self.session, provider_list, "face detector")
         self.output_names = [o.name for o in self.session.get_outputs()]
         need = {f"{k}_{s}" for k in ("cls", "obj", "bbox", "kps") for s in STRIDES}
         if not need <= set(self.output_names):

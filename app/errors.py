@@ -69,3 +69,22 @@ class StdoutClosed(Interrupted):
 
     def __init__(self) -> None:
         super().__init__(signal.SIGPIPE)
+
+
+#: One line per exit code, for ``asgapp --help`` (the installed wheel has no docs folder).
+EXIT_CODE_HELP = {
+    ExitCode.OK: "success",
+    ExitCode.INTERNAL: "internal error",
+    ExitCode.USAGE: "bad command line or unavailable --provider",
+    ExitCode.INPUT_UNREADABLE: "input missing or unreadable",
+    ExitCode.INPUT_CORRUPT: "corrupt or truncated video",
+    ExitCode.INPUT_EMPTY: "video with zero frames",
+    ExitCode.UNSUPPORTED_URL: "unsupported URL scheme",
+    ExitCode.MODEL_INVALID: "bad pose model",
+    ExitCode.NO_MODEL: "default model not installed",
+    ExitCode.OUTPUT_UNWRITABLE: "output not writable, or the same file as an input",
+    ExitCode.BATCH_FAILURES: "batch: some files failed",
+    ExitCode.INTERRUPTED: "SIGINT (finished frames kept)",
+    ExitCode.BROKEN_PIPE: "stdout closed",
+    ExitCode.TERMINATED: "SIGTERM (finished frames kept)",
+}

@@ -19,7 +19,7 @@ from asgpose import crop as crop_mod
 from asgpose import geometry, preprocess
 
 from .errors import AppError, ExitCode
-from .ortsession import session_options
+from .ortsession import check_providers, resolve_providers, session_options
 
 DEFAULT_MODEL_FILE = "asgpose_default.onnx"
 
@@ -124,23 +124,26 @@ class PoseEstimator:
 
     ``flip_average``: also run each crop mirrored and average the two raw matrices
     (:func:`asgpose.geometry.flip_average`): one batch of twice the crops. None: the model's
-    own default, its ``asgpose.flip_average`` metadata (off when absent).
+    own default, its ``asgpose.flip_average`` metadata (off when absent). ``providers``:
+    onnxruntime execution providers (``asgapp.ortsession.resolve_providers``; None: the CPU).
     """
 
     def __init__(self, model_path: str | Path, threads: int = 0,
-                 spinning: bool | None = None, flip_average: bool | None = None) -> None:
+                 spinning: bool | None = None, flip_average: bool | None = None,
+                 providers: str | Sequence[str] | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
         if not path.is_file():
             raise AppError(ExitCode.MODEL_INVALID, f"model not found: {path}")
+        provider_list = resolve_providers(providers)
         opts = session_options(threads, spinning)
         try:
-            self.session = ort.InferenceSession(str(path), opts,
-                                                providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(str(path), opts, providers=provider_list)
         except Exception as e:  # onnxruntime raises several unrelated types
             raise AppError(ExitCode.MODEL_INVALID,
                            f"cannot load model {path}: not a valid ONNX file ({e})") from e
+        check_providers(self.session, provider_list, "pose model")
         self.path = path
         inputs = self.session.get_inputs()
         outputs = {o.name: o for o in self.session.get_outputs()}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 #: onnxruntime's worker threads busy-wait between ops by default. With the detector and
 #: the pose model running in parallel (detect-ahead) on few cores, spinning threads steal
 #: the cores the other session needs, so it is off.
@@ -21,3 +23,63 @@ def session_options(threads: int = 0, spinning: bool | None = None):
     opts.inter_op_num_threads = 1
     opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
     return opts
+
+
+#: Short names accepted for onnxruntime's execution providers (``--provider cuda``); any
+#: full name (``CUDAExecutionProvider``) is accepted as well.
+PROVIDER_ALIASES = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "rocm": "ROCMExecutionProvider",
+    "migraphx": "MIGraphXExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+    "directml": "DmlExecutionProvider",
+    "dml": "DmlExecutionProvider",
+    "coreml": "CoreMLExecutionProvider",
+    "qnn": "QNNExecutionProvider",
+    "xnnpack": "XnnpackExecutionProvider",
+    "webgpu": "WebGpuExecutionProvider",
+}
+CPU_PROVIDER = "CPUExecutionProvider"
+
+
+def resolve_providers(spec: str | Sequence[str] | None) -> list[str]:
+    """``--provider`` (comma-separated names, or a list) -> onnxruntime provider names, in
+    order of preference, with the CPU provider last (onnxruntime runs there the nodes the
+    others cannot). None or empty: CPU only. A provider this onnxruntime lacks is a usage
+    error (exit code 2), one line."""
+    import onnxruntime as ort
+
+    from .errors import AppError, ExitCode
+
+    names = spec.split(",") if isinstance(spec, str) else list(spec or [])
+    names = [n.strip() for n in names if n.strip()]
+    available = ort.get_available_providers()
+    by_lower = {p.lower(): p for p in available}
+    out: list[str] = []
+    for n in names:
+        full = PROVIDER_ALIASES.get(n.lower(), by_lower.get(n.lower(), n))
+        if full not in available:
+            raise AppError(ExitCode.USAGE,
+                           f"execution provider '{n}' is not available in this onnxruntime "
+                           f"{ort.__version__} (available: {', '.join(available)}); install "
+                           f"the onnxruntime package built for it")
+        if full not in out:
+            out.append(full)
+    if CPU_PROVIDER not in out:
+        out.append(CPU_PROVIDER)
+    return out
+
+
+def check_providers(session, providers: Sequence[str], what: str) -> None:
+    """The first provider asked for must be the one the session runs on: onnxruntime falls
+    back to the CPU silently when, say, CUDA's libraries are missing."""
+    from .errors import AppError, ExitCode
+
+    got = session.get_providers()
+    if providers and providers[0] not in got:
+        raise AppError(ExitCode.USAGE,
+                       f"execution provider {providers[0]} failed to start for the {what} "
+                       f"(onnxruntime runs it on {', '.join(got)}); check that provider's "
+                       "libraries")

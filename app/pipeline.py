@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .camera import DEFAULT_FOV_DEG, focal_from_fov, head_position
 from .prefetch import iter_ahead
 from .results import FrameResult
 
@@ -44,14 +46,18 @@ class Stats:
 class Pipeline:
     """Run a source through the parts into the sinks.
 
-    ``detector(image) -> obj`` with ``.boxes`` ``(K, 4)``, ``.scores`` ``(K,)`` best first;
+    ``detector(image) -> obj`` with ``.boxes`` ``(K, 4)``, ``.scores`` ``(K,)`` best first
+    and optionally ``.landmarks`` ``(K, 5, 2)``;
     ``estimator(image, boxes) -> obj`` with ``.R``, ``.euler_deg``, ``.confidence``;
-    ``tracker.update(boxes, scores)`` / ``tracker.hold()`` -> ids, boxes, scores, removed;
-    ``smoother(ids, R, t)`` and ``smoother.forget(ids)``; sinks ``write(result)``.
+    ``tracker.update(boxes, scores, landmarks)`` / ``tracker.hold()`` -> ids, boxes, scores,
+    removed, landmarks; ``smoother(ids, R, t)`` and ``smoother.forget(ids)``; sinks
+    ``write(result)``. ``focal_px``: the camera's focal length in pixels for the head
+    position (None: from ``fov_deg`` and each frame's width, :mod:`asgapp.camera`).
     """
 
     def __init__(self, detector, estimator, tracker, smoother=None, sinks: Iterable = (),
-                 max_faces: int = 0, detect_every: int = 1, detect_ahead: bool = False) -> None:
+                 max_faces: int = 0, detect_every: int = 1, detect_ahead: bool = False,
+                 focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG) -> None:
         self.detector = detector
         self.estimator = estimator
         self.tracker = tracker
@@ -63,6 +69,8 @@ class Pipeline:
         #: Results are identical: detection depends on the frame only.
         self.detect_ahead = detect_ahead
         self.keep_images = any(getattr(s, "needs_image", False) for s in self.sinks)
+        self.focal_px = focal_px
+        self.fov_deg = fov_deg
 
     def _wants_detection(self, n: int) -> bool:
         return n % self.detect_every == 0
@@ -78,10 +86,13 @@ class Pipeline:
             if det is None:
                 det = self.detector(img)
             boxes, scores = det.boxes, det.scores
+            landmarks = getattr(det, "landmarks", None)
             if self.max_faces > 0:
                 boxes, scores = boxes[: self.max_faces], scores[: self.max_faces]
+                if landmarks is not None:
+                    landmarks = landmarks[: self.max_faces]
             t1 = time.perf_counter()
-            tr = self.tracker.update(boxes, scores)
+            tr = self.tracker.update(boxes, scores, landmarks)
             stats.detected_frames += 1
         else:
             t1 = time.perf_counter()
@@ -96,6 +107,9 @@ class Pipeline:
             if len(tr.ids):
                 R = self.smoother(tr.ids, R, frame.time_s)
                 euler = _euler_deg(R)
+        h, w = img.shape[:2]
+        focal = self.focal_px if self.focal_px is not None else focal_from_fov(w, self.fov_deg)
+        position = head_position(tr.boxes, w, h, focal)
         t4 = time.perf_counter()
         st = stats.stage_s
         st["detect"] += t1 - t0
@@ -104,30 +118,45 @@ class Pipeline:
         st["smooth"] += t4 - t3
         return FrameResult(frame.index, frame.time_s, tr.ids, tr.boxes, tr.scores, R, euler,
                            poses.confidence, img if self.keep_images else None,
-                           getattr(frame, "origin", ""))
+                           getattr(frame, "origin", ""), tr.landmarks, position)
+
+    def frames(self, source: Iterable, stats: Stats) -> Iterator[FrameResult]:
+        """Each frame of ``source`` through the parts, in order, counted in ``stats`` (what the
+        consumer does with a result is not timed here). The Python API iterates this; closing
+        the iterator closes the source's."""
+        it = self._detected(source, stats) if self.detect_ahead else \
+            ((f, None) for f in source)
+        try:
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    frame, det = next(it)
+                except StopIteration:
+                    return
+                stats.stage_s["decode"] += time.perf_counter() - t0
+                res = self.process(frame, stats, det)
+                # Counted before the consumer sees the result: process() reads stats.frames
+                # as the number of frames before this one (detection every N).
+                stats.frames += 1
+                stats.faces += len(res)
+                yield res
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
 
     def run(self, source: Iterable, on_frame: Callable[[FrameResult], None] | None = None
             ) -> Stats:
         stats = Stats()
         start = time.perf_counter()
-        it = self._detected(source, stats) if self.detect_ahead else \
-            ((f, None) for f in source)
-        while True:
-            t0 = time.perf_counter()
-            try:
-                frame, det = next(it)
-            except StopIteration:
-                break
-            stats.stage_s["decode"] += time.perf_counter() - t0
-            res = self.process(frame, stats, det)
-            t1 = time.perf_counter()
-            for s in self.sinks:
-                s.write(res)
-            stats.stage_s["write"] += time.perf_counter() - t1
-            stats.frames += 1
-            stats.faces += len(res)
-            if on_frame is not None:
-                on_frame(res)
+        with closing(self.frames(source, stats)) as results:
+            for res in results:
+                t1 = time.perf_counter()
+                for s in self.sinks:
+                    s.write(res)
+                stats.stage_s["write"] += time.perf_counter() - t1
+                if on_frame is not None:
+                    on_frame(res)
         stats.wall_s = time.perf_counter() - start
         return stats
 

@@ -21,6 +21,20 @@ from .sinks import check_outputs, reserve_output, write_error
 PALETTE = ((200, 90, 30), (40, 120, 230), (60, 170, 60), (50, 50, 200), (170, 90, 150),
            (90, 90, 90), (30, 170, 200), (150, 150, 20))
 ANGLES = ("yaw", "pitch", "roll")
+#: Width of one legend entry in pixels; the legend wraps onto more rows past a row's width.
+LEGEND_W = 90
+LEGEND_ROW_H = 18
+
+
+def color_for(k: int) -> tuple[int, int, int]:
+    """The k-th face's colour: the palette, then hues spaced by the golden angle (distinct
+    for any number of faces, where cycling the palette would repeat colours)."""
+    if k < len(PALETTE):
+        return PALETTE[k]
+    hue = int((k - len(PALETTE)) * 137.508) % 180
+    hsv = np.array([[[hue, 200, 190]]], np.uint8)
+    b, g, r = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0]
+    return int(b), int(g), int(r)
 
 
 def load_series(path: str | Path) -> dict[int, dict[str, np.ndarray]]:
@@ -85,6 +99,11 @@ def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
            panel_h: int = 260) -> np.ndarray:
     """The plot as a ``(H, W, 3)`` BGR image."""
     left, right, top, gap, bottom = 70, 20, 30, 30, 45
+    pw = width - left - right
+    # The legend wraps: as many entries a row as fit, the top margin grows by a row each.
+    per_row = max(1, (pw - 120) // LEGEND_W)
+    rows = max(1, math.ceil(len(series) / per_row))
+    top += LEGEND_ROW_H * (rows - 1)
     H = top + 3 * panel_h + 2 * gap + bottom
     img = np.full((H, width, 3), 255, np.uint8)
     font = cv2.FONT_HERSHEY_SIMPLEX
@@ -95,7 +114,6 @@ def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
     x_hi = max((float(x.max()) for x in xs), default=1.0)
     if x_hi <= x_lo:
         x_hi = x_lo + 1.0
-    pw = width - left - right
 
     def px(x: np.ndarray) -> np.ndarray:
         return left + (x - x_lo) / (x_hi - x_lo) * pw
@@ -123,7 +141,7 @@ def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
         cv2.putText(img, f"{name} (deg)", (left + 5, y0 - 8), font, 0.5, (0, 0, 0), 1,
                     cv2.LINE_AA)
         for k, (fid, s) in enumerate(series.items()):
-            color = PALETTE[k % len(PALETTE)]
+            color = color_for(k)
             x = px(s["t"] if use_t else s["frame"])
             y = py(s[name])
             # Break the line where frames are missing (face not seen).
@@ -135,8 +153,10 @@ def render(series: dict[int, dict[str, np.ndarray]], width: int = 1200,
                 else:
                     cv2.polylines(img, [pts], False, color, 1, cv2.LINE_AA)
             if p == 0:
-                cv2.putText(img, f"face {fid}", (left + pw - 90 * (k % 8 + 1), y0 - 8), font,
-                            0.45, color, 1, cv2.LINE_AA)
+                row, col = divmod(k, per_row)
+                cv2.putText(img, f"face {fid}", (left + pw - LEGEND_W * (col + 1),
+                                                 y0 - 8 - LEGEND_ROW_H * (rows - 1 - row)),
+                            font, 0.45, color, 1, cv2.LINE_AA)
     ybase = top + 3 * panel_h + 2 * gap  # bottom of the last panel
     step = _nice_step(x_hi - x_lo, 10)
     v = math.ceil(x_lo / step) * step

@@ -12,8 +12,12 @@ class FrameResult:
     """Faces of one frame, ordered by ``face_ids`` ascending.
 
     ``boxes`` ``(K, 4)`` detector boxes x0, y0, x1, y1; ``det_scores`` ``(K,)``;
-    ``R`` ``(K, 3, 3)`` pose matrices; ``euler_deg`` ``(K, 3)`` (pitch, yaw, roll);
-    ``confidence`` ``(K,)``. ``image`` is the frame (BGR) for sinks that draw.
+    ``R`` ``(K, 3, 3)`` pose matrices; ``euler_deg`` ``(K, 3)`` (pitch, yaw, roll: the order
+    of ``asgpose.geometry``; the CSV and :class:`asgapp.Face` name them instead);
+    ``confidence`` ``(K,)``; ``landmarks`` ``(K, 5, 2)`` the detector's five points (None:
+    the detector gave none); ``position`` ``(K, 3)`` the head position estimate in metres
+    (:mod:`asgapp.camera`; None: not computed). ``image`` is the frame (BGR) for sinks that
+    draw.
     """
 
     index: int
@@ -26,6 +30,8 @@ class FrameResult:
     confidence: np.ndarray
     image: np.ndarray | None = None
     origin: str = ""
+    landmarks: np.ndarray | None = None
+    position: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.face_ids)

@@ -13,6 +13,7 @@ from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .camera import DEFAULT_FOV_DEG
 from .detector import DET_SIZE, MIN_FACE, SCORE_THRESHOLD
 from .errors import AppError, ExitCode
 
@@ -43,6 +44,13 @@ class Options:
     score_threshold: float = SCORE_THRESHOLD
     #: Detector in its own thread, one frame ahead (same results, better use of 2+ cores).
     detect_ahead: bool = True
+    #: onnxruntime execution providers, comma-separated (``ortsession.resolve_providers``);
+    #: None: the CPU.
+    provider: str | None = None
+    #: Focal length of the camera in pixels for the head position; None: from ``fov_deg``.
+    focal_px: float | None = None
+    #: Horizontal field of view assumed when ``focal_px`` is None (``asgapp.camera``).
+    fov_deg: float = DEFAULT_FOV_DEG
 
 
 def resolve_model(model: str | Path | None) -> Path:
@@ -67,9 +75,10 @@ def build_parts(opts: Options) -> Parts:
     from .detector import YuNet
     from .estimator import PoseEstimator
 
-    estimator = PoseEstimator(opts.model, threads=opts.threads, flip_average=opts.flip_average)
+    estimator = PoseEstimator(opts.model, threads=opts.threads, flip_average=opts.flip_average,
+                              providers=opts.provider)
     detector = YuNet(det_size=opts.det_size, threads=opts.threads, min_face=opts.min_face,
-                     score_threshold=opts.score_threshold)
+                     score_threshold=opts.score_threshold, providers=opts.provider)
     return detector, estimator
 
 
@@ -82,7 +91,8 @@ def make_pipeline(opts: Options, parts: Parts, sinks: list[Sink], fps: float) ->
     return Pipeline(detector, estimator, IoUTracker(),
                     TrackSmoother(fps=fps) if opts.smooth else None, sinks,
                     max_faces=opts.max_faces, detect_every=opts.every,
-                    detect_ahead=opts.detect_ahead)
+                    detect_ahead=opts.detect_ahead, focal_px=opts.focal_px,
+                    fov_deg=opts.fov_deg)
 
 
 def run(opts: Options, parts: Parts, source: Iterable, sinks: Iterable[Callable[[], Sink]],

@@ -24,8 +24,15 @@ from asgpose.atomic import TempSibling
 from .errors import AppError, ExitCode, Interrupted, StdoutClosed
 from .results import FrameResult
 
+#: Schema version 2 (``docs/PIPELINE.md`` §7). Version 1 was the columns up to ``confidence``;
+#: version 2 appends the detector's five landmarks and the head position, so a reader of
+#: version 1 that selects columns by name or position keeps working.
+SCHEMA_VERSION = 2
+#: The five YuNet points, named for the subject: the right eye is on the image's left.
+LANDMARK_NAMES = ("reye", "leye", "nose", "rmouth", "lmouth")
 COLUMNS = ("frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw", "pitch",
-           "roll", "r00", "r01", "r02", "r10", "r11", "r12", "r20", "r21", "r22", "confidence")
+           "roll", "r00", "r01", "r02", "r10", "r11", "r12", "r20", "r21", "r22", "confidence",
+           *(f"{n}_{a}" for n in LANDMARK_NAMES for a in "xy"), "pos_x", "pos_y", "pos_z")
 HEADER = ",".join(COLUMNS)
 
 
@@ -33,19 +40,26 @@ def format_rows(res: FrameResult) -> list[str]:
     """CSV lines (no newline) of one frame; one empty-pose line when it has no face.
 
     Formats (printf): frame %d, time_s %.4f, face_id %d, x y w h %.2f, det_score %.4f,
-    angles %.3f, r %.6f, confidence %.4f.
+    angles %.3f, r %.6f, confidence %.4f, landmarks %.2f, position %.4f (metres).
     """
     head = f"{res.index},{res.time_s:.4f}"
     if len(res) == 0:
         return [head + "," * (len(COLUMNS) - 2)]
+    k_faces = len(res)
+    lms = (np.full((k_faces, 5, 2), np.nan) if res.landmarks is None
+           else np.asarray(res.landmarks, np.float64).reshape(k_faces, 5, 2))
+    pos = (np.full((k_faces, 3), np.nan) if res.position is None
+           else np.asarray(res.position, np.float64).reshape(k_faces, 3))
     lines = []
-    for k in range(len(res)):
+    for k in range(k_faces):
         x0, y0, x1, y1 = (float(v) for v in res.boxes[k])
         pitch, yaw, roll = (float(v) for v in res.euler_deg[k])
         r = ",".join(f"{float(v):.6f}" for v in np.asarray(res.R[k]).reshape(9))
         lines.append(f"{head},{int(res.face_ids[k])},{x0:.2f},{y0:.2f},{x1 - x0:.2f},"
                      f"{y1 - y0:.2f},{float(res.det_scores[k]):.4f},{yaw:.3f},{pitch:.3f},"
-                     f"{roll:.3f},{r},{float(res.confidence[k]):.4f}")
+                     f"{roll:.3f},{r},{float(res.confidence[k]):.4f},"
+                     + ",".join(f"{float(v):.2f}" for v in lms[k].reshape(10)) + ","
+                     + ",".join(f"{float(v):.4f}" for v in pos[k]))
     return lines
 
 

@@ -1,13 +1,15 @@
 """Frame sources: video file, folder of recordings, image files, webcam, RTSP/HTTP stream.
 
 A source is an iterable of :class:`Frame`. Files yield every frame in order (``frame`` =
-decode index, ``time_s = frame / fps``); live sources (camera, stream) keep only the newest
-frame and drop stale ones, so ``frame`` counts captured frames and may jump, and ``time_s``
-is the capture time since the source opened. Nothing is accumulated: memory stays flat.
+decode index, ``time_s`` = the container's presentation time of the frame, so variable frame
+rate video gets its true times: :func:`frame_time`); live sources (camera, stream) keep only
+the newest frame and drop stale ones, so ``frame`` counts captured frames and may jump, and
+``time_s`` is the capture time since the source opened. Nothing is accumulated: memory stays flat.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -57,7 +59,25 @@ def check_input(path: Path) -> None:
         raise AppError(ExitCode.INPUT_UNREADABLE, f"input not readable: {path}")
 
 
-def _as_bgr(img: np.ndarray) -> np.ndarray:
+def frame_time(pos_msec: float, previous: float | None, step: float) -> float:
+    """A file frame's time in seconds from the start of its stream (``docs/PIPELINE.md`` §1).
+
+    ``pos_msec``: ``CAP_PROP_POS_MSEC`` read right after the frame was decoded, the frame's
+    presentation timestamp relative to the stream's start. ``frame / fps`` is wrong as soon as
+    the rate changes within a file (phone recordings, screen captures). A timestamp that is
+    missing (not finite, negative; Debian's OpenCV 4.6 reports 0 for the frames a decoder
+    hands out after the last packet) or does not increase gives ``previous + step`` instead
+    (0 for the first frame), so times always increase. ``step``: the interval between the two
+    frames before (``1 / fps`` until there are two), so a gap extends the current rate.
+    """
+    t = pos_msec / 1000.0
+    if math.isfinite(t) and t >= 0 and (previous is None or t > previous):
+        return t
+    return 0.0 if previous is None else previous + step
+
+
+def as_bgr(img: np.ndarray) -> np.ndarray:
+    """8-bit BGR from grey, BGRA or BGR (returned as it is)."""
     if img.ndim == 2:
         return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     if img.shape[2] == 4:
@@ -103,6 +123,10 @@ class VideoFile:
         self.first_index = first_index
         self.time_offset = time_offset
         self.frames_read = 0
+        #: The time of the last frame read, seconds from this file's start (None before any),
+        #: and the interval before it (``1 / fps`` until two frames were read).
+        self.last_time: float | None = None
+        self.last_step = 1.0 / self.fps
         #: The local files read (outputs must not replace them); none for a URL.
         self.input_files = [] if url is not None else [self.path]
 
@@ -118,11 +142,24 @@ class VideoFile:
                     break
                 i = self.frames_read
                 self.frames_read += 1
-                yield Frame(self.first_index + i, self.time_offset + i / self.fps, _as_bgr(img),
-                            self.path.name)
+                t = frame_time(cap.get(cv2.CAP_PROP_POS_MSEC), self.last_time, self.last_step)
+                if self.last_time is not None:
+                    self.last_step = t - self.last_time
+                self.last_time = t
+                yield Frame(self.first_index + i, self.time_offset + self.last_time,
+                            as_bgr(img), self.path.name)
         finally:
             cap.release()
         self.check_complete()
+
+    def close(self) -> None:
+        """Release the decoder (iterating to the end does too)."""
+        self._cap.release()
+
+    def end_time(self) -> float:
+        """Where the next file of a folder starts: one frame after this one's last (the
+        interval before the last frame)."""
+        return 0.0 if self.last_time is None else self.last_time + self.last_step
 
     def check_complete(self) -> None:
         """Raise for zero decoded frames or a decode that stopped well short of the header."""
@@ -140,7 +177,8 @@ class VideoFile:
 class VideoFolder:
     """The video files of a folder, sorted by name, as one stream (consecutive recordings).
 
-    Frame numbers and times continue across files.
+    Frame numbers and times continue across files: a file starts one frame after the previous
+    file's last (:meth:`VideoFile.end_time`).
     """
 
     live = False
@@ -161,13 +199,16 @@ class VideoFolder:
     def __len__(self) -> int:
         return 0
 
+    def close(self) -> None:
+        self._first.close()
+
     def __iter__(self) -> Iterator[Frame]:
         index, t = 0, 0.0
         for k, p in enumerate(self.files):
             v = self._first if k == 0 else VideoFile(p, index, t)
             yield from v
             index += v.frames_read
-            t += v.frames_read / v.fps
+            t += v.end_time()
 
 
 class ImageFiles:
@@ -241,7 +282,7 @@ class LiveCapture:
             with self._cond:
                 if self._latest is not None:
                     self.dropped += 1
-                self._latest = Frame(n, time.monotonic() - self._t0, _as_bgr(img))
+                self._latest = Frame(n, time.monotonic() - self._t0, as_bgr(img))
                 self._cond.notify()
             n += 1
         with self._cond:
@@ -291,6 +332,11 @@ class Prefetch:
 
     def __iter__(self) -> Iterator[Frame]:
         return iter_ahead(self.source, depth=self.depth)
+
+    def close(self) -> None:
+        close = getattr(self.source, "close", None)
+        if close is not None:
+            close()
 
 
 def parse_url(text: str) -> str | None:

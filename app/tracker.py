@@ -20,7 +20,7 @@ detection frame with their last boxes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +43,8 @@ class Track:
     hits: int = 1
     misses: int = 0
     vel: np.ndarray | None = None
+    #: ``(5, 2)`` landmarks of the last matched detection (reported on held frames).
+    landmarks: np.ndarray | None = None
 
     def predicted(self) -> np.ndarray:
         return self.box if self.vel is None else self.box + self.vel * (self.misses + 1)
@@ -50,8 +52,9 @@ class Track:
 
 @dataclass
 class Tracked:
-    """Faces of one frame: ``ids`` ``(K,)``, ``boxes`` ``(K, 4)``, ``scores`` ``(K,)``; and
-    ``index`` ``(K,)`` the detection each came from (-1 when held)."""
+    """Faces of one frame: ``ids`` ``(K,)``, ``boxes`` ``(K, 4)``, ``scores`` ``(K,)``;
+    ``index`` ``(K,)`` the detection each came from (-1 when held); ``landmarks``
+    ``(K, 5, 2)``, the detection's (NaN when the detector gave none)."""
 
     ids: np.ndarray
     boxes: np.ndarray
@@ -59,6 +62,7 @@ class Tracked:
     index: np.ndarray
     #: Ids removed by this update (their smoother state can go).
     removed: list[int]
+    landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
 
 
 def greedy_match(iou: np.ndarray, track_ids: np.ndarray,
@@ -86,9 +90,13 @@ class IoUTracker:
         self.tracks: list[Track] = []
         self.next_id = 1
 
-    def update(self, boxes: np.ndarray, scores: np.ndarray) -> Tracked:
+    def update(self, boxes: np.ndarray, scores: np.ndarray,
+               landmarks: np.ndarray | None = None) -> Tracked:
+        """One detection frame, detections best first; ``landmarks`` ``(K, 5, 2)`` or None."""
         boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
         scores = np.asarray(scores, np.float64).reshape(-1)
+        lms = (np.full((len(boxes), 5, 2), np.nan) if landmarks is None
+               else np.asarray(landmarks, np.float64).reshape(-1, 5, 2))
         ids = np.array([t.id for t in self.tracks], np.int64)
         tb = np.array([t.predicted() for t in self.tracks]).reshape(-1, 4)
         pairs = greedy_match(iou_matrix(tb, boxes), ids, self.iou_min)
@@ -102,6 +110,7 @@ class IoUTracker:
                 t.vel = step * (1 - VEL_KEEP) if t.vel is None else \
                     VEL_KEEP * t.vel + (1 - VEL_KEEP) * step
                 t.box, t.score = boxes[c].copy(), float(scores[c])
+                t.landmarks = lms[c].copy()
                 t.hits += 1
                 t.misses = 0
                 matched_rows.add(det_to_track[c])
@@ -117,14 +126,15 @@ class IoUTracker:
             kept.append(t)
         for c in range(len(boxes)):
             if c not in det_to_track:
-                t = Track(self.next_id, boxes[c].copy(), float(scores[c]))
+                t = Track(self.next_id, boxes[c].copy(), float(scores[c]),
+                          landmarks=lms[c].copy())
                 self.next_id += 1
                 kept.append(t)
                 det_ids[c] = t.id
         self.tracks = kept
         order = np.argsort(det_ids, kind="stable")
         return Tracked(det_ids[order], boxes[order], scores[order], order.astype(np.int64),
-                       removed)
+                       removed, lms[order])
 
     def hold(self) -> Tracked:
         """Tracks seen on the last detection frame, unchanged (for frames not detected)."""
@@ -132,4 +142,6 @@ class IoUTracker:
         return Tracked(np.array([t.id for t in live], np.int64),
                        np.array([t.box for t in live]).reshape(-1, 4),
                        np.array([t.score for t in live], np.float64),
-                       np.full(len(live), -1, np.int64), [])
+                       np.full(len(live), -1, np.int64), [],
+                       np.array([t.landmarks if t.landmarks is not None
+                                 else np.full((5, 2), np.nan) for t in live]).reshape(-1, 5, 2))

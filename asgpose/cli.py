@@ -23,6 +23,24 @@ app = typer.Typer(no_args_is_help=True, add_completion=False,
 #: Exceptions besides asgpose.errors.UserError (ConfigError, EvalError, ExportError) that
 #: mean bad user input.
 _USER_ERRORS = (FileNotFoundError, NotADirectoryError, PermissionError)
+#: What the [train] extra installs (pyproject.toml), by import name.
+_TRAIN_EXTRA = {"torch", "torchvision", "onnx", "scipy", "numba", "yaml", "skimage", "tqdm"}
+
+
+def _with_train_extra_hint(run):
+    """``run``, but a module of the [train] extra missing (a runtime-only ``pip install
+    asgpose``) says how to get it instead of a bare ModuleNotFoundError."""
+
+    def wrapped():
+        try:
+            return run()
+        except ModuleNotFoundError as e:
+            if (e.name or "").split(".")[0] not in _TRAIN_EXTRA:
+                raise
+            fail(f"this command needs the training extra ({e.name} is not installed): "
+                 "pip install 'asgpose[train]'")
+
+    return wrapped
 
 
 @app.command()
@@ -58,7 +76,7 @@ def train(
                 msg += f"; best {best['metric']} {best['value']:.3f} (epoch {best['epoch']})"
             typer.echo(msg)
 
-    guard(run, _USER_ERRORS)
+    guard(_with_train_extra_hint(run), _USER_ERRORS)
 
 
 @app.command("eval")
@@ -94,7 +112,7 @@ def eval_(
         typer.echo(json.dumps({k: (round(res[k], 3) if isinstance(res.get(k), float)
                                    else res.get(k)) for k in keys}))
 
-    guard(run, _USER_ERRORS)
+    guard(_with_train_extra_hint(run), _USER_ERRORS)
 
 
 @app.command()
@@ -162,7 +180,7 @@ def export(
         if failed:
             raise typer.Exit(EXIT_CHECK_FAILED)
 
-    guard(run, _USER_ERRORS)
+    guard(_with_train_extra_hint(run), _USER_ERRORS)
 
 
 def _add_synth_commands() -> None:

@@ -54,11 +54,18 @@ def check_schema(header: list[str], rows: list[list[str]]) -> None:
     keys = [(int(r[0]), int(r[2]) if r[2] else -1) for r in rows]
     assert keys == sorted(keys), "rows must be ordered by frame, then face_id"
     assert len(set(keys)) == len(keys)
+    col = {c: k for k, c in enumerate(COLUMNS)}
     for r in rows:
         if r[2]:
             R = np.array([float(v) for v in r[11:20]]).reshape(3, 3)
             assert np.allclose(R @ R.T, np.eye(3), atol=1e-5)
             assert float(r[20]) > 0 and SCORE_THRESHOLD <= float(r[7]) <= 1.0
+            # Schema 2: the nose near the box (a profile's can stick out a little); the head
+            # in front of the camera.
+            x, y, w, h = (float(r[col[c]]) for c in "xywh")
+            nx, ny = float(r[col["nose_x"]]), float(r[col["nose_y"]])
+            assert x - w / 4 <= nx <= x + 1.25 * w and y - h / 4 <= ny <= y + 1.25 * h
+            assert float(r[col["pos_z"]]) > 0
         else:
             assert all(v == "" for v in r[3:])
 
@@ -340,8 +347,8 @@ def test_plot_writes_png(model, noise_video, tmp_path):
                 continue
             yaw, pitch, roll = 30 * np.sin(f / 5) * (1 if fid == 1 else -1), 5.0, -3.0
             lines.append(f"{f},{f / 25:.4f},{fid},0,0,10,10,0.9,{yaw:.3f},{pitch},{roll},"
-                         + ",".join(["0"] * 9) + ",0.9")
-    lines.append(f"30,{30 / 25:.4f}" + "," * 19)
+                         + ",".join(["0"] * (len(COLUMNS) - 12)) + ",0.9")
+    lines.append(f"30,{30 / 25:.4f}" + "," * (len(COLUMNS) - 2))
     csv_path.write_text("\n".join(lines) + "\n")
     png = tmp_path / "plot.png"
     p = run_cli("plot", str(csv_path), "--out", str(png))
@@ -379,3 +386,119 @@ def test_batch_interrupt_stops_workers_and_leaves_no_partial_file(model, tmp_pat
         header, rows = read(p)
         check_schema(header, rows)
         assert len(rows) == 1200
+
+
+def test_version_and_help_stand_alone():
+    import asgapp
+
+    p = run_cli("--version")
+    assert p.returncode == 0 and p.stdout.strip() == f"asgapp {asgapp.__version__}"
+    # The wheel ships no docs/: the help says what it needs itself.
+    for args in (["--help"], ["video", "--help"]):
+        p = run_cli(*args)
+        assert p.returncode == 0, p.stderr
+        assert "docs/" not in p.stdout
+    assert "Exit codes: 0 success" in run_cli("--help").stdout
+
+
+@pytest.mark.parametrize("args", [["--provider", "nosuch"], ["--provider", "cpu,nosuch"],
+                                  ["--fov", "0"], ["--fov", "180"], ["--focal-px", "0"]])
+def test_bad_provider_or_camera_is_a_usage_error(model, noise_video, tmp_path, args):
+    out = tmp_path / "p.csv"
+    p = run_cli("video", str(noise_video), "--out", str(out), "--model", str(model), *args)
+    assert_one_line_error(p, ExitCode.USAGE)
+    assert not out.exists()
+    if args[0] == "--provider":
+        assert "not available in this onnxruntime" in p.stderr
+
+
+@pytest.fixture(scope="module")
+def clip_still(tmp_path_factory) -> Path:
+    from tests.conftest import committed_path
+
+    ok, img = cv2.VideoCapture(str(committed_path("samples", "synth_clip.mp4"))).read()
+    p = tmp_path_factory.mktemp("still") / "still.png"
+    cv2.imwrite(str(p), img)
+    return p
+
+
+def test_provider_and_focal_length(model, clip_still, tmp_path):
+    """--provider cpu is the default made explicit; the head position scales with the focal
+    length (z = f * FACE_HEIGHT_M / h), and --fov 60 is the default."""
+    from asgapp.camera import FACE_HEIGHT_M
+
+    rows = {}
+    for name, args in {"default": [], "cpu": ["--provider", "cpu"], "fov": ["--fov", "60"],
+                       "focal": ["--focal-px", "800"]}.items():
+        out = tmp_path / f"{name}.csv"
+        p = run_cli("image", str(clip_still), "--out", str(out), "--model", str(model), *args)
+        assert p.returncode == 0, p.stderr
+        with open(out, newline="") as fh:
+            rows[name] = list(csv.DictReader(fh))
+    assert rows["cpu"] == rows["default"] == rows["fov"]
+    for r in rows["focal"]:
+        assert float(r["pos_z"]) == pytest.approx(800 * FACE_HEIGHT_M / float(r["h"]), rel=1e-3)
+    f60 = 320 / np.tan(np.radians(30))
+    for a, b in zip(rows["default"], rows["focal"], strict=True):
+        assert float(b["pos_z"]) / float(a["pos_z"]) == pytest.approx(800 / f60, rel=2e-3)
+
+
+def test_annotated_video_codecs(model, tmp_path):
+    """Each extension gets the first codec of its list this OpenCV writes; the summary names
+    it; the file reads back with every frame."""
+    from asgapp.annotate import CODECS
+
+    rng = np.random.default_rng(5)
+    src = write_video(tmp_path / "in.avi", [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)
+                                            for _ in range(8)])
+    for ext in (".mp4", ".webm", ".avi"):
+        video = tmp_path / f"a{ext}"
+        p = run_cli("video", str(src), "--out", str(tmp_path / "p.csv"), "--model", str(model),
+                    "--annotate", str(video))
+        assert p.returncode == 0, p.stderr
+        codec = p.stderr.strip().rsplit("(", 1)[-1].rstrip(")")
+        assert codec in CODECS[ext], p.stderr
+        cap = cv2.VideoCapture(str(video))
+        n = 0
+        while cap.read()[0]:
+            n += 1
+        assert n == 8, ext
+
+
+def test_codec_fallback(tmp_path):
+    """A codec the build lacks is skipped, silently, for the next one; none at all is None."""
+    from asgapp.annotate import open_writer
+
+    w, codec = open_writer(tmp_path / "x.avi", ("QQQQ", "MJPG"), 25.0, (64, 48))
+    assert codec == "MJPG" and w is not None and w.isOpened()
+    w.release()
+    assert open_writer(tmp_path / "y.avi", ("QQQQ",), 25.0, (64, 48)) == (None, "")
+
+
+def test_plot_legend_wraps_past_a_row(tmp_path):
+    """Twenty faces: twenty distinct colours, each drawn; the legend wraps onto more rows
+    instead of printing entries 9 and up over the first eight."""
+    from asgapp.plot import color_for, render
+
+    series = {fid: {"frame": np.arange(5.0), "t": np.arange(5.0) / 10, "yaw": np.full(5, fid),
+                    "pitch": np.zeros(5), "roll": np.zeros(5)} for fid in range(1, 21)}
+    img = render(series)
+    colors = [color_for(k) for k in range(20)]
+    assert len(set(colors)) == 20
+    assert img.shape[0] > render({1: series[1]}).shape[0]  # a taller header for more rows
+    for c in colors:
+        assert np.any(np.all(img == np.array(c, np.uint8), axis=-1)), c
+
+
+def test_labels_of_a_crowd_do_not_overlap():
+    """Faces side by side whose labels would overprint: each label finds its own place."""
+    from asgapp.annotate import _label_origin
+
+    taken: list[tuple[int, int, int, int]] = []
+    size, baseline = (120, 14), 5
+    for x0 in (100, 130, 160, 190):  # boxes 30 px apart, labels 120 px wide
+        _label_origin(x0, 200, 260, size, baseline, taken, (480, 640, 3))
+    assert len(taken) == 4
+    for i, a in enumerate(taken):
+        for b in taken[:i]:
+            assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]), (a, b)

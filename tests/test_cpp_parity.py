@@ -28,6 +28,8 @@ CPP = REPO / "cpp"
 HEADERS = (Path("/usr/include/opencv4/opencv2/dnn.hpp"), Path("/usr/include/eigen3/Eigen/Dense"))
 ANGLE_TOL = 0.1  # degrees: the issue's parity bound
 PY_CLI = ("import sys; sys.argv[0] = 'asgapp'; from asgapp.cli import app; app()",)
+LANDMARK_COLUMNS = tuple(f"{n}_{a}" for n in ("reye", "leye", "nose", "rmouth", "lmouth")
+                         for a in "xy")
 
 
 def _env() -> dict[str, str]:
@@ -128,8 +130,10 @@ def compare_csv(py_csv: Path, cpp_csv: Path, same_pixels: bool = True) -> dict[s
     if not same_pixels:
         assert max(out[c] for c in ("yaw", "pitch", "roll")) < 1.0, out
         return out
-    for col in ("x", "y", "w", "h"):
+    for col in ("x", "y", "w", "h", *LANDMARK_COLUMNS):
         assert out[col] <= 0.011, (col, out[col])  # last digit of %.2f
+    for col in ("pos_x", "pos_y", "pos_z"):
+        assert out[col] <= 1e-3, (col, out[col])  # the boxes' last digit, through f h / z
     assert out["det_score"] <= 2e-4
     for col in ("yaw", "pitch", "roll"):
         assert out[col] < ANGLE_TOL, (col, out[col])
@@ -219,6 +223,22 @@ def test_constants_match_python(cpp_build: Path) -> None:
     assert float(cfg["smoothing.MIN_CUTOFF"]) == smoothing.MIN_CUTOFF
     assert float(cfg["smoothing.BETA"]) == smoothing.BETA
     assert float(cfg["smoothing.D_CUTOFF"]) == smoothing.D_CUTOFF
+    from asgapp import camera
+
+    assert float(cfg["camera.FACE_HEIGHT_M"]) == camera.FACE_HEIGHT_M
+    assert float(cfg["camera.DEFAULT_FOV_DEG"]) == camera.DEFAULT_FOV_DEG
+
+
+def test_csv_header_matches_python(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
+    """Schema 2 in both: the old 21 columns first, then the landmarks and the position."""
+    from asgapp.sinks import HEADER
+
+    video = _noise_clip(tmp_path, frames=2)
+    r = run_cpp(cpp_build, "video", str(video), "--model", str(standin_model), "-q")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == HEADER
+    assert lines[1] == "0,0.0000" + "," * (len(HEADER.split(",")) - 2)
 
 
 def test_crop_matches_python(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
@@ -264,6 +284,29 @@ def test_video_parity_options(cpp_build: Path, standin_model: Path, tmp_path: Pa
          "--smooth")
 
 
+def test_video_parity_variable_frame_rate(cpp_build: Path, standin_model: Path,
+                                          tmp_path: Path) -> None:
+    """Both clients write the container's timestamps (known answers: 1/24 s, then 1/40 s
+    frames in a file whose header says 30 fps), on the faces of the sample clip."""
+    from tests.test_app_timestamps import VFR_DELTAS, vfr_times, write_vfr_mp4
+
+    video = write_vfr_mp4(tmp_path / "vfr.mp4", n=len(VFR_DELTAS))
+    both(cpp_build, tmp_path, video, standin_model, "--smooth")
+    _, rows = read_rows(tmp_path / "cpp.csv")
+    assert [r["time_s"] for r in rows] == [f"{t:.4f}" for t in vfr_times()]
+
+
+def test_video_parity_camera_options(cpp_build: Path, standin_model: Path,
+                                     tmp_path: Path) -> None:
+    """--focal-px and --fov move the head position the same way in both."""
+    video = committed_path("samples", "synth_clip.mp4")
+    both(cpp_build, tmp_path, video, standin_model, "--focal-px", "614.67")
+    _, rows = read_rows(tmp_path / "cpp.csv")
+    r = next(r for r in rows if r["face_id"])
+    assert float(r["pos_z"]) == pytest.approx(614.67 * 0.19 / float(r["h"]), rel=1e-3)
+    both(cpp_build, tmp_path, video, standin_model, "--fov", "75", "--every", "2")
+
+
 @pytest.mark.slow
 def test_video_parity_faces_appear_and_vanish(cpp_build: Path, standin_model: Path,
                                               tmp_path: Path) -> None:
@@ -276,6 +319,12 @@ def test_video_parity_faces_appear_and_vanish(cpp_build: Path, standin_model: Pa
     both(cpp_build, tmp_path, video, standin_model, "--smooth", same_pixels=False)
     _, rows = read_rows(tmp_path / "cpp.csv")
     assert any(r["face_id"] == "" for r in rows) and any(r["face_id"] != "" for r in rows)
+    # 30 fps, then 24 fps: the container's times (Debian's OpenCV reports none for the last
+    # two frames; the rule extends the rate before them, which gives the same values).
+    from tests.test_app_timestamps import _face_noface_times
+
+    times = {r["frame"]: r["time_s"] for r in rows}
+    assert [times[str(k)] for k in range(169)] == _face_noface_times()
 
 
 @pytest.mark.slow

@@ -46,3 +46,44 @@ def test_wheel_has_no_generic_top_level_names(tmp_path):
     tops = {n.split("/")[0] for n in zipfile.ZipFile(whl).namelist()}
     tops = {t for t in tops if not t.endswith((".dist-info", ".data"))}
     assert tops == {"asgpose", "asgapp", "asgexport"}, tops
+
+
+def _project() -> dict:
+    return tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+
+
+def test_runtime_installs_on_current_pythons():
+    """No upper bound on Python: the runtime's dependencies have wheels for 3.12 and 3.13
+    (shown by a 3.12 venv running tests/test_api.py, issue 17)."""
+    from packaging.specifiers import SpecifierSet
+
+    spec = SpecifierSet(_project()["requires-python"])
+    assert all(v in spec for v in ("3.11", "3.12", "3.13", "3.14"))
+    assert "3.10" not in spec
+
+
+def test_runtime_dependencies_are_what_the_runtime_imports():
+    """The runtime draws its progress bar with rich (typer's own dependency): no tqdm."""
+    from packaging.requirements import Requirement
+
+    from tests._imports import imports
+
+    deps = {Requirement(d).name for d in _project()["dependencies"]}
+    assert deps == {"numpy", "opencv-python-headless", "onnxruntime", "typer", "rich"}
+    dist = {"numpy": "numpy", "cv2": "opencv-python-headless", "onnxruntime": "onnxruntime",
+            "typer": "typer", "rich": "rich"}
+    stdlib = set(sys.stdlib_module_names)
+    external = {i.target for i in imports() if i.importer.split(".")[0] == "asgapp"
+                and i.target.split(".")[0] not in ("asgapp", "asgpose")}
+    assert {t for t in external if t not in stdlib and t != "__future__"} <= set(dist)
+
+
+def test_training_commands_name_the_extra_they_need(tmp_path):
+    """A runtime-only install has no torch: `asgpose train` says which extra to install."""
+    code = ("import sys; sys.modules['torch'] = None\n"  # what an absent torch looks like
+            f"sys.argv = ['asgpose', 'train', '--out', {str(tmp_path / 'run')!r}]\n"
+            "from asgpose.cli import app; app()\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip() == ("error: this command needs the training extra (torch is not "
+                                "installed): pip install 'asgpose[train]'")

@@ -29,7 +29,7 @@ struct Detector::Impl {
   std::vector<cv::Mat> outs;
   std::vector<cv::Vec4d> boxes;
   std::vector<float> scores;
-  std::vector<std::array<cv::Point2f, 5>> kps;
+  std::vector<Landmarks> kps;
   std::vector<size_t> order;
   std::vector<char> suppressed;
 };
@@ -122,11 +122,11 @@ void Detector::detect(const cv::Mat& frame, std::vector<Detection>& out) {
       if (std::min(b[2] - b[0], b[3] - b[1]) < d.opt.min_face) continue;
       d.boxes.push_back(b);
       d.scores.push_back(score);
-      std::array<cv::Point2f, 5> p;
+      Landmarks p;
+      // ((col + k) * s) / scale, the operations of app/detector.py decode.
       for (int j = 0; j < 5; ++j)
-        p[j] = cv::Point2f(
-            static_cast<float>((col + static_cast<double>(kp[10 * i + 2 * j])) * s / scale),
-            static_cast<float>((row + static_cast<double>(kp[10 * i + 2 * j + 1])) * s / scale));
+        p[j] = cv::Point2d((col + static_cast<double>(kp[10 * i + 2 * j])) * s / scale,
+                           (row + static_cast<double>(kp[10 * i + 2 * j + 1])) * s / scale);
       d.kps.push_back(p);
     }
   }

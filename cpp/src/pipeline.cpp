@@ -2,6 +2,7 @@
 // detect (every N-th frame) -> max_faces -> tracker -> crop + pose per track box (sorted by
 // id) -> smoother (forget removed ids first) -> FacePose.
 #include <chrono>
+#include <cmath>
 
 #include "asgpose/asgpose.hpp"
 
@@ -25,6 +26,7 @@ struct Pipeline::Impl {
   std::vector<Detection> dets;
   std::vector<cv::Vec4d> boxes;
   std::vector<float> scores;
+  std::vector<Landmarks> landmarks;
   Tracked tracked;
   cv::Mat crop;
   PoseOutput pose;
@@ -43,6 +45,8 @@ struct Pipeline::Impl {
     for (auto* v : {&tracked.ids, &tracked.index, &tracked.removed}) v->reserve(64);
     tracked.boxes.reserve(64);
     tracked.scores.reserve(64);
+    tracked.landmarks.reserve(64);
+    landmarks.reserve(64);
     boxes.reserve(64);
     scores.reserve(64);
     dets.reserve(64);
@@ -78,13 +82,15 @@ void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose
     if (d.opt.max_faces > 0 && n > static_cast<size_t>(d.opt.max_faces)) n = d.opt.max_faces;
     d.boxes.resize(n);
     d.scores.resize(n);
+    d.landmarks.resize(n);
     for (size_t i = 0; i < n; ++i) {  // best first: the detector's order
       d.boxes[i] = d.dets[i].box;
       d.scores[i] = d.dets[i].score;
+      d.landmarks[i] = d.dets[i].landmarks;
     }
     st.detect_ms = ms_since(t0);
     t0 = Clock::now();
-    d.tracker.update(d.boxes, d.scores, d.tracked);
+    d.tracker.update(d.boxes, d.scores, d.landmarks, d.tracked);
   } else {
     st.detect_ms = 0;
     d.tracker.hold(d.tracked);
@@ -97,6 +103,8 @@ void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose
   out.resize(k);
   st.crop_ms = st.pose_ms = 0;
   const int size = d.estimator.preprocessing().input_size;
+  const double focal =
+      d.opt.focal_px > 0 ? d.opt.focal_px : camera::focal_from_fov(frame.cols, d.opt.fov_deg);
   for (size_t i = 0; i < k; ++i) {
     t0 = Clock::now();
     crop::crop(frame, crop::crop_box_from_detection(tr.boxes[i]), size, d.crop);
@@ -113,6 +121,8 @@ void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose
     fp.yaw = d.pose.pyr_deg[1];
     fp.roll = d.pose.pyr_deg[2];
     fp.confidence = d.pose.confidence;
+    fp.landmarks = tr.landmarks[i];
+    fp.position = camera::head_position(tr.boxes[i], frame.cols, frame.rows, focal);
   }
   t0 = Clock::now();
   if (d.opt.smooth) {
@@ -127,6 +137,22 @@ void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose
   }
   st.smooth_ms = ms_since(t0);
 }
+
+namespace camera {
+double focal_from_fov(int width, double fov_deg) {
+  constexpr double kPi = 3.14159265358979323846;
+  // app/camera.py: (width / 2) / tan(radians(fov) / 2), radians as math.radians computes it.
+  return (width / 2.0) / std::tan(fov_deg * (kPi / 180.0) / 2.0);
+}
+
+cv::Vec3d head_position(const cv::Vec4d& b, int width, int height, double focal_px) {
+  // The operations of app/camera.py head_position, in its order (identical doubles).
+  const double z = focal_px * kFaceHeightM / (b[3] - b[1]);
+  const double x = ((b[0] + b[2]) / 2.0 - width / 2.0) * z / focal_px;
+  const double y = ((b[1] + b[3]) / 2.0 - height / 2.0) * z / focal_px;
+  return {x, y, z};
+}
+}  // namespace camera
 
 const char* version() { return ASGPOSE_VERSION; }
 

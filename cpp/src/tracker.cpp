@@ -1,6 +1,7 @@
 // Tracker and smoother: mirror of app/tracker.py and app/smoothing.py (docs/PIPELINE.md).
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "asgpose/asgpose.hpp"
 #include "internal.hpp"
@@ -23,8 +24,25 @@ void Tracker::reset() {
   next_id_ = 1;
 }
 
+namespace {
+Landmarks nan_landmarks() {
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  Landmarks l;
+  l.fill(cv::Point2d(nan, nan));
+  return l;
+}
+}  // namespace
+
 void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<float>& scores,
                      Tracked& out) {
+  static const std::vector<Landmarks> none;
+  update(boxes, scores, none, out);
+}
+
+void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<float>& scores,
+                     const std::vector<Landmarks>& landmarks, Tracked& out) {
+  const bool have_lm = landmarks.size() == boxes.size();
+  auto lm = [&](int d) { return have_lm ? landmarks[d] : nan_landmarks(); };
   const int nd = static_cast<int>(boxes.size()), nt = static_cast<int>(tracks_.size());
   // 1-3. IoU of each track's prediction box + vel * (misses + 1) with each detection; pairs
   // with IoU >= iou_min by IoU descending, then track id, then detection index.
@@ -63,6 +81,7 @@ void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<floa
     }
     tr.box = boxes[d];
     tr.score = scores[d];
+    tr.landmarks = lm(d);
     tr.hits += 1;
     tr.misses = 0;
     det_ids_[d] = tr.id;
@@ -83,7 +102,7 @@ void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<floa
   }
   for (int d = 0; d < nd; ++d)
     if (det_to_track_[d] < 0) {
-      kept_.push_back({next_id_, boxes[d], scores[d], 1, 0, cv::Vec4d::all(0.0)});
+      kept_.push_back({next_id_, boxes[d], scores[d], 1, 0, cv::Vec4d::all(0.0), lm(d)});
       det_ids_[d] = next_id_++;
     }
   tracks_.swap(kept_);
@@ -97,12 +116,14 @@ void Tracker::update(const std::vector<cv::Vec4d>& boxes, const std::vector<floa
   out.boxes.resize(nd);
   out.scores.resize(nd);
   out.index.resize(nd);
+  out.landmarks.resize(nd);
   for (int k = 0; k < nd; ++k) {
     const size_t d = order_[k];
     out.ids[k] = det_ids_[d];
     out.boxes[k] = boxes[d];
     out.scores[k] = scores[d];
     out.index[k] = static_cast<int>(d);
+    out.landmarks[k] = lm(static_cast<int>(d));
   }
 }
 
@@ -112,6 +133,7 @@ void Tracker::hold(Tracked& out) const {
   out.scores.clear();
   out.index.clear();
   out.removed.clear();
+  out.landmarks.clear();
   // tracks_ is in id order: survivors keep their order and new tracks are appended.
   for (const Track& t : tracks_) {
     if (t.misses != 0) continue;
@@ -119,6 +141,7 @@ void Tracker::hold(Tracked& out) const {
     out.boxes.push_back(t.box);
     out.scores.push_back(t.score);
     out.index.push_back(-1);
+    out.landmarks.push_back(t.landmarks);
   }
 }
 

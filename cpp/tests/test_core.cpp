@@ -247,8 +247,31 @@ static void test_exit_codes() {
   CHECK(static_cast<int>(asgpose::ExitCode::kTerminated) == 143);
 }
 
+// camera::head_position (app/camera.py): z = f * 0.19 / h, x and y along the box centre's ray.
+static void test_camera_and_landmarks() {
+  namespace c = asgpose::camera;
+  // A 60 deg field of view over 640 px: f = 320 / tan(30 deg).
+  CHECK(near(c::focal_from_fov(640, 60.0), 320.0 / std::tan(M_PI / 6), 1e-9));
+  const cv::Vec3d p = c::head_position({300, 200, 380, 300}, 640, 480, 500.0);
+  CHECK(near(p[2], 500.0 * 0.19 / 100.0) && near(p[0], 20.0 * p[2] / 500.0) &&
+        near(p[1], 10.0 * p[2] / 500.0));
+  // The tracker carries each detection's landmarks, and reports a track's last ones on held
+  // frames; without landmarks they are NaN.
+  asgpose::Tracker tr;
+  asgpose::Tracked out;
+  asgpose::Landmarks lm;
+  for (int k = 0; k < 5; ++k) lm[k] = cv::Point2d(10.0 + k, 20.0 + k);
+  tr.update({{0, 0, 50, 50}}, {0.9f}, {lm}, out);
+  tr.hold(out);
+  CHECK(out.landmarks.size() == 1 && near(out.landmarks[0][4].x, 14.0) &&
+        near(out.landmarks[0][4].y, 24.0));
+  tr.update({{1, 1, 51, 51}}, {0.9f}, out);
+  CHECK(out.landmarks.size() == 1 && std::isnan(out.landmarks[0][0].x));
+}
+
 int main() {
   test_geometry();
+  test_camera_and_landmarks();
   test_crop();
   test_metadata();
   test_tracker();

@@ -2,7 +2,7 @@
 //
 //   asgpose-cli video IN --out poses.csv [--annotate OUT.mp4] [--model PATH] [--detector PATH]
 //                        [--max-faces K] [--smooth] [--every N] [--det-size N] [--threads N]
-//                        [--[no-]flip-average] [--times FILE]
+//                        [--[no-]flip-average] [--focal-px F] [--fov DEG] [--times FILE]
 #include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -33,10 +33,14 @@ namespace {
 using asgpose::Error;
 using asgpose::ExitCode;
 
-// ---- the schema and formatting of app's CSV sink (docs/PIPELINE.md, "CSV")
+// ---- the schema and formatting of app's CSV sink (docs/PIPELINE.md, "CSV"), version 2
 constexpr const char* kHeader =
     "frame,time_s,face_id,x,y,w,h,det_score,yaw,pitch,roll,"
-    "r00,r01,r02,r10,r11,r12,r20,r21,r22,confidence";
+    "r00,r01,r02,r10,r11,r12,r20,r21,r22,confidence,"
+    "reye_x,reye_y,leye_x,leye_y,nose_x,nose_y,rmouth_x,rmouth_y,lmouth_x,lmouth_y,"
+    "pos_x,pos_y,pos_z";
+// Fields after frame and time_s: the empty row of a frame without faces.
+constexpr int kPoseFields = 32;
 
 // Python's f"{v:.{n}f}" for finite v (printf rounds the exact binary value the same way).
 void put_fixed(std::string& line, double v, int decimals) {
@@ -46,9 +50,10 @@ void put_fixed(std::string& line, double v, int decimals) {
 }
 
 // app/sinks.py format_rows: time_s %.4f, x y w h %.2f, det_score %.4f, angles %.3f,
-// r %.6f, confidence %.4f.
+// r %.6f, confidence %.4f, landmarks %.2f, position %.4f.
 struct CsvFormat {
-  int time = 4, box = 2, score = 4, angle = 3, matrix = 6, confidence = 4;
+  int time = 4, box = 2, score = 4, angle = 3, matrix = 6, confidence = 4, landmark = 2,
+      position = 4;
 };
 
 void append_row(std::string& line, int frame, double t, const asgpose::FacePose* p,
@@ -58,7 +63,7 @@ void append_row(std::string& line, int frame, double t, const asgpose::FacePose*
   line += ',';
   put_fixed(line, t, f.time);
   if (!p) {
-    line += std::string(19, ',');
+    line += std::string(kPoseFields, ',');
     line += '\n';
     return;
   }
@@ -81,6 +86,16 @@ void append_row(std::string& line, int frame, double t, const asgpose::FacePose*
   }
   line += ',';
   put_fixed(line, p->confidence, f.confidence);
+  for (const cv::Point2d& q : p->landmarks) {
+    line += ',';
+    put_fixed(line, q.x, f.landmark);
+    line += ',';
+    put_fixed(line, q.y, f.landmark);
+  }
+  for (int i = 0; i < 3; ++i) {
+    line += ',';
+    put_fixed(line, p->position[i], f.position);
+  }
   line += '\n';
 }
 
@@ -88,6 +103,7 @@ void append_row(std::string& line, int frame, double t, const asgpose::FacePose*
 struct Args {
   std::string input, out, annotate, model, detector, times;
   int max_faces = 0, every = 1, det_size = 640, threads = -1;
+  double focal_px = 0, fov = asgpose::camera::kDefaultFovDeg;
   bool smooth = false, quiet = false;
   int flip_average = -1;  // -1: the model's default (EstimatorOptions::flip_average)
 };
@@ -98,7 +114,7 @@ const char* kUsage =
     "usage: asgpose-cli video IN [--out poses.csv] [--annotate OUT.mp4] [--model PATH]\n"
     "                    [--detector PATH] [--max-faces K] [--smooth] [--every N]\n"
     "                    [--det-size N] [--threads N] [--[no-]flip-average] [--times FILE]\n"
-    "                    [--quiet]\n";
+    "                    [--focal-px F] [--fov DEG] [--quiet]\n";
 
 int to_int(const std::string& opt, const std::string& v, int lo) {
   char* end = nullptr;
@@ -108,6 +124,17 @@ int to_int(const std::string& opt, const std::string& v, int lo) {
     usage_error("invalid value for " + opt + ": '" + v + "' (an integer >= " +
                 std::to_string(lo) + ")");
   return static_cast<int>(x);
+}
+
+// A number in [lo, hi] (typer's FloatRange for --focal-px and --fov).
+double to_double(const std::string& opt, const std::string& v, double lo, double hi) {
+  char* end = nullptr;
+  errno = 0;
+  const double x = std::strtod(v.c_str(), &end);
+  if (v.empty() || *end || errno || !std::isfinite(x) || x < lo || x > hi)
+    usage_error("invalid value for " + opt + ": '" + v + "' (a number in " + std::to_string(lo) +
+                ".." + std::to_string(hi) + ")");
+  return x;
 }
 
 Args parse(int argc, char** argv) {
@@ -128,6 +155,8 @@ Args parse(int argc, char** argv) {
     else if (s == "--every") a.every = to_int(s, value(), 1);
     else if (s == "--det-size") a.det_size = to_int(s, value(), 32);
     else if (s == "--threads") a.threads = to_int(s, value(), 0);
+    else if (s == "--focal-px") a.focal_px = to_double(s, value(), 1e-6, 1e12);
+    else if (s == "--fov") a.fov = to_double(s, value(), 1.0, 179.0);
     else if (s == "--smooth") a.smooth = true;
     else if (s == "--flip-average") a.flip_average = 1;
     else if (s == "--no-flip-average") a.flip_average = 0;
@@ -204,8 +233,19 @@ std::string lower_ext(const std::string& name) {
   return e;
 }
 
+// app/sources.py frame_time: the container's timestamp of a decoded frame (POS_MSEC after the
+// read), unless it is missing or does not increase (OpenCV 4.6 reports 0 for the frames the
+// decoder hands out after the last packet): then the previous time + step, the interval
+// between the two frames before (1 / fps until there are two).
+double frame_time(double pos_msec, int i, double previous, double step) {
+  const double t = pos_msec / 1000.0;
+  if (std::isfinite(t) && t >= 0 && (i == 0 || t > previous)) return t;
+  return i == 0 ? 0.0 : previous + step;
+}
+
 // app/sources.py VideoFile / VideoFolder / LiveCapture (without the live frame dropping):
-// frame = decode index continued across the files of a folder, time_s = its offset + i / fps.
+// frame = decode index continued across the files of a folder, time_s = its offset + the
+// frame's container time (frame_time).
 struct Source {
   cv::VideoCapture cap;
   double fps = 30.0;        // of the first file: what the smoother and the writer use
@@ -216,6 +256,8 @@ struct Source {
   double file_fps = 30.0;
   int header_frames = 0, frames_read = 0, first_index = 0;
   double time_offset = 0;
+  double last_time = 0;  // the last frame's time from its file's start (valid when frames_read)
+  double last_step = 1.0 / 30;  // the interval before it (1 / fps until two frames were read)
   int total = 0;
   bool image = false;  // a still image: one frame at time 0 (app/sources.py ImageFiles)
 
@@ -263,6 +305,8 @@ struct Source {
     const double count = cap.get(cv::CAP_PROP_FRAME_COUNT);
     header_frames = std::isfinite(count) && count > 0 ? static_cast<int>(count) : 0;
     frames_read = 0;
+    last_time = 0;
+    last_step = 1.0 / file_fps;
     path = p;
   }
 
@@ -287,7 +331,14 @@ struct Source {
       if (ok) {
         const int i = frames_read++;
         index = live ? total : first_index + i;
-        t = live ? elapsed_s : time_offset + i / file_fps;
+        if (live) {
+          t = elapsed_s;
+        } else {
+          const double ft = frame_time(cap.get(cv::CAP_PROP_POS_MSEC), i, last_time, last_step);
+          if (i > 0) last_step = ft - last_time;
+          last_time = ft;
+          t = time_offset + last_time;
+        }
         ++total;
         return true;
       }
@@ -298,7 +349,8 @@ struct Source {
       check_complete();
       if (next_file >= files.size()) return false;
       first_index += frames_read;
-      time_offset += frames_read / file_fps;
+      // app/sources.py VideoFile.end_time: one frame after the file's last.
+      time_offset += last_time + last_step;
       open_file(files[next_file++]);
     }
   }
@@ -327,6 +379,7 @@ void open_source(const std::string& spec, Source& src) {
                        std::end(kVideoExtensions));
       const double fps = src.cap.get(cv::CAP_PROP_FPS);
       src.fps = src.file_fps = std::isfinite(fps) && fps > 0 && fps < 1000 ? fps : 30.0;
+      src.last_step = 1.0 / src.file_fps;
       const double count = src.cap.get(cv::CAP_PROP_FRAME_COUNT);
       src.header_frames = std::isfinite(count) && count > 0 ? static_cast<int>(count) : 0;
       return;
@@ -515,10 +568,12 @@ int frames_in(const std::string& p) {
   return static_cast<int>(cap.get(cv::CAP_PROP_FRAME_COUNT));
 }
 
-// app/annotate.py AnnotatedVideoSink: codec by extension, writer opened on the first frame.
+// app/annotate.py AnnotatedVideoSink: codecs by extension, tried in order (the first this
+// OpenCV can write), the writer opened on the first frame.
 struct AnnotatedVideo {
   std::string path, tmp;
-  int fourcc = 0;
+  std::vector<std::string> codecs;
+  std::string codec;  // the one written
   double fps = 30;
   cv::VideoWriter writer;
   cv::Size size;
@@ -527,18 +582,31 @@ struct AnnotatedVideo {
     std::string ext = p.substr(std::min(p.size(), p.find_last_of('.') == std::string::npos
                                                       ? p.size() : p.find_last_of('.')));
     for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    if (ext == ".mp4" || ext == ".mov") fourcc = cv::VideoWriter::fourcc('m', 'p', '4', 'v');
-    else if (ext == ".avi" || ext == ".mkv") fourcc = cv::VideoWriter::fourcc('M', 'J', 'P', 'G');
+    if (ext == ".mp4" || ext == ".mov") codecs = {"avc1", "mp4v"};
+    else if (ext == ".webm") codecs = {"VP90", "VP80"};
+    else if (ext == ".avi" || ext == ".mkv") codecs = {"MJPG"};
     else
       throw Error(ExitCode::kOutputUnwritable,
-                  "annotated video must end in .mp4, .avi, .mov, .mkv: " + p);
+                  "annotated video must end in .mp4, .mov, .webm, .avi, .mkv: " + p);
     tmp = reserve_tmp(p, ext);
   }
   void write(const cv::Mat& img) {
     if (!writer.isOpened()) {
       size = img.size();
-      if (!writer.open(tmp, fourcc, fps, size))
-        throw Error(ExitCode::kOutputUnwritable, "cannot write video " + path);
+      for (const std::string& c : codecs) {
+        // FFmpeg only, like pip OpenCV (Debian's build would try GStreamer first).
+        if (writer.open(tmp, cv::CAP_FFMPEG, cv::VideoWriter::fourcc(c[0], c[1], c[2], c[3]), fps,
+                        size)) {
+          codec = c;
+          break;
+        }
+      }
+      if (!writer.isOpened()) {
+        std::string all;
+        for (const std::string& c : codecs) all += (all.empty() ? "" : ", ") + c;
+        throw Error(ExitCode::kOutputUnwritable,
+                    "cannot write video " + path + " (this OpenCV writes none of " + all + ")");
+      }
     }
     writer.write(img);
     ++frames;
@@ -579,14 +647,44 @@ cv::Point ipt(double x, double y) {
   return {static_cast<int>(std::nearbyint(x)), static_cast<int>(std::nearbyint(y))};
 }
 
-// app/annotate.py draw: box, head axes (columns of Q, forward = -back) and a label.
+// app/annotate.py _label_origin: above the box, else below, else stacked upward: the first
+// place that overlaps no label drawn before.
+cv::Point label_origin(double x0, double y0, double y1, cv::Size ts, int baseline,
+                       std::vector<cv::Rect>& taken, cv::Size frame) {
+  const int tw = ts.width, th = ts.height;
+  const int x = std::min(std::max(0, static_cast<int>(std::nearbyint(x0))),
+                         std::max(0, frame.width - tw));
+  const int above = std::max(th + 2, static_cast<int>(std::nearbyint(y0)) - 6);
+  const int below = std::min(frame.height - baseline - 2, static_cast<int>(std::nearbyint(y1)) + th + 6);
+  std::vector<int> candidates = {above, below};
+  for (int k = 1; k < 8; ++k) candidates.push_back(above - k * (th + baseline + 4));
+  for (int y : candidates) {
+    const cv::Rect r(x, y - th - 2, tw, th + baseline + 4);
+    if (y - th < 0) continue;
+    bool free = true;
+    for (const cv::Rect& o : taken)
+      if ((r & o).area() > 0) free = false;
+    if (free) {
+      taken.push_back(r);
+      return {x, y};
+    }
+  }
+  taken.emplace_back(x, above - th - 2, tw, th + baseline + 4);
+  return {x, above};
+}
+
+// app/annotate.py draw: box, landmarks, head axes (columns of Q, forward = -back), a label.
 void draw(cv::Mat& img, const std::vector<asgpose::FacePose>& poses) {
   const int h = img.rows;
   const int thick = std::max(1, static_cast<int>(std::nearbyint(h / 360.0)));
   const cv::Scalar colors[3] = {{0, 0, 255}, {0, 200, 0}, {255, 80, 0}};
+  std::vector<cv::Rect> taken;
   for (const auto& p : poses) {
     const double x0 = p.box[0], y0 = p.box[1], x1 = p.box[2], y1 = p.box[3];
     cv::rectangle(img, ipt(x0, y0), ipt(x1, y1), cv::Scalar(0, 255, 255), thick, cv::LINE_AA);
+    for (const cv::Point2d& q : p.landmarks)
+      if (std::isfinite(q.x) && std::isfinite(q.y))
+        cv::circle(img, ipt(q.x, q.y), thick + 1, cv::Scalar(0, 255, 255), -1, cv::LINE_AA);
     const cv::Matx33d Q = asgpose::geometry::to_camera_orientation(p.R);
     const double cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
     const double len = 0.6 * std::max(x1 - x0, y1 - y0);
@@ -599,8 +697,9 @@ void draw(cv::Mat& img, const std::vector<asgpose::FacePose>& poses) {
     std::snprintf(label, sizeof(label), "#%d y%+.0f p%+.0f r%+.0f", p.face_id, p.yaw, p.pitch,
                   p.roll);
     const double scale = std::max(0.4, h / 900.0);
-    const cv::Point org(static_cast<int>(std::nearbyint(x0)),
-                        std::max(12, static_cast<int>(std::nearbyint(y0)) - 6));
+    int baseline = 0;
+    const cv::Size ts = cv::getTextSize(label, cv::FONT_HERSHEY_SIMPLEX, scale, thick + 2, &baseline);
+    const cv::Point org = label_origin(x0, y0, y1, ts, baseline, taken, img.size());
     cv::putText(img, label, org, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(0, 0, 0), thick + 2,
                 cv::LINE_AA);
     cv::putText(img, label, org, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(255, 255, 255),
@@ -625,6 +724,8 @@ int print_config() {
   std::printf("smoothing.MIN_CUTOFF=%.17g\nsmoothing.BETA=%.17g\nsmoothing.D_CUTOFF=%.17g\n",
               sm.min_cutoff, sm.beta, sm.d_cutoff);
   std::printf("sources.FALLBACK_FPS=30\n");
+  std::printf("camera.FACE_HEIGHT_M=%.17g\ncamera.DEFAULT_FOV_DEG=%.17g\n",
+              asgpose::camera::kFaceHeightM, asgpose::camera::kDefaultFovDeg);
   return 0;
 }
 
@@ -665,6 +766,8 @@ int run(const Args& a) {
   if (a.threads >= 0) cv::setNumThreads(a.threads == 0 ? -1 : a.threads);
   po.fps = src.fps;
   po.detect_every = a.every;
+  po.focal_px = a.focal_px;
+  po.fov_deg = a.fov;
   asgpose::Pipeline pipe(po);
   AtomicFile csv(a.out);
   std::unique_ptr<AnnotatedVideo> video;
@@ -748,9 +851,10 @@ int run(const Args& a) {
   if (times) times->commit();
   if (video) video->commit();
   if (!a.quiet)
-    std::fprintf(stderr, "%d frames, %.1f FPS in %.1f s -> %s\n", n,
+    std::fprintf(stderr, "%d frames, %.1f FPS in %.1f s -> %s%s\n", n,
                  total_ms > 0 ? 1000.0 * n / total_ms : 0.0, total_ms / 1000.0,
-                 a.out.empty() ? "stdout" : a.out.c_str());
+                 a.out.empty() ? "stdout" : a.out.c_str(),
+                 video ? (", " + video->path + " (" + video->codec + ")").c_str() : "");
   return 0;
 }
 

@@ -115,10 +115,15 @@ std::vector<int64_t> read_onnx_input_shape(const std::string& path, const std::s
 Preprocessing preprocessing_from_metadata(const std::map<std::string, std::string>& meta);
 
 // ---------------------------------------------------------------- detector
+// YuNet's five points in frame pixels, in its order: the subject's right eye (on the image's
+// left), left eye, nose tip, right and left mouth corners (app/sinks.py LANDMARK_NAMES).
+// Doubles, computed as app/detector.py does, so that both clients print the same digits.
+using Landmarks = std::array<cv::Point2d, 5>;
+
 struct Detection {
-  cv::Vec4d box;                          // (x0, y0, x1, y1), full-frame pixels
+  cv::Vec4d box;          // (x0, y0, x1, y1), full-frame pixels
   float score = 0.f;
-  std::array<cv::Point2f, 5> landmarks;   // YuNet order (see shared/models/yunet/NOTES.md)
+  Landmarks landmarks;
 };
 
 // Same defaults as app/detector.py.
@@ -196,6 +201,7 @@ struct Tracked {
   std::vector<float> scores;
   std::vector<int> index;    // detection each came from (-1 when held)
   std::vector<int> removed;  // ids removed by this update
+  std::vector<Landmarks> landmarks;  // the detection's (NaN when none was given)
 };
 
 class Tracker {
@@ -204,6 +210,9 @@ class Tracker {
   // One detection frame: `boxes`/`scores` best first (the detector's order).
   void update(const std::vector<cv::Vec4d>& boxes, const std::vector<float>& scores,
               Tracked& out);
+  // The same with each detection's landmarks (kept per track for the held frames).
+  void update(const std::vector<cv::Vec4d>& boxes, const std::vector<float>& scores,
+              const std::vector<Landmarks>& landmarks, Tracked& out);
   // A frame without detection (--every N): tracks matched on the last detection frame.
   void hold(Tracked& out) const;
   void reset();
@@ -215,6 +224,7 @@ class Tracker {
     float score;
     int hits, misses;
     cv::Vec4d vel;  // box change per detection frame
+    Landmarks landmarks;
   };
   TrackerOptions opt_;
   std::vector<Track> tracks_, kept_;
@@ -258,6 +268,19 @@ class Smoother {
   std::vector<State> state_;  // flat and reserved: a new face reuses freed slots
 };
 
+// ---------------------------------------------------------------- head position
+// app/camera.py: the head's 3-D position from its detector box, with a pinhole camera and an
+// assumed adult face (docs/PIPELINE.md §4). An estimate: one camera cannot measure distance.
+namespace camera {
+constexpr double kFaceHeightM = 0.19;   // YuNet box height of an adult face, metres
+constexpr double kDefaultFovDeg = 60.0;  // horizontal field of view when no focal is given
+// Focal length in pixels of a `width`-pixel image with horizontal field of view `fov_deg`.
+double focal_from_fov(int width, double fov_deg = kDefaultFovDeg);
+// (x0, y0, x1, y1) box -> (x, y, z) metres in the OpenCV camera frame (x right, y down,
+// z forward); principal point at the image centre.
+cv::Vec3d head_position(const cv::Vec4d& box, int width, int height, double focal_px);
+}  // namespace camera
+
 // ---------------------------------------------------------------- pipeline
 struct FacePose {
   int face_id = -1;
@@ -266,6 +289,8 @@ struct FacePose {
   double yaw = 0, pitch = 0, roll = 0;  // degrees
   cv::Matx33d R;          // pose matrix (smoothed when smoothing is on)
   double confidence = 0;
+  Landmarks landmarks;    // the detector's five points (the last detection's on held frames)
+  cv::Vec3d position;     // head position estimate, metres, camera frame (camera::head_position)
 };
 
 struct PipelineOptions {
@@ -275,6 +300,8 @@ struct PipelineOptions {
   int detect_every = 1;  // detect on every N-th frame; the others reuse the tracks' boxes
   bool smooth = false;
   double fps = 30.0;     // time of frame i when process() is given no time: i / fps
+  double focal_px = 0;   // camera focal length in pixels; <= 0: from fov_deg and frame width
+  double fov_deg = camera::kDefaultFovDeg;
   DetectorOptions detector;
   EstimatorOptions estimator;
   TrackerOptions tracker;
