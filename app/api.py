@@ -32,13 +32,30 @@ from asgpose import geometry
 from .camera import DEFAULT_FOV_DEG, focal_from_fov, head_position
 from .detector import DET_SIZE, MIN_FACE, SCORE_THRESHOLD
 from .errors import AppError, ExitCode
+from .ortsession import DEFAULT_OPT_LEVEL
 from .pipeline import Pipeline, Stats
 from .results import FrameResult
+from .roi import RoiSettings
 from .runner import Options, build_parts, resolve_model, source_fps
 from .sinks import LANDMARK_NAMES
 
 #: Frame rate assumed by :meth:`Tracker.track` when it is given no times.
 TRACK_FPS = 30.0
+
+#: ``roi=`` of :meth:`HeadPose.tracker` and :meth:`HeadPose.open_video`.
+RoiArg = RoiSettings | bool | None
+
+
+def roi_settings(roi: RoiArg) -> RoiSettings | None:
+    """``roi=`` -> checked settings (True: the defaults) or None (off); a bad value raises
+    AppError, code 2."""
+    if roi is None or roi is False:
+        return None
+    if roi is True:
+        return RoiSettings()
+    _usage(isinstance(roi, RoiSettings), f"roi must be True, False, None or a RoiSettings, "
+                                         f"not {roi!r}")
+    return roi.check()
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,14 +229,17 @@ class HeadPose:
     execution providers, e.g. ``"cuda"`` or ``"CUDAExecutionProvider,cpu"`` (None: the CPU;
     one that this onnxruntime lacks raises AppError, code 2). ``focal_px``: the camera's focal
     length in pixels, for ``Face.position`` (None: from ``fov_deg``, the horizontal field of
-    view). The rest are the command's options of the same names.
+    view). ``opt_level`` (``--ort-opt-level``) and ``spinning`` (``--spinning``): the
+    onnxruntime session options of both models. The rest are the command's options of the
+    same names.
     """
 
     def __init__(self, model: str | Path | None = None, *, provider: str | None = None,
                  threads: int = 0, det_size: int = DET_SIZE, max_faces: int = 0,
                  flip_average: bool | None = None, focal_px: float | None = None,
                  fov_deg: float = DEFAULT_FOV_DEG, score_threshold: float = SCORE_THRESHOLD,
-                 min_face: float = MIN_FACE) -> None:
+                 min_face: float = MIN_FACE, opt_level: str = DEFAULT_OPT_LEVEL,
+                 spinning: bool | None = None) -> None:
         _usage(det_size >= 32, f"det_size must be >= 32, not {det_size}")
         _usage(max_faces >= 0, f"max_faces must be >= 0, not {max_faces}")
         _usage(threads >= 0, f"threads must be >= 0, not {threads}")
@@ -228,7 +248,8 @@ class HeadPose:
         self.options = Options(model=resolve_model(model), det_size=det_size, threads=threads,
                                max_faces=max_faces, flip_average=flip_average,
                                min_face=min_face, score_threshold=score_threshold,
-                               provider=provider, focal_px=focal_px, fov_deg=fov_deg)
+                               provider=provider, focal_px=focal_px, fov_deg=fov_deg,
+                               opt_level=opt_level, spinning=spinning)
         self.detector, self.estimator = build_parts(self.options)
 
     def focal(self, width: int) -> float:
@@ -252,7 +273,8 @@ class HeadPose:
 
     __call__ = estimate
 
-    def _pipeline(self, smooth: bool, every: int, fps: float, detect_ahead: bool) -> Pipeline:
+    def _pipeline(self, smooth: bool, every: int, fps: float, detect_ahead: bool,
+                  roi: RoiArg = None) -> Pipeline:
         from .smoothing import TrackSmoother
         from .tracker import IoUTracker
 
@@ -261,16 +283,20 @@ class HeadPose:
         return Pipeline(self.detector, self.estimator, IoUTracker(),
                         TrackSmoother(fps=fps) if smooth else None, (),
                         max_faces=o.max_faces, detect_every=every, detect_ahead=detect_ahead,
-                        focal_px=o.focal_px, fov_deg=o.fov_deg)
+                        focal_px=o.focal_px, fov_deg=o.fov_deg, roi=roi_settings(roi))
 
-    def tracker(self, smooth: bool = False, every: int = 1, fps: float = TRACK_FPS) -> Tracker:
-        """A :class:`Tracker` for frames you decode yourself (sharing these sessions)."""
-        return Tracker(self, smooth, every, fps)
+    def tracker(self, smooth: bool = False, every: int = 1, fps: float = TRACK_FPS,
+                roi: RoiArg = None) -> Tracker:
+        """A :class:`Tracker` for frames you decode yourself (sharing these sessions).
+        ``roi``: detection on a budget (``--roi-detection``): True for the defaults, a
+        :class:`asgapp.roi.RoiSettings`, or None / False (off)."""
+        return Tracker(self, smooth, every, fps, roi)
 
-    def open_video(self, source: str | Path | int, smooth: bool = False, every: int = 1
-                   ) -> Video:
-        """A :class:`Video`: a file, a folder of recordings, a URL, or a camera index."""
-        return Video(self, source, smooth, every)
+    def open_video(self, source: str | Path | int, smooth: bool = False, every: int = 1,
+                   roi: RoiArg = None) -> Video:
+        """A :class:`Video`: a file, a folder of recordings, a URL, or a camera index;
+        ``roi`` as for :meth:`tracker`."""
+        return Video(self, source, smooth, every, roi)
 
 
 class Tracker:
@@ -279,18 +305,21 @@ class Tracker:
 
     ``t``: the frame's time in seconds (the smoother uses it); None: ``n / fps`` for the
     n-th frame. ``every``: run the detector on every Nth frame (the others reuse the tracked
-    boxes). ``reset()`` forgets the tracks (a new video).
+    boxes). ``roi``: detection on a budget (:meth:`HeadPose.tracker`). ``reset()`` forgets
+    the tracks (a new video).
     """
 
     def __init__(self, head_pose: HeadPose, smooth: bool = False, every: int = 1,
-                 fps: float = TRACK_FPS) -> None:
+                 fps: float = TRACK_FPS, roi: RoiArg = None) -> None:
         _usage(fps > 0, f"fps must be > 0, not {fps}")
         self._head_pose = head_pose
         self.smooth, self.every, self.fps = smooth, every, float(fps)
+        self.roi = roi_settings(roi)
         self.reset()
 
     def reset(self) -> None:
-        self._pipeline = self._head_pose._pipeline(self.smooth, self.every, self.fps, False)
+        self._pipeline = self._head_pose._pipeline(self.smooth, self.every, self.fps, False,
+                                                   self.roi)
         self._stats = Stats()
 
     def track(self, image: np.ndarray | str | Path, t: float | None = None) -> PoseFrame:
@@ -317,13 +346,15 @@ class Video:
     """
 
     def __init__(self, head_pose: HeadPose, source: str | Path | int, smooth: bool = False,
-                 every: int = 1) -> None:
+                 every: int = 1, roi: RoiArg = None) -> None:
         from .sources import open_source
 
+        settings = roi_settings(roi)  # a bad value fails before the source opens
         self.source = open_source(source if isinstance(source, int) else str(source))
         self.fps = source_fps(self.source)
-        # The detector one frame ahead in a thread, as the command runs it (same results).
-        self._pipeline = head_pose._pipeline(smooth, every, self.fps, True)
+        # The detector one frame ahead in a thread, as the command runs it (same results;
+        # not with ROI detection, which needs the frame before's tracks).
+        self._pipeline = head_pose._pipeline(smooth, every, self.fps, True, settings)
         # The pipeline keeps no image in its results unless a sink draws; the API hands each
         # frame's image to the caller.
         self._pipeline.keep_images = True
@@ -373,7 +404,7 @@ def estimate(image: np.ndarray | str | Path, **options) -> list[Face]:
 
 
 def open_video(source: str | Path | int, *, smooth: bool = False, every: int = 1,
-               **options) -> Video:
-    """``HeadPose(**options).open_video(source, smooth, every)``: iterate it, ideally in a
-    ``with`` block."""
-    return _head_pose(options).open_video(source, smooth=smooth, every=every)
+               roi: RoiArg = None, **options) -> Video:
+    """``HeadPose(**options).open_video(source, smooth, every, roi)``: iterate it, ideally in
+    a ``with`` block."""
+    return _head_pose(options).open_video(source, smooth=smooth, every=every, roi=roi)

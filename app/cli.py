@@ -16,7 +16,7 @@ import functools  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Annotated  # noqa: E402
+from typing import Annotated, Any  # noqa: E402
 
 import typer  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402
@@ -24,6 +24,8 @@ from typer.core import TyperGroup  # noqa: E402
 from .camera import DEFAULT_FOV_DEG  # noqa: E402
 from .detector import DET_SIZE  # noqa: E402
 from .errors import EXIT_CODE_HELP, AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
+from .ortsession import DEFAULT_OPT_LEVEL  # noqa: E402
+from .roi import ROI_FULL_EVERY, ROI_MIN_SCORE, ROI_SCALE, ROI_SIZE  # noqa: E402
 
 # click's base exception, from click or from the copy newer typer releases vendor.
 _ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
@@ -167,21 +169,61 @@ FocalOpt = Annotated[float | None, typer.Option(
 FovOpt = Annotated[float, typer.Option(
     "--fov", min=1.0, max=179.0, help="The camera's horizontal field of view in degrees, "
                                       "when --focal-px is not given.")]
+RoiOpt = Annotated[bool, typer.Option(
+    "--roi-detection/--no-roi-detection",
+    help="Detection on a budget: between full-frame detections, find each tracked face "
+         "again in a small region around it (off by default; new faces are found by the "
+         "full-frame detections only).")]
+RoiSizeOpt = Annotated[int, typer.Option(
+    "--roi-size", min=32, help="Side in pixels of the detector input for one region (a "
+                               "multiple of 32).")]
+RoiScaleOpt = Annotated[float, typer.Option(
+    "--roi-scale", min=1.0, max=16.0, help="Region side / the tracked box's long side.")]
+RoiFullEveryOpt = Annotated[int, typer.Option(
+    "--roi-full-every", min=1, help="With --roi-detection: a full-frame detection at least "
+                                    "every N frames (new faces wait up to that long).")]
+RoiMinScoreOpt = Annotated[float, typer.Option(
+    "--roi-min-score", min=0.0, max=1.0,
+    help="With --roi-detection: a face found again with a lower detector score (or not "
+         "found) makes that frame a full-frame detection.")]
+OptLevelOpt = Annotated[str, typer.Option(
+    "--ort-opt-level", help="onnxruntime graph optimisation level: disable, basic, "
+                            "extended, layout, all.")]
+SpinningOpt = Annotated[bool, typer.Option(
+    "--spinning/--no-spinning", help="Let onnxruntime's threads busy-wait between operators "
+                                     "(session.intra_op.allow_spinning): less latency on "
+                                     "idle cores, stolen cores on busy ones.")]
 OutCsvOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", readable=False, help="Poses CSV (default: stdout).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
 
 
 def _options(model, det_size=DET_SIZE, threads=0, max_faces=0, smooth=False, every=1,
-             flip_average=None, provider=None, focal_px=None, fov_deg=DEFAULT_FOV_DEG):
-    from .ortsession import resolve_providers
+             flip_average=None, provider=None, focal_px=None, fov_deg=DEFAULT_FOV_DEG,
+             **tuning: Any):
+    """``runner.Options``; ``tuning``: :func:`_tuning`'s fields (ROI detection, session
+    options)."""
+    from .ortsession import opt_level, resolve_providers
     from .runner import Options, resolve_model
 
-    # An unavailable provider is a command-line error: say so before opening anything.
+    # An unavailable provider or optimisation level is a command-line error: say so before
+    # opening anything.
     resolve_providers(provider)
+    opt_level(tuning.get("opt_level"))
     return Options(model=resolve_model(model), det_size=det_size, threads=threads,
                    max_faces=max_faces, smooth=smooth, every=every, flip_average=flip_average,
-                   provider=provider, focal_px=focal_px, fov_deg=fov_deg)
+                   provider=provider, focal_px=focal_px, fov_deg=fov_deg, **tuning)
+
+
+def _tuning(opt_level: str, spinning: bool, roi: bool = False, roi_size: int = ROI_SIZE,
+            roi_scale: float = ROI_SCALE, roi_full_every: int = ROI_FULL_EVERY,
+            roi_min_score: float = ROI_MIN_SCORE) -> dict[str, Any]:
+    """The speed options -> ``runner.Options`` fields. The ROI values are checked even with
+    ROI detection off: a bad value is an error, not something silently ignored."""
+    from .roi import RoiSettings
+
+    settings = RoiSettings(roi_size, roi_scale, roi_full_every, roi_min_score).check()
+    return {"opt_level": opt_level, "spinning": spinning, "roi": settings if roi else None}
 
 
 class _Progress:
@@ -228,14 +270,15 @@ def _progress(total: int, enabled: bool | None, unit: str = "frame") -> _Progres
 def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max_faces: int,
                 smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
                 quiet: bool, flip_average: bool | None = None, provider: str | None = None,
-                focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG) -> None:
+                focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG,
+                tuning: dict[str, Any] | None = None) -> None:
     from . import runner
     from .annotate import AnnotatedVideoSink
     from .sinks import CsvSink, StdoutSink, check_outputs
     from .sources import open_source
 
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
-                    focal_px, fov_deg)
+                    focal_px, fov_deg, **(tuning or {}))
     source = open_source(source_spec)
     check_outputs(source.input_files, [out, annotate])
     parts = runner.build_parts(opts)
@@ -276,6 +319,13 @@ def video(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
+    roi: RoiOpt = False,
+    roi_size: RoiSizeOpt = ROI_SIZE,
+    roi_scale: RoiScaleOpt = ROI_SCALE,
+    roi_full_every: RoiFullEveryOpt = ROI_FULL_EVERY,
+    roi_min_score: RoiMinScoreOpt = ROI_MIN_SCORE,
+    ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
+    spinning: SpinningOpt = False,
     progress: ProgressOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -284,7 +334,9 @@ def video(
     five landmarks, head position in metres; a frame without faces is one row with empty
     pose fields). time_s is the container's timestamp of each frame."""
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
-                progress, quiet, flip_average, provider, focal_px, fov)
+                progress, quiet, flip_average, provider, focal_px, fov,
+                _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
+                        roi_min_score))
 
 
 @app.command()
@@ -303,11 +355,20 @@ def webcam(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
+    roi: RoiOpt = False,
+    roi_size: RoiSizeOpt = ROI_SIZE,
+    roi_scale: RoiScaleOpt = ROI_SCALE,
+    roi_full_every: RoiFullEveryOpt = ROI_FULL_EVERY,
+    roi_min_score: RoiMinScoreOpt = ROI_MIN_SCORE,
+    ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
+    spinning: SpinningOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
     _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
-                False, quiet, flip_average, provider, focal_px, fov)
+                False, quiet, flip_average, provider, focal_px, fov,
+                _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
+                        roi_min_score))
 
 
 @app.command()
@@ -323,6 +384,8 @@ def image(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
+    ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
+    spinning: SpinningOpt = False,
 ) -> None:
     """Poses of the faces in still images: the video command's CSV with a leading 'image'
     column."""
@@ -331,7 +394,8 @@ def image(
     from .sources import ImageFiles
 
     opts = _options(model, det_size, threads, max_faces, flip_average=flip_average,
-                    provider=provider, focal_px=focal_px, fov_deg=fov)
+                    provider=provider, focal_px=focal_px, fov_deg=fov,
+                    **_tuning(ort_opt_level, spinning))
     source = ImageFiles(list(images))
     check_outputs(source.input_files, [out])
     parts = runner.build_parts(opts)
@@ -362,6 +426,13 @@ def batch(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
+    roi: RoiOpt = False,
+    roi_size: RoiSizeOpt = ROI_SIZE,
+    roi_scale: RoiScaleOpt = ROI_SCALE,
+    roi_full_every: RoiFullEveryOpt = ROI_FULL_EVERY,
+    roi_min_score: RoiMinScoreOpt = ROI_MIN_SCORE,
+    ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
+    spinning: SpinningOpt = False,
     progress: ProgressOpt = None,
 ) -> None:
     """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""
@@ -369,7 +440,8 @@ def batch(
 
     planned = batch_mod.prepare(in_dir, out_dir)
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
-                    focal_px, fov)
+                    focal_px, fov, **_tuning(ort_opt_level, spinning, roi, roi_size, roi_scale,
+                                             roi_full_every, roi_min_score))
 
     with _progress(len(planned.todo), progress, unit="file") as bar:
         def on_file(r: batch_mod.FileResult) -> None:

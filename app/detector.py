@@ -18,6 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from asgpose import crop as crop_mod
+
 from .errors import AppError, ExitCode
 from .onnxproto import free_io_shapes
 from .ortsession import check_providers, resolve_providers, session_options
@@ -90,6 +92,22 @@ def to_blob(image_bgr: np.ndarray, det_size: int) -> tuple[np.ndarray, float]:
     return blob, scale
 
 
+def region_blob(image_bgr: np.ndarray, region: np.ndarray, size: int
+                ) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """A square region -> ``(1, 3, size, size)`` float32 blob, the factor frame -> network
+    pixels and the region's corner: network pixel ``u`` is frame pixel ``u / scale + x0``.
+
+    The same resampling as the pose crop (``asgpose.crop.crop``; the C++ client has a copy
+    that gives the same pixels), not ``cv2.resize`` of a slice: a region may extend past
+    the frame's edges, and the C++ client's OpenCV 4.6 would resample a slice differently.
+    """
+    x0, y0, x1, _ = (float(v) for v in np.asarray(region, np.float64).reshape(4))
+    img = crop_mod.crop(image_bgr, np.asarray(region, np.float64), size)
+    blob = np.ascontiguousarray(img.transpose(2, 0, 1)[None], np.float32)
+    # crop_affine's x factor, size / (x1 - x0): the inverse of the warp's own mapping.
+    return blob, size / max(x1 - x0, 1e-6), (x0, y0)
+
+
 def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """IoU of every pair: ``(N, 4)`` x ``(M, 4)`` xyxy -> ``(N, M)``; 0 for empty unions."""
     a = np.asarray(a, np.float64).reshape(-1, 4)
@@ -121,8 +139,11 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float = NMS_IOU) -
 
 def decode(outputs: dict[str, np.ndarray], net_w: int, net_h: int, scale: float,
            score_threshold: float = SCORE_THRESHOLD, iou_threshold: float = NMS_IOU,
-           min_face: float = MIN_FACE) -> Detections:
-    """Raw YuNet outputs (names ``cls_8`` ... ``kps_32``) -> detections in frame pixels."""
+           min_face: float = MIN_FACE, offset: tuple[float, float] = (0.0, 0.0)
+           ) -> Detections:
+    """Raw YuNet outputs (names ``cls_8`` ... ``kps_32``) -> detections in frame pixels:
+    network pixels ``/ scale + offset`` (``offset``: a region's top-left corner, see
+    :meth:`YuNet.detect_region`; the full frame has none)."""
     boxes, scores, kps = [], [], []
     for s in STRIDES:
         cols = net_w // s
@@ -146,6 +167,10 @@ def decode(outputs: dict[str, np.ndarray], net_w: int, net_h: int, scale: float,
         return Detections.empty()
     det = Detections(np.concatenate(boxes) / scale, np.concatenate(scores),
                      np.concatenate(kps) / scale)
+    if offset != (0.0, 0.0):
+        ox, oy = float(offset[0]), float(offset[1])
+        det.boxes += np.array([ox, oy, ox, oy])
+        det.landmarks += np.array([ox, oy])
     side = np.minimum(det.boxes[:, 2] - det.boxes[:, 0], det.boxes[:, 3] - det.boxes[:, 1])
     det = det.take(np.nonzero(side >= min_face)[0])
     return det.take(nms(det.boxes, det.scores, iou_threshold))
@@ -163,14 +188,16 @@ class YuNet:
                  score_threshold: float = SCORE_THRESHOLD, iou_threshold: float = NMS_IOU,
                  min_face: float = MIN_FACE, threads: int = 0,
                  spinning: bool | None = None,
-                 providers: str | Sequence[str] | None = None) -> None:
+                 providers: str | Sequence[str] | None = None,
+                 optimization: str | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path) if model_path else default_yunet_path()
         provider_list = resolve_providers(providers)
+        # Outside the try below: a bad option is a usage error, not a broken model file.
+        opts = session_options(threads, spinning, optimization)
         try:
             data = path.read_bytes()
-            opts = session_options(threads, spinning)
             self.session = ort.InferenceSession(free_io_shapes(data), opts,
                                                 providers=provider_list)
         except Exception as e:  # onnxruntime raises several unrelated types
@@ -187,9 +214,23 @@ class YuNet:
 
     def detect(self, frame_bgr: np.ndarray) -> Detections:
         blob, scale = to_blob(frame_bgr, self.det_size)
+        return self._decoded(blob, scale)
+
+    def detect_region(self, frame_bgr: np.ndarray, region: np.ndarray, size: int
+                      ) -> Detections:
+        """Faces inside ``region`` (x0, y0, x1, y1, square, frame pixels; may reach outside
+        the frame, which reads as black): the region resampled onto ``size`` x ``size``
+        (a multiple of 32) by :func:`asgpose.crop.crop`, the crop the pose model gets too,
+        and the detections mapped back to frame pixels. ``docs/PIPELINE.md`` §2, "Detection
+        on a budget"."""
+        blob, scale, offset = region_blob(frame_bgr, region, size)
+        return self._decoded(blob, scale, offset)
+
+    def _decoded(self, blob: np.ndarray, scale: float,
+                 offset: tuple[float, float] = (0.0, 0.0)) -> Detections:
         outs = self.session.run(self.output_names, {"input": blob})
         return decode(dict(zip(self.output_names, outs, strict=True)), blob.shape[3],
                       blob.shape[2], scale, self.score_threshold, self.iou_threshold,
-                      self.min_face)
+                      self.min_face, offset)
 
     __call__ = detect

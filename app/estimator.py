@@ -19,6 +19,7 @@ from asgpose import crop as crop_mod
 from asgpose import geometry, preprocess
 
 from .errors import AppError, ExitCode
+from .onnxproto import op_types
 from .ortsession import check_providers, resolve_providers, session_options
 
 DEFAULT_MODEL_FILE = "asgpose_default.onnx"
@@ -58,6 +59,26 @@ def flip_averaged(run: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.
     out = run(np.concatenate([x, np.ascontiguousarray(x[..., ::-1])]))
     k = len(x)
     return geometry.flip_average(out[:k], out[k:])
+
+
+#: Operators that name how a model is quantised (:func:`quantization_of`). Dynamic
+#: quantisation computes each activation's int8 scale from the whole batch at run time.
+DYNAMIC_QUANT_OPS = frozenset({"DynamicQuantizeLinear", "ConvInteger", "MatMulInteger"})
+QOPERATOR_OPS = frozenset({"QLinearConv", "QLinearMatMul", "QGemm", "QLinearAdd"})
+QDQ_OPS = frozenset({"QuantizeLinear", "DequantizeLinear"})
+
+
+def quantization_of(ops: set[str]) -> str | None:
+    """``"dynamic"``, ``"QOperator"``, ``"QDQ"`` or None (a float model), from the graph's
+    operator types. Checked in that order: a QOperator graph also has QuantizeLinear at its
+    input, and a dynamic one may have QDQ weights."""
+    if ops & DYNAMIC_QUANT_OPS:
+        return "dynamic"
+    if ops & QOPERATOR_OPS:
+        return "QOperator"
+    if QDQ_OPS <= ops:
+        return "QDQ"
+    return None
 
 
 #: Accepted crop sides S (``asgpose.input_size`` or the declared input), as in the C++ client.
@@ -126,20 +147,31 @@ class PoseEstimator:
     (:func:`asgpose.geometry.flip_average`): one batch of twice the crops. None: the model's
     own default, its ``asgpose.flip_average`` metadata (off when absent). ``providers``:
     onnxruntime execution providers (``asgapp.ortsession.resolve_providers``; None: the CPU).
+    ``threads``, ``spinning``, ``optimization``: the session options
+    (``asgapp.ortsession.session_options``).
+
+    An int8 model (``quantization``: QDQ or QOperator, as ``onnxruntime.quantization``
+    writes them, float input and outputs) runs as the float model does. A dynamically
+    quantised one runs each crop on its own: its int8 scales come from the whole batch, so
+    a face's pose would depend on the other faces of the frame.
     """
 
     def __init__(self, model_path: str | Path, threads: int = 0,
                  spinning: bool | None = None, flip_average: bool | None = None,
-                 providers: str | Sequence[str] | None = None) -> None:
+                 providers: str | Sequence[str] | None = None,
+                 optimization: str | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
         if not path.is_file():
             raise AppError(ExitCode.MODEL_INVALID, f"model not found: {path}")
         provider_list = resolve_providers(providers)
-        opts = session_options(threads, spinning)
+        opts = session_options(threads, spinning, optimization)
         try:
+            # From the path, not the bytes: a model with external data finds its files.
             self.session = ort.InferenceSession(str(path), opts, providers=provider_list)
+            #: None (float), "QDQ", "QOperator" or "dynamic" (:func:`quantization_of`).
+            self.quantization = quantization_of(op_types(path.read_bytes()))
         except Exception as e:  # onnxruntime raises several unrelated types
             raise AppError(ExitCode.MODEL_INVALID,
                            f"cannot load model {path}: not a valid ONNX file ({e})") from e
@@ -154,6 +186,13 @@ class PoseEstimator:
         if "matrix" not in outputs:
             raise AppError(ExitCode.MODEL_INVALID,
                            f"{path}: expected an output 'matrix' (B, 3, 3), got {sorted(outputs)}")
+        # The contract's float32 tensors (a quantised model keeps them): the runtime feeds
+        # float32, and an fp16 or uint8 input would only fail, less clearly, on the dry run.
+        for what, t in (("input 'input'", inputs[0].type), ("output 'matrix'",
+                                                             outputs["matrix"].type)):
+            if t != "tensor(float)":
+                raise AppError(ExitCode.MODEL_INVALID,
+                               f"{path}: {what} must be float32 (tensor(float)), not {t}")
         meta = self.session.get_modelmeta().custom_metadata_map
         shape = inputs[0].shape
         self.input_size = input_size_from(meta, shape, path)
@@ -161,8 +200,9 @@ class PoseEstimator:
         self.flip_average = self.spec.flip_average if flip_average is None else flip_average
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
-        # A model exported with a fixed batch of 1 still works, one face per run.
-        self.max_batch = 1 if shape[0] == 1 else 0
+        # A model exported with a fixed batch of 1 still works, one face per run; so does a
+        # dynamically quantised one, whose results would otherwise depend on the batch.
+        self.max_batch = 1 if shape[0] == 1 or self.quantization == "dynamic" else 0
         self.metadata = dict(meta)
         self._check_runs()
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 # Field numbers from onnx.proto3.
 _MODEL_GRAPH = 7
+_GRAPH_NODE = 1
+_NODE_OP_TYPE = 4
 _GRAPH_INPUT, _GRAPH_OUTPUT, _GRAPH_VALUE_INFO = 11, 12, 13
 _VALUE_INFO_TYPE = 2
 _TYPE_TENSOR = 1
@@ -100,3 +102,19 @@ def free_io_shapes(model_bytes: bytes) -> bytes:
                             _GRAPH_VALUE_INFO: None})
 
     return _rewrite(model_bytes, {_MODEL_GRAPH: graph})
+
+
+def op_types(model_bytes: bytes) -> set[str]:
+    """The operator types of a serialized ModelProto's main graph (``Conv``, ``QLinearConv``,
+    ...): how a model is quantised, without the ``onnx`` package. Subgraphs are not read."""
+    out: set[str] = set()
+    for field, wire, _, graph in _fields(model_bytes):
+        if field != _MODEL_GRAPH or wire != 2:
+            continue
+        for gf, gw, _, node in _fields(graph):
+            if gf != _GRAPH_NODE or gw != 2:
+                continue
+            for nf, nw, _, op in _fields(node):
+                if nf == _NODE_OP_TYPE and nw == 2:
+                    out.add(op.decode("utf-8", "replace"))
+    return out

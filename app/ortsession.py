@@ -6,13 +6,44 @@ from collections.abc import Sequence
 
 #: onnxruntime's worker threads busy-wait between ops by default. With the detector and
 #: the pose model running in parallel (detect-ahead) on few cores, spinning threads steal
-#: the cores the other session needs, so it is off.
+#: the cores the other session needs, so it is off (``--spinning`` turns it on: on an idle
+#: machine it saves the threads' wake-up latency, which ``scripts/bench_app.py`` measures).
 ALLOW_SPINNING = False
 
+#: ``--ort-opt-level`` names -> ``onnxruntime.GraphOptimizationLevel`` member names.
+#: ``all`` is onnxruntime's own default; ``layout`` exists from onnxruntime 1.2x on.
+OPT_LEVELS = {
+    "disable": "ORT_DISABLE_ALL",
+    "basic": "ORT_ENABLE_BASIC",
+    "extended": "ORT_ENABLE_EXTENDED",
+    "layout": "ORT_ENABLE_LAYOUT",
+    "all": "ORT_ENABLE_ALL",
+}
+DEFAULT_OPT_LEVEL = "all"
 
-def session_options(threads: int = 0, spinning: bool | None = None):
+
+def opt_level(name: str | None):
+    """``--ort-opt-level`` -> ``onnxruntime.GraphOptimizationLevel``; None: ``all``. An unknown
+    name, or one this onnxruntime lacks, is a usage error (exit code 2), one line."""
+    import onnxruntime as ort
+
+    from .errors import AppError, ExitCode
+
+    key = (name or DEFAULT_OPT_LEVEL).strip().lower()
+    member = getattr(ort.GraphOptimizationLevel, OPT_LEVELS.get(key, ""), None)
+    if member is None:
+        have = [k for k, v in OPT_LEVELS.items() if hasattr(ort.GraphOptimizationLevel, v)]
+        raise AppError(ExitCode.USAGE, f"unknown onnxruntime graph optimisation level "
+                                       f"'{name}' (one of {', '.join(have)})")
+    return member
+
+
+def session_options(threads: int = 0, spinning: bool | None = None,
+                    optimization: str | None = None):
     """``onnxruntime.SessionOptions``: ``threads`` intra-op threads (0: onnxruntime's
-    default), one inter-op thread, warnings silenced; ``spinning`` None: ALLOW_SPINNING."""
+    default), one inter-op thread, warnings silenced; ``spinning`` None: ALLOW_SPINNING
+    (``session.intra_op.allow_spinning``); ``optimization``: an ``OPT_LEVELS`` name (None:
+    ``all``)."""
     import onnxruntime as ort
 
     if spinning is None:
@@ -21,6 +52,7 @@ def session_options(threads: int = 0, spinning: bool | None = None):
     opts.log_severity_level = 3
     opts.intra_op_num_threads = int(threads)
     opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = opt_level(optimization)
     opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
     return opts
 

@@ -17,6 +17,7 @@ import numpy as np
 from .camera import DEFAULT_FOV_DEG, focal_from_fov, head_position
 from .prefetch import iter_ahead
 from .results import FrameResult
+from .roi import RoiDetection, RoiSettings
 
 STAGES = ("decode", "detect", "pose", "track", "smooth", "write")
 
@@ -26,6 +27,10 @@ class Stats:
     frames: int = 0
     faces: int = 0
     detected_frames: int = 0
+    #: Detection frames served by regions around the tracked faces (ROI detection), and
+    #: by the full frame: both stay 0 without ROI detection.
+    roi_frames: int = 0
+    full_frames: int = 0
     wall_s: float = 0.0
     stage_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
 
@@ -39,8 +44,11 @@ class Stats:
 
     def summary(self) -> str:
         ms = " ".join(f"{k} {v:.1f}" for k, v in self.stage_ms().items())
+        roi = (f"; ROI detection on {self.roi_frames} of "
+               f"{self.roi_frames + self.full_frames} detection frames"
+               if self.roi_frames + self.full_frames else "")
         return (f"{self.frames} frames, {self.faces} faces, {self.fps:.1f} FPS in "
-                f"{self.wall_s:.1f} s; ms/frame: {ms}")
+                f"{self.wall_s:.1f} s; ms/frame: {ms}{roi}")
 
 
 class Pipeline:
@@ -53,11 +61,15 @@ class Pipeline:
     removed, landmarks; ``smoother(ids, R, t)`` and ``smoother.forget(ids)``; sinks
     ``write(result)``. ``focal_px``: the camera's focal length in pixels for the head
     position (None: from ``fov_deg`` and each frame's width, :mod:`asgapp.camera`).
+    ``roi``: :class:`asgapp.roi.RoiSettings` for detection on a budget (the detector then
+    needs ``detect_region`` and the tracker ``predicted_live``); None: the full frame on
+    every detection frame.
     """
 
     def __init__(self, detector, estimator, tracker, smoother=None, sinks: Iterable = (),
                  max_faces: int = 0, detect_every: int = 1, detect_ahead: bool = False,
-                 focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG) -> None:
+                 focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG,
+                 roi: RoiSettings | None = None) -> None:
         self.detector = detector
         self.estimator = estimator
         self.tracker = tracker
@@ -67,7 +79,10 @@ class Pipeline:
         self.detect_every = max(1, int(detect_every))
         #: Run the detector one frame ahead in a thread (overlaps detection with pose).
         #: Results are identical: detection depends on the frame only.
-        self.detect_ahead = detect_ahead
+        #: Not with ROI detection: its regions come from the tracks of the frame before,
+        #: which a thread one frame ahead does not have yet.
+        self.detect_ahead = detect_ahead and roi is None
+        self.roi = RoiDetection(detector, roi) if roi is not None else None
         self.keep_images = any(getattr(s, "needs_image", False) for s in self.sinks)
         self.focal_px = focal_px
         self.fov_deg = fov_deg
@@ -84,7 +99,7 @@ class Pipeline:
         img = frame.image
         if self._wants_detection(stats.frames):
             if det is None:
-                det = self.detector(img)
+                det = self._detect(img, stats)
             boxes, scores = det.boxes, det.scores
             landmarks = getattr(det, "landmarks", None)
             if self.max_faces > 0:
@@ -119,6 +134,16 @@ class Pipeline:
         return FrameResult(frame.index, frame.time_s, tr.ids, tr.boxes, tr.scores, R, euler,
                            poses.confidence, img if self.keep_images else None,
                            getattr(frame, "origin", ""), tr.landmarks, position)
+
+    def _detect(self, img: np.ndarray, stats: Stats):
+        if self.roi is None:
+            return self.detector(img)
+        det, full = self.roi.detect(img, stats.frames, self.tracker.predicted_live())
+        if full:
+            stats.full_frames += 1
+        else:
+            stats.roi_frames += 1
+        return det
 
     def frames(self, source: Iterable, stats: Stats) -> Iterator[FrameResult]:
         """Each frame of ``source`` through the parts, in order, counted in ``stats`` (what the

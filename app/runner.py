@@ -16,12 +16,14 @@ from typing import TYPE_CHECKING
 from .camera import DEFAULT_FOV_DEG
 from .detector import DET_SIZE, MIN_FACE, SCORE_THRESHOLD
 from .errors import AppError, ExitCode
+from .ortsession import DEFAULT_OPT_LEVEL
 
 if TYPE_CHECKING:
     from .detector import YuNet
     from .estimator import PoseEstimator
     from .pipeline import Pipeline, Stats
     from .results import FrameResult
+    from .roi import RoiSettings
     from .sinks import Sink
 
     Parts = tuple[YuNet, PoseEstimator]
@@ -51,6 +53,15 @@ class Options:
     focal_px: float | None = None
     #: Horizontal field of view assumed when ``focal_px`` is None (``asgapp.camera``).
     fov_deg: float = DEFAULT_FOV_DEG
+    #: Detection on a budget (``asgapp.roi``): regions around the tracked faces between
+    #: full-frame detections; None: the full frame on every detection frame (the default
+    #: until ``scripts/check_roi_detection.py`` has shown it keeps the faces).
+    roi: RoiSettings | None = None
+    #: onnxruntime threads busy-wait between ops (``session.intra_op.allow_spinning``);
+    #: None: ``ortsession.ALLOW_SPINNING`` (off).
+    spinning: bool | None = None
+    #: onnxruntime graph optimisation level (``ortsession.OPT_LEVELS``).
+    opt_level: str = DEFAULT_OPT_LEVEL
 
 
 def resolve_model(model: str | Path | None) -> Path:
@@ -76,9 +87,11 @@ def build_parts(opts: Options) -> Parts:
     from .estimator import PoseEstimator
 
     estimator = PoseEstimator(opts.model, threads=opts.threads, flip_average=opts.flip_average,
-                              providers=opts.provider)
+                              providers=opts.provider, spinning=opts.spinning,
+                              optimization=opts.opt_level)
     detector = YuNet(det_size=opts.det_size, threads=opts.threads, min_face=opts.min_face,
-                     score_threshold=opts.score_threshold, providers=opts.provider)
+                     score_threshold=opts.score_threshold, providers=opts.provider,
+                     spinning=opts.spinning, optimization=opts.opt_level)
     return detector, estimator
 
 
@@ -92,7 +105,7 @@ def make_pipeline(opts: Options, parts: Parts, sinks: list[Sink], fps: float) ->
                     TrackSmoother(fps=fps) if opts.smooth else None, sinks,
                     max_faces=opts.max_faces, detect_every=opts.every,
                     detect_ahead=opts.detect_ahead, focal_px=opts.focal_px,
-                    fov_deg=opts.fov_deg)
+                    fov_deg=opts.fov_deg, roi=opts.roi)
 
 
 def run(opts: Options, parts: Parts, source: Iterable, sinks: Iterable[Callable[[], Sink]],

@@ -136,6 +136,13 @@ class IoUTracker:
         return Tracked(det_ids[order], boxes[order], scores[order], order.astype(np.int64),
                        removed, lms[order])
 
+    def predicted_live(self) -> np.ndarray:
+        """``(T, 4)`` predicted boxes (:meth:`Track.predicted`) of the tracks seen on the last
+        detection frame (``misses == 0``), in track order: where ROI detection
+        (:mod:`asgapp.roi`) looks for them on the next detection frame."""
+        return np.array([t.predicted() for t in self.tracks if t.misses == 0],
+                        np.float64).reshape(-1, 4)
+
     def hold(self) -> Tracked:
         """Tracks seen on the last detection frame, unchanged (for frames not detected)."""
         live = sorted((t for t in self.tracks if t.misses == 0), key=lambda t: t.id)

@@ -102,3 +102,102 @@ def test_flip_average_default_comes_from_the_model(model, tmp_path):
     with pytest.raises(AppError) as e:
         PoseEstimator(bad)
     assert e.value.code == ExitCode.MODEL_INVALID and "flip_average" in str(e.value)
+
+
+def _quantised(src, out, fmt: str):
+    """The stand-in through onnxruntime.quantization: static QDQ or QOperator (calibrated on
+    random crops, preprocessed as the runtime does), or dynamic."""
+    q = pytest.importorskip("onnxruntime.quantization")
+    pytest.importorskip("onnx")
+    if fmt == "dynamic":
+        q.quantize_dynamic(str(src), str(out), weight_type=q.QuantType.QInt8)
+        return out
+
+    class Reader(q.CalibrationDataReader):
+        def __init__(self):
+            rng = np.random.default_rng(0)
+            est = PoseEstimator(src, threads=1)
+            self.it = iter([{"input": est.to_input(rng.integers(0, 255, (8, 48, 48, 3),
+                                                                dtype=np.uint8))}
+                            for _ in range(2)])
+
+        def get_next(self):
+            return next(self.it, None)
+
+    q.quantize_static(str(src), str(out), Reader(), quant_format=getattr(q.QuantFormat, fmt),
+                      per_channel=False, weight_type=q.QuantType.QInt8,
+                      activation_type=q.QuantType.QUInt8)
+    return out
+
+
+@pytest.mark.parametrize("fmt", ["QDQ", "QOperator", "dynamic"])
+def test_quantised_models_with_the_contract_run(model, tmp_path, fmt):
+    """int8 files from onnxruntime.quantization keep the float input and outputs and the
+    metadata: the estimator runs them as the float model. A dynamic one runs crop by crop,
+    so that a face's pose does not depend on the other faces of its batch."""
+    est = PoseEstimator(_quantised(model, tmp_path / f"{fmt}.onnx", fmt), threads=1)
+    ref = PoseEstimator(model, threads=1)
+    assert est.quantization == fmt and ref.quantization is None
+    assert est.input_size == 48 and est.max_batch == (1 if fmt == "dynamic" else 0)
+    rng = np.random.default_rng(2)
+    img = rng.integers(0, 255, (200, 300, 3), dtype=np.uint8)
+    # Crops inside the image: black borders are outside what the calibration saw.
+    boxes = np.array([[60, 60, 110, 120], [150, 40, 220, 120]], float)
+    got = est.estimate(img, boxes)
+    assert np.allclose(got.R @ got.R.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+    # int8 of the stand-in: near the float poses (about 1 degree here), not equal.
+    assert np.abs(got.euler_deg - ref.estimate(img, boxes).euler_deg).max() < 5
+    one = est.estimate(img, boxes[1:])
+    np.testing.assert_allclose(one.R[0], got.R[1], atol=1e-6)
+
+
+def test_non_float_inputs_are_refused(tmp_path):
+    """A float16 (or uint8) input is not the contract: exit code 7 with the reason."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    from asgpose.preprocess import metadata
+
+    nodes = [helper.make_node("ReduceMean", ["input"], ["m"], axes=[2, 3], keepdims=0),
+             helper.make_node("Cast", ["m"], ["mf"], to=TensorProto.FLOAT),
+             helper.make_node("Unsqueeze", ["mf", "ax"], ["u"]),
+             helper.make_node("MatMul", ["u", "ones"], ["matrix"])]
+    graph = helper.make_graph(
+        nodes, "fp16", [helper.make_tensor_value_info("input", TensorProto.FLOAT16,
+                                                      ["B", 3, 48, 48])],
+        [helper.make_tensor_value_info("matrix", TensorProto.FLOAT, ["B", 3, 3])],
+        [numpy_helper.from_array(np.array([2], np.int64), "ax"),
+         numpy_helper.from_array(np.ones((1, 3), np.float32), "ones")])
+    m = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    for k, v in metadata(48).items():
+        m.metadata_props.add(key=k, value=v)
+    onnx.save(m, str(tmp_path / "fp16.onnx"))
+    with pytest.raises(AppError) as e:
+        PoseEstimator(tmp_path / "fp16.onnx")
+    assert e.value.code == ExitCode.MODEL_INVALID
+    assert "input 'input' must be float32 (tensor(float)), not tensor(float16)" in e.value.message
+
+
+def test_session_options_are_settable(model):
+    import onnxruntime as ort
+    from asgapp.ortsession import OPT_LEVELS, opt_level, session_options
+
+    for name, member in OPT_LEVELS.items():
+        if hasattr(ort.GraphOptimizationLevel, member):
+            assert opt_level(name) == getattr(ort.GraphOptimizationLevel, member)
+    opts = session_options(2, spinning=True, optimization="basic")
+    assert opts.intra_op_num_threads == 2
+    assert opts.graph_optimization_level == ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "1"
+    assert session_options().get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    with pytest.raises(AppError) as e:
+        opt_level("fastest")
+    assert e.value.code == ExitCode.USAGE
+    # Every level gives the same poses (the optimisations are exact rewrites here).
+    rng = np.random.default_rng(3)
+    crops = rng.integers(0, 255, (2, 48, 48, 3), dtype=np.uint8)
+    want = PoseEstimator(model, threads=1).infer(crops)
+    for name in ("disable", "extended"):
+        got = PoseEstimator(model, threads=1, optimization=name, spinning=True).infer(crops)
+        np.testing.assert_allclose(got, want, atol=1e-5)

@@ -227,6 +227,12 @@ def test_constants_match_python(cpp_build: Path) -> None:
 
     assert float(cfg["camera.FACE_HEIGHT_M"]) == camera.FACE_HEIGHT_M
     assert float(cfg["camera.DEFAULT_FOV_DEG"]) == camera.DEFAULT_FOV_DEG
+    from asgapp import roi
+
+    assert int(cfg["roi.ROI_SIZE"]) == roi.ROI_SIZE
+    assert float(cfg["roi.ROI_SCALE"]) == roi.ROI_SCALE
+    assert int(cfg["roi.ROI_FULL_EVERY"]) == roi.ROI_FULL_EVERY
+    assert float(cfg["roi.ROI_MIN_SCORE"]) == roi.ROI_MIN_SCORE
 
 
 def test_csv_header_matches_python(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
@@ -275,6 +281,80 @@ def test_video_parity_single_face(cpp_build: Path, standin_model: Path, tmp_path
 def test_video_parity_synth_clip(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:
     video = committed_path("samples", "synth_clip.mp4")
     both(cpp_build, tmp_path, video, standin_model)
+
+
+def test_video_parity_roi_detection(cpp_build: Path, standin_model: Path,
+                                    tmp_path: Path) -> None:
+    """Detection on a budget, mirrored: the same frames get regions or the full frame (the
+    rows would differ otherwise), and the regions the same pixels (asgapp.roi.region_box's
+    grid), so the boxes agree to the last digit instead of drifting apart."""
+    video = committed_path("samples", "synth_clip.mp4")
+    both(cpp_build, tmp_path, video, standin_model, "--roi-detection")
+    _, rows = read_rows(tmp_path / "py.csv")
+    assert sum(1 for r in rows if r["face_id"]) == 160  # every face of the clip
+    both(cpp_build, tmp_path, video, standin_model, "--roi-detection", "--roi-size", "96",
+         "--roi-scale", "1.7", "--roi-full-every", "4", "--roi-min-score", "0.8",
+         "--every", "2", "--max-faces", "1")
+
+
+@pytest.mark.parametrize("args", [["--roi-size", "100"], ["--roi-size", "16"],
+                                  ["--roi-scale", "0.5"], ["--roi-full-every", "0"],
+                                  ["--roi-min-score", "1.5"]])
+def test_bad_roi_option_same_exit_code(cpp_build: Path, standin_model: Path, tmp_path: Path,
+                                       args: list[str]) -> None:
+    video = _noise_clip(tmp_path, frames=2)
+    for who, run in (("py", run_py), ("cpp", lambda *a: run_cpp(cpp_build, *a))):
+        r = run("video", str(video), "--out", str(tmp_path / "p.csv"), "--model",
+                str(standin_model), *args)
+        _one_line(who, r, 2)
+        assert not (tmp_path / "p.csv").exists()
+
+
+def test_cpp_runs_flip_averaging_as_one_batch(cpp_build: Path, tmp_path: Path) -> None:
+    """The shipped model passes the load-time check, so its crop and mirror go through
+    cv::dnn as one batch of 2 (test_flip_average_parity: the same poses as Python); with
+    flip averaging off nothing is batched."""
+    shipped = str(committed_path("app", "models", "asgpose_default.onnx"))
+    tool = str(cpp_build / "tests" / "asgpose_bench_model")
+    for flip, want in (("1", "flip=1 flip_batched=1"), ("0", "flip=0 flip_batched=0")):
+        r = subprocess.run([tool, shipped, "--runs", "1", "--threads", "1", "--flip", flip],
+                           capture_output=True, text=True, timeout=120, env=_env())
+        assert r.returncode == 0 and want in r.stdout, (r.stdout, r.stderr)
+    r = subprocess.run([tool, shipped, "--runs", "1", "--threads", "1", "--flip", "1",
+                        "--flip-batch", "0"], capture_output=True, text=True, timeout=120,
+                       env=_env())
+    assert "flip_batched=0" in r.stdout
+
+
+def test_quantised_model_runs_in_python_and_is_one_line_in_cpp(cpp_build: Path,
+                                                              standin_model: Path,
+                                                              tmp_path: Path) -> None:
+    """An int8 file (QDQ, as asgexport.quantize writes it): asgapp runs it; Debian's
+    cv::dnn cannot, and says why in one line, exit code 7."""
+    q = pytest.importorskip("onnxruntime.quantization")
+    import onnx
+
+    class Reader(q.CalibrationDataReader):
+        def __init__(self) -> None:
+            rng = np.random.default_rng(0)
+            self.it = iter([{"input": rng.normal(size=(2, 3, 224, 224)).astype(np.float32)}])
+
+        def get_next(self):
+            return next(self.it, None)
+
+    path = tmp_path / "int8.onnx"
+    q.quantize_static(str(standin_model), str(path), Reader(), quant_format=q.QuantFormat.QDQ,
+                      weight_type=q.QuantType.QInt8, activation_type=q.QuantType.QUInt8)
+    m = onnx.load(str(path))
+    m.metadata_props.add(key="asgpose.quantization", value="int8 QDQ (onnxruntime)")
+    onnx.save(m, str(path))
+    video = _noise_clip(tmp_path, frames=2)
+    rp = run_py("video", str(video), "--out", str(tmp_path / "p.csv"), "--model", str(path))
+    assert rp.returncode == 0, rp.stderr
+    rc = run_cpp(cpp_build, "video", str(video), "--out", str(tmp_path / "c.csv"), "--model",
+                 str(path))
+    _one_line("cpp", rc, 7)
+    assert "quantised (asgpose.quantization=int8 QDQ (onnxruntime))" in rc.stderr
 
 
 def test_video_parity_options(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:

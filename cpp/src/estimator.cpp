@@ -36,10 +36,18 @@ int input_size_from(const Preprocessing& pp, const std::vector<int64_t>& shape,
 struct Estimator::Impl {
   Preprocessing pp;
   bool flip_average = false;
+  bool batch2 = false;  // flip averaging as one batch of 2 (checked at load time)
   cv::dnn::Net net;
   std::vector<std::string> out_names{"matrix"};
-  cv::Mat crop, mirrored, blob;
+  cv::Mat crop, mirrored, blob, blob2;
   std::vector<cv::Mat> outs;
+
+  static cv::Matx33d raw_at(const cv::Mat& m, int k) {
+    const float* p = m.ptr<float>() + 9 * k;
+    cv::Matx33d raw;
+    for (int i = 0; i < 9; ++i) raw.val[i] = p[i];
+    return raw;
+  }
 
   // One forward pass of a crop: the raw "matrix" output.
   cv::Matx33d infer(const cv::Mat& crop_bgr) {
@@ -49,10 +57,46 @@ struct Estimator::Impl {
     const cv::Mat& m = outs[0];
     if (m.total() != 9 || m.depth() != CV_32F)
       throw Error(ExitCode::kModelInvalid, "pose model output 'matrix' is not (1, 3, 3) float32");
-    const float* p = m.ptr<float>();
-    cv::Matx33d raw;
-    for (int i = 0; i < 9; ++i) raw.val[i] = p[i];
-    return raw;
+    return raw_at(m, 0);
+  }
+
+  // The crop and its mirror in one forward of a batch of 2 (app/estimator.py flip_averaged,
+  // which batches them the same way). False when the output is not 2 x 9 floats.
+  bool infer_pair(const cv::Mat& crop_bgr, const cv::Mat& mirrored_bgr, cv::Matx33d& raw,
+                  cv::Matx33d& raw_mirrored) {
+    const int s = crop_bgr.rows;
+    const int sizes[4] = {2, 3, s, s};
+    if (blob2.dims != 4 || blob2.size[0] != 2 || blob2.size[2] != s || blob2.size[3] != s)
+      blob2.create(4, sizes, CV_32F);
+    // to_input writes each half in place: headers of the right shape over blob2's memory.
+    const int one[4] = {1, 3, s, s};
+    cv::Mat first(4, one, CV_32F, blob2.ptr<float>(0)), second(4, one, CV_32F, blob2.ptr<float>(1));
+    to_input(crop_bgr, pp, first);
+    to_input(mirrored_bgr, pp, second);
+    net.setInput(blob2);
+    net.forward(outs, out_names);
+    // OpenCV 4.6 reports (2, 3, 1, 3) for the exported graphs: 18 floats in (2, 3, 3) order.
+    const cv::Mat& m = outs[0];
+    if (m.total() != 18 || m.depth() != CV_32F || !m.isContinuous()) return false;
+    raw = raw_at(m, 0);
+    raw_mirrored = raw_at(m, 1);
+    return true;
+  }
+
+  // Whether a batch of 2 gives what two runs of 1 give, on a fixed noise crop: Debian's
+  // cv::dnn gave a wrong shape and wrong values at batch 4 for an exported ResNet-18
+  // (cpp/README.md), so the batch is used only where this model passes.
+  bool batch2_agrees(int s) {
+    cv::Mat noise(s, s, CV_8UC3), flipped;
+    cv::RNG rng(20240617);
+    rng.fill(noise, cv::RNG::UNIFORM, 0, 256);
+    cv::flip(noise, flipped, 1);
+    const cv::Matx33d a = infer(noise), b = infer(flipped);
+    cv::Matx33d pa, pb;
+    if (!infer_pair(noise, flipped, pa, pb)) return false;
+    // Same input, same kernels: differences are rounding in a reordered sum, if any.
+    const double tol = 1e-5 * (1.0 + cv::norm(a, cv::NORM_INF) + cv::norm(b, cv::NORM_INF));
+    return cv::norm(pa - a, cv::NORM_INF) <= tol && cv::norm(pb - b, cv::NORM_INF) <= tol;
   }
 };
 
@@ -60,7 +104,8 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     : impl_(std::make_unique<Impl>()) {
   if (!std::ifstream(onnx_path, std::ios::binary))
     throw Error(ExitCode::kModelInvalid, "pose model not found: " + onnx_path);
-  impl_->pp = preprocessing_from_metadata(read_onnx_metadata(onnx_path));
+  const auto meta = read_onnx_metadata(onnx_path);
+  impl_->pp = preprocessing_from_metadata(meta);
   const auto shape = read_onnx_input_shape(onnx_path, "input");
   if (shape.size() != 4)
     throw Error(ExitCode::kModelInvalid,
@@ -71,6 +116,13 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
   try {
     impl_->net = cv::dnn::readNetFromONNX(onnx_path);
   } catch (const cv::Exception&) {
+    // asgexport's int8 files say so; asgapp (onnxruntime) runs them, Debian's cv::dnn does not
+    // load QDQ graphs nor the quantised head of the exported models.
+    const auto q = meta.find("asgpose.quantization");
+    if (q != meta.end())
+      throw Error(ExitCode::kModelInvalid,
+                  "cannot load pose model: it is quantised (asgpose.quantization=" + q->second +
+                      "), and cv::dnn (OpenCV 4.6) runs only the float model: " + onnx_path);
     throw Error(ExitCode::kModelInvalid, "cannot load pose model (cv::dnn rejected it): " + onnx_path);
   }
   if (impl_->net.empty()) throw Error(ExitCode::kModelInvalid, "cannot load pose model: " + onnx_path);
@@ -89,6 +141,14 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     impl_->crop = cv::Mat::zeros(s, s, CV_8UC3);
     PoseOutput tmp;
     estimate_crop(impl_->crop, tmp);
+    // A model declared with a fixed batch of 1 is run as it says.
+    if (impl_->flip_average && opt.flip_batch && shape[0] != 1) {
+      try {
+        impl_->batch2 = impl_->batch2_agrees(s);
+      } catch (const cv::Exception&) {
+        impl_->batch2 = false;  // cv::dnn cannot run it at batch 2: two runs of 1 it is
+      }
+    }
   } catch (const cv::Exception&) {
     throw Error(ExitCode::kModelInvalid, "pose model does not run on a (1, 3, " +
                                       std::to_string(impl_->pp.input_size) + ", " +
@@ -101,6 +161,8 @@ Estimator::~Estimator() = default;
 
 const Preprocessing& Estimator::preprocessing() const { return impl_->pp; }
 
+bool Estimator::flip_batched() const { return impl_->batch2; }
+
 void Estimator::estimate(const cv::Mat& frame, const cv::Vec4d& crop_box, PoseOutput& out) {
   crop::crop(frame, crop_box, impl_->pp.input_size, impl_->crop);
   estimate_crop(impl_->crop, out);
@@ -108,12 +170,17 @@ void Estimator::estimate(const cv::Mat& frame, const cv::Vec4d& crop_box, PoseOu
 
 void Estimator::estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out) {
   Impl& d = *impl_;
-  out.raw = d.infer(crop_bgr);
   if (d.flip_average) {
-    // Batch 1 twice, not one batch of 2: OpenCV 4.6 DNN's batched runs are not trusted here
-    // (cpp/README.md); the mirrored crop is the same pixels, columns reversed.
+    // The mirrored crop is the same pixels, columns reversed (numpy's x[..., ::-1]).
     cv::flip(crop_bgr, d.mirrored, 1);
-    out.raw = geometry::flip_average(out.raw, d.infer(d.mirrored));
+    cv::Matx33d raw, raw_mirrored;
+    if (!(d.batch2 && d.infer_pair(crop_bgr, d.mirrored, raw, raw_mirrored))) {
+      raw = d.infer(crop_bgr);
+      raw_mirrored = d.infer(d.mirrored);
+    }
+    out.raw = geometry::flip_average(raw, raw_mirrored);
+  } else {
+    out.raw = d.infer(crop_bgr);
   }
   out.R = geometry::nearest_rotation(out.raw);
   out.pyr_deg = geometry::matrix_to_euler_deg(out.R);

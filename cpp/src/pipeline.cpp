@@ -1,10 +1,13 @@
 // Frame in -> poses out, the order of app/pipeline.py (docs/PIPELINE.md):
-// detect (every N-th frame) -> max_faces -> tracker -> crop + pose per track box (sorted by
-// id) -> smoother (forget removed ids first) -> FacePose.
+// detect (every N-th frame; the full frame or, with RoiOptions, regions around the tracks)
+// -> max_faces -> tracker -> crop + pose per track box (sorted by id) -> smoother (forget
+// removed ids first) -> FacePose.
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 
 #include "asgpose/asgpose.hpp"
+#include "internal.hpp"
 
 namespace asgpose {
 namespace {
@@ -22,8 +25,12 @@ struct Pipeline::Impl {
   Smoother smoother;
   StageTimes times;
   long frames = 0;
+  long last_full = -1;  // frame of the last full-frame detection (ROI detection); -1: none
   // reused between frames
-  std::vector<Detection> dets;
+  std::vector<Detection> dets, region_dets;
+  std::vector<cv::Vec4d> predicted;
+  std::vector<size_t> roi_order;
+  std::vector<char> roi_suppressed;
   std::vector<cv::Vec4d> boxes;
   std::vector<float> scores;
   std::vector<Landmarks> landmarks;
@@ -50,10 +57,108 @@ struct Pipeline::Impl {
     boxes.reserve(64);
     scores.reserve(64);
     dets.reserve(64);
+    region_dets.reserve(64);
+    predicted.reserve(64);
+    roi_order.reserve(64);
+    roi_suppressed.reserve(64);
     if (opt.detect_every < 1) opt.detect_every = 1;
     if (!(opt.fps > 0)) opt.fps = 30.0;
+    check_roi_options(opt.roi);
+  }
+
+  // Detections of this frame into `dets`; returns whether they came from the regions.
+  // app/roi.py RoiDetection.detect: a full frame when due (first frame, full_every frames
+  // since the last), when the regions cost as many input pixels as the full frame, or when
+  // a region loses its face; otherwise one detection per tracked face, through NMS.
+  bool detect(const cv::Mat& frame) {
+    const RoiOptions& r = opt.roi;
+    if (r.enabled) {
+      const bool due = last_full < 0 || frames - last_full >= r.full_every;
+      tracker.predicted_live(predicted);
+      // The full frame's padded input (Detector::detect's letterbox): the detector's cost
+      // is about proportional to its input pixels.
+      const double scale = std::min(
+          1.0, opt.detector.det_size / static_cast<double>(std::max(frame.cols, frame.rows)));
+      auto padded = [scale](int n) {
+        return (std::max(1, static_cast<int>(std::floor(n * scale + 0.5))) + 31) / 32 * 32L;
+      };
+      const bool cheaper = static_cast<long>(predicted.size()) * r.size * r.size <
+                           padded(frame.cols) * padded(frame.rows);
+      if (!due && cheaper && detect_regions(frame)) return true;
+      last_full = frames;
+    }
+    detector.detect(frame, dets);
+    return false;
+  }
+
+  bool detect_regions(const cv::Mat& frame) {
+    const RoiOptions& r = opt.roi;
+    dets.clear();
+    for (const cv::Vec4d& p : predicted) {
+      detector.detect_region(frame, roi_region(p, r.scale, r.size), r.size, region_dets);
+      if (region_dets.empty()) return false;
+      // The best IoU with the prediction; the first of equal ones (the better score).
+      size_t best = 0;
+      double best_iou = -1.0;
+      for (size_t k = 0; k < region_dets.size(); ++k) {
+        const double v = box_iou(p, region_dets[k].box);
+        if (v > best_iou) {
+          best_iou = v;
+          best = k;
+        }
+      }
+      if (best_iou < opt.tracker.iou_min || region_dets[best].score < r.min_score) return false;
+      dets.push_back(region_dets[best]);
+    }
+    // NMS over the picks (two regions can hold one face), best score first; ties keep the
+    // track order, as numpy's stable argsort.
+    const size_t m = dets.size();
+    roi_order.resize(m);
+    for (size_t i = 0; i < m; ++i) roi_order[i] = i;
+    std::sort(roi_order.begin(), roi_order.end(), [&](size_t a, size_t b) {
+      return dets[a].score != dets[b].score ? dets[a].score > dets[b].score : a < b;
+    });
+    roi_suppressed.assign(m, 0);
+    region_dets.clear();
+    for (size_t i : roi_order) {
+      if (roi_suppressed[i]) continue;
+      region_dets.push_back(dets[i]);
+      for (size_t j = 0; j < m; ++j)
+        if (box_iou(dets[i].box, dets[j].box) > opt.detector.nms_iou) roi_suppressed[j] = 1;
+    }
+    dets.swap(region_dets);
+    return true;
   }
 };
+
+cv::Vec4d roi_region(const cv::Vec4d& b, double scale, int size) {
+  // The operations of app/roi.py region_box, in its order.
+  const double step = size / 32.0;
+  const double long_side = std::max(b[2] - b[0], b[3] - b[1]);
+  const double side = step * std::max(1.0, std::ceil(scale * long_side / step));
+  const double rx = std::floor(0.5 * (b[0] + b[2]) - side / 2 + 0.5);
+  const double ry = std::floor(0.5 * (b[1] + b[3]) - side / 2 + 0.5);
+  return {rx, ry, rx + side, ry + side};
+}
+
+// app/roi.py RoiSettings.check: the same ranges and messages (exit code 2).
+void check_roi_options(const RoiOptions& r) {
+  auto num = [](double v) {
+    std::string t = std::to_string(v);
+    t = t.substr(0, t.find_last_not_of('0') + 1);
+    return t.back() == '.' ? t + "0" : t;
+  };
+  if (r.size < 32 || r.size > 2048 || r.size % 32 != 0)
+    throw Error(ExitCode::kUsage,
+                "roi size must be a multiple of 32 in 32..2048, not " + std::to_string(r.size));
+  if (!(r.scale >= 1.0 && r.scale <= 16.0))
+    throw Error(ExitCode::kUsage, "roi scale must be in 1..16, not " + num(r.scale));
+  if (r.full_every < 1)
+    throw Error(ExitCode::kUsage,
+                "roi full-every must be >= 1, not " + std::to_string(r.full_every));
+  if (!(r.min_score >= 0.0 && r.min_score <= 1.0))
+    throw Error(ExitCode::kUsage, "roi min-score must be in 0..1, not " + num(r.min_score));
+}
 
 Pipeline::Pipeline(const PipelineOptions& opt) : impl_(std::make_unique<Impl>(opt)) {}
 Pipeline::~Pipeline() = default;
@@ -65,6 +170,7 @@ void Pipeline::reset() {
   impl_->tracker.reset();
   impl_->smoother.reset();
   impl_->frames = 0;
+  impl_->last_full = -1;
 }
 
 void Pipeline::process(const cv::Mat& frame, std::vector<FacePose>& out) {
@@ -76,8 +182,9 @@ void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose
   StageTimes& st = d.times;
   auto t0 = Clock::now();
   st.detected = d.frames % d.opt.detect_every == 0;
+  st.roi = false;
   if (st.detected) {
-    d.detector.detect(frame, d.dets);
+    st.roi = d.detect(frame);
     size_t n = d.dets.size();
     if (d.opt.max_faces > 0 && n > static_cast<size_t>(d.opt.max_faces)) n = d.opt.max_faces;
     d.boxes.resize(n);

@@ -145,6 +145,13 @@ void Tracker::hold(Tracked& out) const {
   }
 }
 
+void Tracker::predicted_live(std::vector<cv::Vec4d>& out) const {
+  out.clear();
+  // The prediction of update() with misses == 0: box + vel * 1.
+  for (const Track& t : tracks_)
+    if (t.misses == 0) out.push_back(t.box + t.vel * 1.0);
+}
+
 // ---------------------------------------------------------------- smoother
 
 namespace {

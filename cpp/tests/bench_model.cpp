@@ -1,6 +1,9 @@
 // Pose-network latency through cv::dnn, for scripts/bench_cpp.py.
-//   asgpose_bench_model MODEL [--runs N] [--threads N] [--backend B] [--target T] [--list]
-// prints "median_ms=<x> min_ms=<y> runs=<n> input=<S>".
+//   asgpose_bench_model MODEL [--runs N] [--threads N] [--backend B] [--target T]
+//                       [--flip -1|0|1] [--flip-batch 0|1] | --list
+// prints "median_ms=<x> min_ms=<y> runs=<n> input=<S> flip=<0|1> flip_batched=<0|1>": one
+// estimate_crop (with --flip 1: the crop and its mirror, one batch of 2 unless --flip-batch 0
+// or the model failed the load-time check).
 #include <opencv2/dnn.hpp>
 
 #include <algorithm>
@@ -58,6 +61,8 @@ int main(int argc, char** argv) {
     else if (k == "--threads") cv::setNumThreads(v);
     else if (k == "--backend") opt.backend = v;
     else if (k == "--target") opt.target = v;
+    else if (k == "--flip") opt.flip_average = v;
+    else if (k == "--flip-batch") opt.flip_batch = v != 0;
   }
   try {
     asgpose::Estimator est(argv[1], opt);
@@ -73,7 +78,11 @@ int main(int argc, char** argv) {
       ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     }
     std::sort(ms.begin(), ms.end());
-    std::printf("median_ms=%.3f min_ms=%.3f runs=%d input=%d\n", ms[ms.size() / 2], ms[0], runs, s);
+    // EstimatorOptions::flip_average: -1 is the model's own asgpose.flip_average.
+    const bool flip =
+        opt.flip_average < 0 ? est.preprocessing().flip_average : opt.flip_average != 0;
+    std::printf("median_ms=%.3f min_ms=%.3f runs=%d input=%d flip=%d flip_batched=%d\n",
+                ms[ms.size() / 2], ms[0], runs, s, flip ? 1 : 0, est.flip_batched() ? 1 : 0);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return 1;

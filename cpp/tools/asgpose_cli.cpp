@@ -3,6 +3,8 @@
 //   asgpose-cli video IN --out poses.csv [--annotate OUT.mp4] [--model PATH] [--detector PATH]
 //                        [--max-faces K] [--smooth] [--every N] [--det-size N] [--threads N]
 //                        [--[no-]flip-average] [--focal-px F] [--fov DEG] [--times FILE]
+//                        [--[no-]roi-detection] [--roi-size PX] [--roi-scale X]
+//                        [--roi-full-every N] [--roi-min-score S]
 #include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -106,6 +108,7 @@ struct Args {
   double focal_px = 0, fov = asgpose::camera::kDefaultFovDeg;
   bool smooth = false, quiet = false;
   int flip_average = -1;  // -1: the model's default (EstimatorOptions::flip_average)
+  asgpose::RoiOptions roi;  // --roi-*: detection on a budget (off by default)
 };
 
 [[noreturn]] void usage_error(const std::string& msg) { throw Error(ExitCode::kUsage, msg); }
@@ -114,7 +117,8 @@ const char* kUsage =
     "usage: asgpose-cli video IN [--out poses.csv] [--annotate OUT.mp4] [--model PATH]\n"
     "                    [--detector PATH] [--max-faces K] [--smooth] [--every N]\n"
     "                    [--det-size N] [--threads N] [--[no-]flip-average] [--times FILE]\n"
-    "                    [--focal-px F] [--fov DEG] [--quiet]\n";
+    "                    [--focal-px F] [--fov DEG] [--[no-]roi-detection] [--roi-size PX]\n"
+    "                    [--roi-scale X] [--roi-full-every N] [--roi-min-score S] [--quiet]\n";
 
 int to_int(const std::string& opt, const std::string& v, int lo) {
   char* end = nullptr;
@@ -160,6 +164,13 @@ Args parse(int argc, char** argv) {
     else if (s == "--smooth") a.smooth = true;
     else if (s == "--flip-average") a.flip_average = 1;
     else if (s == "--no-flip-average") a.flip_average = 0;
+    else if (s == "--roi-detection") a.roi.enabled = true;
+    else if (s == "--no-roi-detection") a.roi.enabled = false;
+    // typer's ranges in app/cli.py; the multiple of 32 is the library's check (exit 2 too).
+    else if (s == "--roi-size") a.roi.size = to_int(s, value(), 32);
+    else if (s == "--roi-scale") a.roi.scale = to_double(s, value(), 1.0, 16.0);
+    else if (s == "--roi-full-every") a.roi.full_every = to_int(s, value(), 1);
+    else if (s == "--roi-min-score") a.roi.min_score = to_double(s, value(), 0.0, 1.0);
     else if (s == "--quiet" || s == "-q") a.quiet = true;
     else if (s == "--help" || s == "-h") {
       std::cout << kUsage;
@@ -172,6 +183,7 @@ Args parse(int argc, char** argv) {
     a.out = "config";
     return a;
   }
+  asgpose::check_roi_options(a.roi);  // before any file is looked at, as app/cli.py does
   if (pos.empty() || pos[0] != "video") usage_error("expected the command 'video' (or 'config')");
   if (pos.size() != 2) usage_error("'video' takes exactly one input (got " +
                                    std::to_string(pos.size() - 1) + ")");
@@ -724,6 +736,9 @@ int print_config() {
   std::printf("smoothing.MIN_CUTOFF=%.17g\nsmoothing.BETA=%.17g\nsmoothing.D_CUTOFF=%.17g\n",
               sm.min_cutoff, sm.beta, sm.d_cutoff);
   std::printf("sources.FALLBACK_FPS=30\n");
+  const asgpose::RoiOptions roi;
+  std::printf("roi.ROI_SIZE=%d\nroi.ROI_SCALE=%.17g\nroi.ROI_FULL_EVERY=%d\n"
+              "roi.ROI_MIN_SCORE=%.17g\n", roi.size, roi.scale, roi.full_every, roi.min_score);
   std::printf("camera.FACE_HEIGHT_M=%.17g\ncamera.DEFAULT_FOV_DEG=%.17g\n",
               asgpose::camera::kFaceHeightM, asgpose::camera::kDefaultFovDeg);
   return 0;
@@ -761,6 +776,7 @@ int run(const Args& a) {
   po.smooth = a.smooth;
   po.estimator.flip_average = a.flip_average;
   po.detector.det_size = a.det_size;
+  po.roi = a.roi;
   // --threads 0 means the library default, as in asgapp (cv::setNumThreads(0) would mean
   // "no threading"; -1 restores the default).
   if (a.threads >= 0) cv::setNumThreads(a.threads == 0 ? -1 : a.threads);

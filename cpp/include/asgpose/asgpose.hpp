@@ -143,6 +143,12 @@ class Detector {
   Detector& operator=(const Detector&) = delete;
   // Detections sorted by descending score (after NMS).
   void detect(const cv::Mat& frame_bgr, std::vector<Detection>& out);
+  // The faces inside `region` (x0, y0, x1, y1, square, frame pixels; it may reach past the
+  // frame, which reads as black), resampled onto size x size (a multiple of 32) by
+  // crop::crop, in frame pixels (app/detector.py YuNet.detect_region). A second cv::dnn net,
+  // loaded on the first call, runs the regions.
+  void detect_region(const cv::Mat& frame_bgr, const cv::Vec4d& region, int size,
+                     std::vector<Detection>& out);
   const DetectorOptions& options() const;
 
  private:
@@ -158,6 +164,10 @@ struct EstimatorOptions {
   // Also run the mirrored crop and average (geometry::flip_average): ~2x the pose time.
   // -1: the model's asgpose.flip_average (off when absent); 0: off; 1: on.
   int flip_average = -1;
+  // The crop and its mirror in one batch of 2 (one forward). It is used only when a check at
+  // load time finds that this model gives the same outputs in a batch of 2 as in two runs
+  // of 1 (Debian's cv::dnn misshapes some graphs at batch > 1); false: always two runs.
+  bool flip_batch = true;
 };
 
 struct PoseOutput {
@@ -178,6 +188,9 @@ class Estimator {
   void estimate(const cv::Mat& frame_bgr, const cv::Vec4d& crop_box, PoseOutput& out);
   // Run the network on an already cropped (S, S, 3) BGR image.
   void estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out);
+  // Whether flip averaging runs the crop and its mirror in one batch of 2 (flip_batch and
+  // the load-time check passed).
+  bool flip_batched() const;
 
  private:
   struct Impl;
@@ -215,6 +228,9 @@ class Tracker {
               const std::vector<Landmarks>& landmarks, Tracked& out);
   // A frame without detection (--every N): tracks matched on the last detection frame.
   void hold(Tracked& out) const;
+  // Predicted boxes (box + vel) of the tracks matched on the last detection frame, in track
+  // order: where ROI detection looks for them (app/tracker.py predicted_live).
+  void predicted_live(std::vector<cv::Vec4d>& out) const;
   void reset();
 
  private:
@@ -293,6 +309,27 @@ struct FacePose {
   cv::Vec3d position;     // head position estimate, metres, camera frame (camera::head_position)
 };
 
+// Detection on a budget (docs/PIPELINE.md §2; app/roi.py RoiSettings): between full-frame
+// detections, each tracked face is found again by the detector on a size x size region
+// around it. Off by default.
+struct RoiOptions {
+  bool enabled = false;
+  int size = 160;          // detector input side for one region, a multiple of 32
+  double scale = 2.0;      // region side / the tracked box's long side
+  int full_every = 10;     // a full-frame detection at least every this many frames
+  double min_score = 0.7;  // a face found again below this (or lost): a full-frame detection
+};
+
+// The region around a track's predicted box (app/roi.py region_box): side scale x the box's
+// long side rounded up to a multiple of size / 32, corner on whole pixels. On that grid
+// crop::crop samples frame pixels u * k / 32 + x0, exact in float32, so both runtimes give
+// the region the same pixels.
+cv::Vec4d roi_region(const cv::Vec4d& predicted, double scale, int size);
+
+// Throws Error(kUsage) for a value out of range: size a multiple of 32 in 32..2048, scale in
+// 1..16, full_every >= 1, min_score in 0..1 (app/roi.py RoiSettings.check).
+void check_roi_options(const RoiOptions& roi);
+
 struct PipelineOptions {
   std::string detector_model;
   std::string pose_model;
@@ -303,6 +340,7 @@ struct PipelineOptions {
   double focal_px = 0;   // camera focal length in pixels; <= 0: from fov_deg and frame width
   double fov_deg = camera::kDefaultFovDeg;
   DetectorOptions detector;
+  RoiOptions roi;
   EstimatorOptions estimator;
   TrackerOptions tracker;
   SmootherOptions smoother;
@@ -312,6 +350,7 @@ struct PipelineOptions {
 struct StageTimes {
   double detect_ms = 0, track_ms = 0, crop_ms = 0, pose_ms = 0, smooth_ms = 0;
   bool detected = false;  // false on the frames --every N skips
+  bool roi = false;       // detected in regions around the tracked faces (RoiOptions)
 };
 
 class Pipeline {
