@@ -60,7 +60,7 @@ def evaluate(model: Path, data: Path, fmt: str, flip_average: bool | None = None
     from asgpose.evaluate import run_eval
 
     res = run_eval(data, fmt, model, progress=False, threads=2, flip_average=flip_average)
-    keep = ("n", "n_missed", "mae", "pitch", "yaw", "roll", "maev", "yaw_median", "bins")
+    keep = ("n", "n_missed", "mae", "pitch", "yaw", "roll", "maev", "yaw_median", "bins", "peer")
     return {k: res[k] for k in keep if k in res}
 
 
