@@ -21,10 +21,10 @@ synth() { local t0 t1; t0=$(date +%s.%N)
     --assets "$ASSETS" >/dev/null 2>&1
   t1=$(date +%s.%N); echo "$N / ($t1 - $t0)" | bc -l | xargs printf '%.0f'; }
 echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
-echo "training loop alone: $(train) img/s"
+echo "training loop alone: $(train "${STEPS:-30}") img/s"
 echo "synth alone: $(synth a) img/s"
 synth b >"$tmp/synth_c" & pid=$!
 sleep 5  # synth's workers started
-echo "training loop beside synth: $(train) img/s"
+echo "training loop beside synth: $(train "${STEPS:-30}") img/s"
 wait $pid
 echo "synth beside training: $(cat "$tmp/synth_c") img/s (training ran during part of it)"
