@@ -23,15 +23,13 @@ from tests.conftest import shared_path
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory) -> Path:
-    return make_standin_model(tmp_path_factory.mktemp("model") / "standin.onnx")
+def model(standin_model: Path) -> Path:
+    return standin_model
 
 
 @pytest.fixture(scope="module")
-def noise_video(tmp_path_factory) -> Path:
-    rng = np.random.default_rng(0)
-    frames = [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(20)]
-    return write_video(tmp_path_factory.mktemp("vid") / "noise.avi", frames)
+def noise_video(noise_clip: Path) -> Path:
+    return noise_clip
 
 
 def read(path: Path) -> tuple[list[str], list[list[str]]]:
