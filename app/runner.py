@@ -6,6 +6,8 @@
 from __future__ import annotations
 
 import os
+import signal
+import threading
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -108,6 +110,25 @@ def make_pipeline(opts: Options, parts: Parts, sinks: list[Sink], fps: float) ->
                     fov_deg=opts.fov_deg, roi=opts.roi)
 
 
+#: Signals that stop a run (Ctrl-C, kill, a batch worker's dying parent).
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+def _enter_uninterrupted(stack: ExitStack, open_sink: Callable[[], Sink]) -> Sink:
+    """Open a sink and hand it to ``stack`` with the stop signals held back in between: a
+    signal landing after the sink made its temporary file but before the stack owned it would
+    leave that file behind (seen with a batch worker whose parent was killed). The signal is
+    delivered, and its handler runs, as soon as the sink is owned."""
+    if threading.current_thread() is not threading.main_thread() \
+            or not hasattr(signal, "pthread_sigmask"):
+        return stack.enter_context(open_sink())
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        return stack.enter_context(open_sink())
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def run(opts: Options, parts: Parts, source: Iterable, sinks: Iterable[Callable[[], Sink]],
         on_frame: Callable[[FrameResult], None] | None = None) -> Stats:
     """Run ``source`` into the sinks that the ``sinks`` callables open, in order. Returns the
@@ -119,7 +140,7 @@ def run(opts: Options, parts: Parts, source: Iterable, sinks: Iterable[Callable[
     Callables rather than sinks, so that a sink is owned from the moment it exists.
     """
     with ExitStack() as stack:
-        opened = [stack.enter_context(open_sink()) for open_sink in sinks]
+        opened = [_enter_uninterrupted(stack, open_sink) for open_sink in sinks]
         return make_pipeline(opts, parts, opened, source_fps(source)).run(source, on_frame)
 
 
