@@ -129,6 +129,7 @@ def test_tracker_gives_the_commands_csv(model, head_pose, tmp_path):
     assert frames[0].image is not None and frames[0].draw().shape == frames[0].image.shape
     tracker.reset()
     assert [f.face_id for f in tracker.track(frames[5].image)] == [1, 2]
+    assert [f.face_id for f in tracker(frames[6].image)] == [1, 2]  # callable, as track
 
 
 def test_estimate_gives_the_image_commands_rows(model, head_pose, tmp_path):
