@@ -40,15 +40,16 @@ def fixtures_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
-def standin_model(tmp_path_factory) -> Path:
-    """A tiny random-weight pose model with the real model's contract (tests.app_support)."""
+def model(tmp_path_factory) -> Path:
+    """A tiny random-weight pose model with the real model's contract (tests.app_support);
+    test modules that need another model define their own ``model``."""
     from tests.app_support import make_standin_model
 
     return make_standin_model(tmp_path_factory.mktemp("model") / "standin.onnx")
 
 
 @pytest.fixture(scope="session")
-def noise_clip(tmp_path_factory) -> Path:
+def noise_video(tmp_path_factory) -> Path:
     """20 frames of 160x120 noise (no face) as an .avi."""
     import numpy as np
 

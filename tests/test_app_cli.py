@@ -22,16 +22,6 @@ from tests.app_support import make_standin_model, run_cli, write_video
 from tests.conftest import shared_path
 
 
-@pytest.fixture(scope="module")
-def model(standin_model: Path) -> Path:
-    return standin_model
-
-
-@pytest.fixture(scope="module")
-def noise_video(noise_clip: Path) -> Path:
-    return noise_clip
-
-
 def read(path: Path) -> tuple[list[str], list[list[str]]]:
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))

@@ -27,16 +27,6 @@ SAMPLE_CSV = REPO / "samples" / "synth_clip.csv"
 
 
 @pytest.fixture(scope="module")
-def model(standin_model: Path) -> Path:
-    return standin_model
-
-
-@pytest.fixture(scope="module")
-def clip(noise_clip: Path) -> Path:
-    return noise_clip
-
-
-@pytest.fixture(scope="module")
 def long_clip(tmp_path_factory) -> Path:
     # Flat grey frames: cheap to decode, long enough to still be running when we act.
     frames = [np.full((240, 320, 3), 40 + k, np.uint8) for k in range(8)]
@@ -51,10 +41,10 @@ def leftovers(folder: Path) -> list[str]:
 # ------------------------------------------------------------------ 1. inputs are never outputs
 
 
-def _same_input_cases(d: Path, clip: Path) -> dict[str, tuple[list[str], Path]]:
+def _same_input_cases(d: Path, noise_video: Path) -> dict[str, tuple[list[str], Path]]:
     """name -> (arguments, the input that must survive), with the files prepared in ``d``."""
     video = d / "x.avi"
-    shutil.copy(clip, video)
+    shutil.copy(noise_video, video)
     (d / "link.avi").symlink_to(video.name)
     os.link(video, d / "hard.avi")
     png = d / "a.png"
@@ -62,8 +52,8 @@ def _same_input_cases(d: Path, clip: Path) -> dict[str, tuple[list[str], Path]]:
     shutil.copy(SAMPLE_CSV, d / "p.csv")
     rec = d / "rec"
     rec.mkdir()
-    shutil.copy(clip, rec / "a.avi")
-    shutil.copy(clip, rec / "b.avi")
+    shutil.copy(noise_video, rec / "a.avi")
+    shutil.copy(noise_video, rec / "b.avi")
     return {
         "out is the video": (["video", "x.avi", "--out", "x.avi"], video),
         "out is ./video": (["video", "x.avi", "--out", "./x.avi"], video),
@@ -84,8 +74,8 @@ CASES = ("out is the video", "out is ./video", "out is a symlink to it",
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_an_output_never_replaces_an_input(model, clip, tmp_path, case):
-    args, victim = _same_input_cases(tmp_path, clip)[case]
+def test_an_output_never_replaces_an_input(model, noise_video, tmp_path, case):
+    args, victim = _same_input_cases(tmp_path, noise_video)[case]
     before = victim.read_bytes()
     if args[0] != "plot":
         args += ["--model", str(model)]
@@ -97,17 +87,17 @@ def test_an_output_never_replaces_an_input(model, clip, tmp_path, case):
     assert leftovers(tmp_path) == [] and leftovers(tmp_path / "rec") == []
 
 
-def test_two_outputs_on_one_file_are_refused(model, clip, tmp_path):
+def test_two_outputs_on_one_file_are_refused(model, noise_video, tmp_path):
     # --out equal to --annotate (here relative and absolute): one would replace the other.
-    p = run_cli("video", str(clip), "--out", "o.avi", "--annotate", str(tmp_path / "o.avi"),
+    p = run_cli("video", str(noise_video), "--out", "o.avi", "--annotate", str(tmp_path / "o.avi"),
                 "--model", str(model), cwd=tmp_path)
     assert_one_line_error(p, ExitCode.OUTPUT_UNWRITABLE)
     assert "two outputs are the same file" in p.stderr
     assert list(tmp_path.iterdir()) == []
 
 
-def test_distinct_outputs_still_work(model, clip, tmp_path):
-    p = run_cli("video", str(clip), "--out", str(tmp_path / "o.csv"), "--annotate",
+def test_distinct_outputs_still_work(model, noise_video, tmp_path):
+    p = run_cli("video", str(noise_video), "--out", str(tmp_path / "o.csv"), "--annotate",
                 str(tmp_path / "o.avi"), "--model", str(model))
     assert p.returncode == 0, p.stderr
     assert sorted(x.name for x in tmp_path.iterdir()) == ["o.avi", "o.csv"]
@@ -221,8 +211,8 @@ def test_a_closed_stdout_pipe_ends_quietly(model, long_clip, tmp_path):
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
 @pytest.mark.parametrize("command", ["video", "image"])
-def test_a_full_stdout_is_an_unwritable_output(model, clip, tmp_path, command):
-    src = clip
+def test_a_full_stdout_is_an_unwritable_output(model, noise_video, tmp_path, command):
+    src = noise_video
     if command == "image":
         src = tmp_path / "a.png"
         cv2.imwrite(str(src), np.full((64, 64, 3), 128, np.uint8))
@@ -281,9 +271,9 @@ def _files(d: Path) -> list[str]:
     return sorted(str(p.relative_to(d)) for p in d.rglob("*") if p.name != "filler")
 
 
-def test_full_disk_video(model, clip, full_disk):
+def test_full_disk_video(model, noise_video, full_disk):
     d, kw = full_disk
-    p = run_cli("video", str(clip), "--out", str(d / "p.csv"), "--model", str(model), **kw)
+    p = run_cli("video", str(noise_video), "--out", str(d / "p.csv"), "--model", str(model), **kw)
     assert_one_line_error(p, ExitCode.OUTPUT_UNWRITABLE)
     assert _files(d) == []
 
@@ -298,12 +288,12 @@ def test_full_disk_image(model, full_disk, tmp_path):
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])
-def test_full_disk_batch(model, clip, full_disk, tmp_path, workers):
+def test_full_disk_batch(model, noise_video, full_disk, tmp_path, workers):
     d, kw = full_disk
     vids = tmp_path / "in"
     vids.mkdir()
-    shutil.copy(clip, vids / "a.avi")
-    shutil.copy(clip, vids / "b.avi")
+    shutil.copy(noise_video, vids / "a.avi")
+    shutil.copy(noise_video, vids / "b.avi")
     p = run_cli("batch", str(vids), "--out-dir", str(d / "out"), "--model", str(model),
                 "--workers", workers, **kw)
     assert p.returncode == ExitCode.BATCH_FAILURES, p.stderr
@@ -311,13 +301,13 @@ def test_full_disk_batch(model, clip, full_disk, tmp_path, workers):
     assert _files(d) == ["out"]
 
 
-def test_full_disk_annotated_video(model, clip, full_disk, tmp_path):
+def test_full_disk_annotated_video(model, noise_video, full_disk, tmp_path):
     # OpenCV's video writers ignore failed writes: the file read back decides.
     d, kw = full_disk
     if kw:
         pytest.skip("needs a really full disk (a tmpfs, as root): the CSV would fail first")
     for ext in (".avi", ".mp4"):
-        p = run_cli("video", str(clip), "--out", str(tmp_path / "p.csv"), "--annotate",
+        p = run_cli("video", str(noise_video), "--out", str(tmp_path / "p.csv"), "--annotate",
                     str(d / f"a{ext}"), "--model", str(model))
         assert_one_line_error(p, ExitCode.OUTPUT_UNWRITABLE)
         assert _files(d) == []
@@ -360,9 +350,9 @@ BAD_METADATA = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_METADATA))
-def test_bad_model_metadata_is_a_model_error(clip, tmp_path, case):
+def test_bad_model_metadata_is_a_model_error(noise_video, tmp_path, case):
     model = make_standin_model(tmp_path / "bad.onnx", metadata_extra=BAD_METADATA[case])
-    p = run_cli("video", str(clip), "--out", str(tmp_path / "p.csv"), "--model", str(model))
+    p = run_cli("video", str(noise_video), "--out", str(tmp_path / "p.csv"), "--model", str(model))
     assert_one_line_error(p, ExitCode.MODEL_INVALID)
     assert "Warning" not in p.stderr
     assert sorted(x.name for x in tmp_path.iterdir()) == ["bad.onnx"]
@@ -453,21 +443,21 @@ def test_plot_of_a_csv_cut_between_rows_still_works(tmp_path):
 
 
 USAGE = {
-    "--every 0": ["video", "{clip}", "--every", "0"],
-    "--max-faces -1": ["video", "{clip}", "--max-faces", "-1"],
-    "--det-size 7": ["video", "{clip}", "--det-size", "7"],
+    "--every 0": ["video", "{noise_video}", "--every", "0"],
+    "--max-faces -1": ["video", "{noise_video}", "--max-faces", "-1"],
+    "--det-size 7": ["video", "{noise_video}", "--det-size", "7"],
     "--workers 0": ["batch", "{dir}", "--out-dir", "{dir}/out", "--workers", "0"],
-    "--threads x": ["image", "{clip}", "--threads", "x"],
+    "--threads x": ["image", "{noise_video}", "--threads", "x"],
     "missing argument": ["video"],
     "missing --out-dir": ["batch", "{dir}"],
-    "unknown option": ["plot", "{clip}", "--colour", "red"],
-    "unknown command": ["vidoe", "{clip}"],
+    "unknown option": ["plot", "{noise_video}", "--colour", "red"],
+    "unknown command": ["vidoe", "{noise_video}"],
 }
 
 
 @pytest.mark.parametrize("case", sorted(USAGE))
-def test_command_line_errors_are_one_line(clip, tmp_path, case):
-    args = [a.format(clip=clip, dir=tmp_path) for a in USAGE[case]]
+def test_command_line_errors_are_one_line(noise_video, tmp_path, case):
+    args = [a.format(noise_video=noise_video, dir=tmp_path) for a in USAGE[case]]
     p = run_cli(*args)
     assert_one_line_error(p, ExitCode.USAGE)
     assert list(tmp_path.iterdir()) == []
@@ -484,13 +474,13 @@ def _without_dac_override() -> None:
 
 
 @pytest.fixture
-def unreadable(model, clip, tmp_path):
+def unreadable(model, noise_video, tmp_path):
     """(folder, run_cli keywords) where mode-000 files cannot be read by the CLI.
 
     Root reads any file; as root the CLI runs without the capabilities that allow it.
     """
     shutil.copy(model, tmp_path / "m.onnx")
-    shutil.copy(clip, tmp_path / "v.avi")
+    shutil.copy(noise_video, tmp_path / "v.avi")
     kw = {}
     if os.geteuid() == 0:
         kw = {"preexec_fn": _without_dac_override}
@@ -522,7 +512,7 @@ UNREADABLE = {
 
 
 @pytest.mark.parametrize("case", sorted(UNREADABLE))
-def test_an_unreadable_file_is_an_unreadable_input(unreadable, clip, case):
+def test_an_unreadable_file_is_an_unreadable_input(unreadable, noise_video, case):
     d, kw = unreadable
     args, name, code = UNREADABLE[case]
     target = d / name
@@ -531,7 +521,7 @@ def test_an_unreadable_file_is_an_unreadable_input(unreadable, clip, case):
     elif name == "u.csv":
         shutil.copy(SAMPLE_CSV, target)
     else:
-        shutil.copy(clip if name != "u.onnx" else d / "m.onnx", target)
+        shutil.copy(noise_video if name != "u.onnx" else d / "m.onnx", target)
     target.chmod(0)
     p = run_cli(*[a.format(d=d) for a in args], **kw)
     assert_one_line_error(p, code)
