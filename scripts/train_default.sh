@@ -24,7 +24,9 @@
 # default ../shared/data/aflw-yaw-val, skipped when absent), CONFIG (the recipe, default
 # configs/default_cpu.yaml; relative to the repo), N_TRAIN, RENDER_WORKERS, DATA_TAG,
 # TRAIN_SET (space-separated trainer overrides, e.g. TRAIN_SET="epochs=20": on a resume they
-# change the run's own config, so a run is lengthened with it).
+# change the run's own config, so a run is lengthened with it), EXTRA_TRAIN (more training
+# renders a recipe lists, as space-separated NAME:N:SEED, rendered into synth/NAME with
+# --split train before training, e.g. EXTRA_TRAIN="train_v5s1_128:152000:1").
 set -euo pipefail
 
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -89,10 +91,10 @@ cmd_stop() {
     fi
 }
 
-# render DIR N SPLIT ENGINE: skip a complete folder; render one of the current engine's
+# render DIR N SPLIT ENGINE [SEED]: skip a complete folder; render one of the current engine's
 # version (resuming a partial one); refuse one the current engine cannot make.
 render() {
-    local dir=$1 n=$2 split=$3 engine=$4
+    local dir=$1 n=$2 split=$3 engine=$4 seed=${5:-0}
     if grep -q '"complete": true' "$dir/manifest.json" 2>/dev/null; then
         log "$dir: complete, not rendered again"
         return 0
@@ -104,7 +106,7 @@ render() {
     fi
     log "render $split: $n images at $SIZE px into $dir"
     "$PY" -m asgpose.cli synth --n "$n" --out "$dir" --size "$SIZE" \
-        --workers "$RENDER_WORKERS" --seed 0 --split "$split" & child=$!; wait $child
+        --workers "$RENDER_WORKERS" --seed "$seed" --split "$split" & child=$!; wait $child
 }
 
 cmd_run() {
@@ -134,6 +136,13 @@ cmd_run() {
     engine=v$("$PY" -c 'from asgpose.synth.engine import VERSION; print(VERSION)')
     render synth/val_"$DATA_TAG"_$SIZE "$N_VAL" val "$engine"
     render synth/train_"$DATA_TAG"_$SIZE "$N_TRAIN" train "$engine"
+    local spec name n seed
+    for spec in ${EXTRA_TRAIN:-}; do
+        IFS=: read -r name n seed <<<"$spec"
+        [[ -n $name && -n $n && -n $seed ]] || {
+            log "error: EXTRA_TRAIN entry '$spec' is not NAME:N:SEED"; exit 2; }
+        render "synth/$name" "$n" train "$engine" "$seed"
+    done
 
     # Temporary files of a checkpoint write that a kill -9 interrupted.
     rm -f "$RUN"/.last.pt.tmp* "$RUN"/.best.pt.tmp* 2>/dev/null || true
