@@ -91,22 +91,25 @@ cmd_stop() {
     fi
 }
 
-# render DIR N SPLIT ENGINE [SEED]: skip a complete folder; render one of the current engine's
-# version (resuming a partial one); refuse one the current engine cannot make.
+# render DIR N SPLIT ENGINE [SEED]: skip a complete folder; render DATA_TAG's engine version
+# (resuming a partial one) when this code still renders it (engine.ENGINE_VERSIONS: DATA_TAG=v5
+# renders VERSION 5 with a later engine); refuse one it cannot make.
 render() {
-    local dir=$1 n=$2 split=$3 engine=$4 seed=${5:-0}
+    local dir=$1 n=$2 split=$3 engine=$4 seed=${5:-0} version=${DATA_TAG#v}
     if grep -q '"complete": true' "$dir/manifest.json" 2>/dev/null; then
         log "$dir: complete, not rendered again"
         return 0
     fi
-    if [[ $DATA_TAG != "$engine" ]]; then
-        log "error: $dir is missing or partial and this engine renders $engine, not $DATA_TAG:" \
-            "render it as MODEL_CARD.md (Reproduce) says"
+    if ! "$PY" -c 'import sys; from asgpose.synth.engine import ENGINE_VERSIONS
+sys.exit(sys.argv[1] not in ENGINE_VERSIONS)' "$version"; then
+        log "error: $dir is missing or partial and this engine ($engine) cannot render" \
+            "$DATA_TAG: render it as MODEL_CARD.md (Reproduce) says"
         exit 2
     fi
-    log "render $split: $n images at $SIZE px into $dir"
+    log "render $split: $n images at $SIZE px into $dir (engine version $version)"
     "$PY" -m asgpose.cli synth --n "$n" --out "$dir" --size "$SIZE" \
-        --workers "$RENDER_WORKERS" --seed "$seed" --split "$split" & child=$!; wait $child
+        --workers "$RENDER_WORKERS" --seed "$seed" --split "$split" \
+        --engine-version "$version" & child=$!; wait $child
 }
 
 cmd_run() {
@@ -124,9 +127,10 @@ cmd_run() {
     trap 'log "SIGTERM: stopping"; [[ $child -gt 0 ]] && kill -TERM $child 2>/dev/null;
           wait $child 2>/dev/null; exit 143' TERM INT
     export ASGPOSE_ASSETS=$ASSETS
-    # Other jobs share the 2 cores: passive OpenMP waits instead of spinning threads that a
-    # busy scheduler preempts (measured: 2 spinning threads ran ~3x slower than 1 under load).
-    export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
+    # OpenMP's own wait policy (spin briefly, then sleep): OMP_WAIT_POLICY=PASSIVE, once set
+    # here for runs that shared the cores with equal-priority jobs, cost the step 40-50 % on
+    # an otherwise idle machine (session 10, EXPERIMENTS.md). Run other work beside a training
+    # under `nice -n 19` instead; set OMP_WAIT_POLICY yourself to override.
     export TQDM_MININTERVAL=${TQDM_MININTERVAL:-60}
     cd "$WORK"
     log "train_default.sh: repo $REPO, work $WORK, git $(git -C "$REPO" rev-parse --short HEAD \

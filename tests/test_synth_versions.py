@@ -1,4 +1,5 @@
-"""Engine versions: VERSION 4 still renders byte for byte; VERSION 5 changes only the heads.
+"""Engine versions: VERSIONS 4 and 5 still render byte for byte; VERSION 5 changes only the
+heads, VERSION 6 (the default) the heads and the body under them.
 
 The hashes were computed from the code before VERSION 5 existed (commit 5c03147, engine
 VERSION "4" then the default), with numpy 2 / numba / OpenCV 5.1 of this project's venv: a
@@ -81,10 +82,9 @@ def test_version4_heads_dataset_and_video_labels_are_identical(makehuman_dir, tm
     assert _sha(gt.read_bytes()) == V4_VIDEO_GT
 
 
-def test_version5_is_the_default_and_changes_only_the_heads(makehuman_dir):
-    assert engine.VERSION == "5" and set(engine.ENGINE_VERSIONS) == {"4", "5"}
+def test_version5_changes_only_the_heads(makehuman_dir):
     a = render_sample(3, 0, 48, heads=HeadSource(str(makehuman_dir), version="4"))
-    b = render_sample(3, 0, 48, heads=HeadSource(str(makehuman_dir)))
+    b = render_sample(3, 0, 48, heads=HeadSource(str(makehuman_dir), version="5"))
     assert not np.array_equal(a.image, b.image)
     # Same pose, framing choice and effects: the draws do not depend on the version.
     assert np.array_equal(a.R, b.R) and a.meta["framing"] == b.meta["framing"]
@@ -153,3 +153,34 @@ def test_version5_stills_heads_dataset_and_video_are_identical(makehuman_dir, tm
     clip_gt = make_video(tmp_path / "v.mp4", seconds=0.3, fps=10, size=(96, 72), seed=2,
                          assets=assets, engine_version="5")
     assert _sha(clip_gt.read_bytes()) == V5_VIDEO_GT
+
+
+#: VERSION 6 (the default: upper body, clothing, facial variety), the same stills as above and
+#: a head of ``sample(default_rng(11))`` with its painted skin map, from the code that
+#: introduced it (issue 22), with the same toolchain.
+V6_STILLS = dict(zip(V4_STILLS, (
+    "b10cdf2e6694c6597d751d88f60f41fe9794b7c54bbd8a35e84a81c723a82295",
+    "c5115ea8b94493becd504c872be95e8c49608eff5e6920ee72d1f5265db07df0",
+    "9e01a4e6898554afa8c5af7170e0e2925ac68fed7431bda50277dfe0e59b1766",
+    "534191b06ff663fc55a5cdb4da7b148162643e96d426bae8a50708ad5a69e6d6",
+), strict=True))
+V6_HEAD = "5ac34204a292b9ca036d4ade77f593d795b27e1522c7b5a70f8676dd2529f0d7"
+V6_SKIN = "296011e26bd54dff9ed0167da9753af6dfc371a70eaa78ab657f7b79f2bbb136"
+
+
+def test_version6_is_the_default_and_renders_identically(makehuman_dir, tmp_path):
+    from asgpose.synth.makehuman import RECIPES, load_assets
+
+    assert engine.VERSION == "6" and engine.ENGINE_VERSIONS == ("4", "5", "6")
+    heads = HeadSource(str(makehuman_dir))
+    assert heads.version == "6"
+    got = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads) for key in V6_STILLS}
+    assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
+            for key, s in got.items()} == V6_STILLS
+    inst = load_assets(str(makehuman_dir)).sample(np.random.default_rng(11), recipe=RECIPES["6"])
+    assert (_head_hash(inst), _sha(inst.materials[0].texture.tobytes())) == (V6_HEAD, V6_SKIN)
+    # Labels hold the drawn poses, which every version draws alike.
+    man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
+                                                    assets=str(makehuman_dir)))
+    assert (man["version"], man["head_frame"]) == ("6", "canonical")
+    assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS

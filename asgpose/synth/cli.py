@@ -18,7 +18,8 @@ ASSETS_ENV = "ASGPOSE_ASSETS"
 ASSETS_HELP = f"MakeHuman assets folder (default ${ASSETS_ENV})"
 PROCEDURAL_HELP = "procedural test head instead of MakeHuman (smoke tests only, not for training)"
 ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = MakeHuman's head "
-               "axes as the label frame, before the canonical face frame of 5)")
+               "axes as the label frame, before the canonical face frame of 5; 5 = heads "
+               "without the upper body, clothing and facial variety of 6)")
 
 
 def check_engine_version(version: str | None) -> str:

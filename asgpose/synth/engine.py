@@ -35,19 +35,27 @@ import numpy as np
 
 from asgpose import crop, geometry
 from asgpose.atomic import csv_text, write_text_atomic
-from asgpose.synth import backgrounds, occluders, poses, post, scene
+from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
 #: 5: the label frame is the canonical face's, fitted per identity (``head_frame``); the chin
 #: point is the lowest front point of the chin; identities are biased toward the canonical
 #: face's proportions (``makehuman.RECIPES``).
-VERSION = "5"
+#: 6: the neck, shoulders and upper torso of the base mesh, turned apart from the head by a
+#: torso orientation of its own (``body``), in a procedural top (``clothing``); faces with
+#: facial hair, recoloured skin tones, freckles, age marks, make-up and hair colours
+#: (``appearance``).
+VERSION = "6"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
-#: occluders and effects are drawn alike, and the procedural test head is the same.
-ENGINE_VERSIONS = ("4", "5")
+#: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
+#: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
+#: poses and scenes as VERSION 5's.
+ENGINE_VERSIONS = ("4", "5", "6")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
+#: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
+BODY_TAG = 0xB0D7
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
 #: render ~10 ms. 100k images still show 3k different heads (each at 32 random poses, lights...).
 SAMPLES_PER_IDENTITY = 32
@@ -79,6 +87,13 @@ def identity_seed_sequence(seed: int, identity: int, split: str = "train"
 
 def sample_rng(seed: int, index: int, split: str = "train") -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(sample_seed_sequence(seed, index, split)))
+
+
+def body_rng(seed: int, index: int, split: str = "train") -> np.random.Generator:
+    """The generator of sample ``index``'s torso turn (VERSION 6): a child of its sample seed,
+    so that the sample's own draws (pose, camera, ...) are those of every version."""
+    ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)], spawn_key=(BODY_TAG,))
+    return np.random.Generator(np.random.PCG64(ss))
 
 
 def check_version(version: str) -> str:
@@ -218,13 +233,16 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     R = geometry.euler_deg_to_matrix(angles)
     cam, t = scene.sample_camera(rng)
     Q, t = place_head(inst, R, cam, t, pose_frame="apparent")
-    marked = face_points_2d(inst, Q, t, cam)
+    torso = None
+    if getattr(inst, "neck_weight", None) is not None:  # VERSION 6: the torso turns apart
+        torso = body.torso_orientation(Q, body.sample_torso_turn(body_rng(seed, index, split)))
+    marked = face_points_2d(inst, Q, t, cam, torso)
     box, framing, _ = scene.sample_crop_box(_framing_points(marked, inst, cam, t), rng,
                                             detector_p=detector_p)
     lighting = scene.sample_lighting(rng).to_lighting()
     bg = backgrounds.random_background(rng, size, size)
     res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                      pose_frame="apparent", face_points=marked)
+                      pose_frame="apparent", face_points=marked, body=torso)
     img = _black_outside_frame(res.image, box, cam)
     occ = ""
     if occluder_p > 0:

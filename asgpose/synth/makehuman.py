@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from asgpose import geometry
-from asgpose.synth import head_frame
+from asgpose.synth import appearance, body, head_frame, uvmap
 from asgpose.synth.landmarks import find_landmarks
 from asgpose.synth.mesh import (
     AFLW21_NAMES,
@@ -76,6 +76,12 @@ class HeadRecipe:
     canonical_frame: bool = True
     chin: str = "menton"
     bias: dict[str, float] = field(default_factory=dict)
+    #: VERSION 6: the neck, shoulders and upper torso of the base mesh (:mod:`~.body`), which
+    #: the engine turns apart from the head; False: the head and neck column, fading out.
+    upper_body: bool = False
+    #: VERSION 6: an :class:`~asgpose.synth.appearance.Look` per identity (clothing, facial
+    #: hair, skin tone, freckles, make-up, hair colour), drawn after VERSION 5's draws.
+    looks: bool = False
 
 
 #: VERSION 5's shape-target offsets: the sampled identities' mid-face is long for the
@@ -93,8 +99,11 @@ PROPORTION_BIAS = {"chin/chin-height-incr": 0.22, "nose/nose-trans-up": 1.0,
 RECIPES: dict[str, HeadRecipe] = {
     "4": HeadRecipe(canonical_frame=False, chin="chin"),
     "5": HeadRecipe(bias=PROPORTION_BIAS),
+    "6": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True),
 }
-#: The recipe of the current engine VERSION.
+#: The recipe :meth:`MakeHumanAssets.sample` and :meth:`~MakeHumanAssets.build` use when given
+#: none: VERSION 5's head (and neck), which the head-only tools and tests measure. The engine
+#: always names its version's recipe (``engine.HeadSource``), VERSION 6's upper body included.
 CURRENT_RECIPE_VERSION = "5"
 
 
@@ -156,8 +165,8 @@ class MakeHumanAssets:
         gid = {n: i for i, n in enumerate(names)}
 
         # Head and neck of the body, plus teeth and tongue (seen when the mouth opens).
-        body = group == gid["body"]
-        keep = body & _neck_keep(coord)[fvert].all(axis=1)
+        body_faces = group == gid["body"]
+        keep = body_faces & _neck_keep(coord)[fvert].all(axis=1)
         extra = np.isin(group, [gid[g] for g in ("helper-upper-teeth", "helper-lower-teeth",
                                                  "helper-tongue") if g in gid])
         lashes = np.isin(group, [i for n, i in gid.items() if "eyelashes" in n])
@@ -205,11 +214,24 @@ class MakeHumanAssets:
             used += [clo.refs.ravel(), np.array([v for a, b, _ in clo.scales.values()
                                                  for v in (a, b)], np.int64)]
         used += [self.base_landmarks["ear_l"], self.base_landmarks["ear_r"]]
-        self.used = np.unique(np.concatenate(used))
+        used = np.unique(np.concatenate(used))
+        # VERSION 6's upper body: more of the body's skin, its vertices after the head's (so
+        # every earlier version's vertex ids and arrays stay as they were).
+        torso_q = body_faces & body.torso_keep(coord)[fvert].all(axis=1) & ~keep
+        torso_tri = np.concatenate([fvert[torso_q][:, [0, 1, 2]], fvert[torso_q][:, [0, 2, 3]]])
+        torso_tuv = np.concatenate([fuvs[torso_q][:, [0, 1, 2]], fuvs[torso_q][:, [0, 2, 3]]])
+        ok_t = ((torso_tri[:, 0] != torso_tri[:, 1]) & (torso_tri[:, 1] != torso_tri[:, 2])
+                & (torso_tri[:, 0] != torso_tri[:, 2]))
+        torso_tri, torso_tuv = torso_tri[ok_t], torso_tuv[ok_t]
+        self.used = np.concatenate([used, np.setdiff1d(np.unique(torso_tri), used)])
         self.remap = np.full(len(coord), -1, np.int64)
         self.remap[self.used] = np.arange(len(self.used))
         self.coord = coord[self.used]
         self.faces = self.remap[tri]
+        self.torso_faces = self.remap[torso_tri]
+        tuv_t = texco[torso_tuv].copy()
+        tuv_t[..., 1] = 1.0 - tuv_t[..., 1]
+        self.torso_uvs = tuv_t.astype(np.float32)
         uv = texco[tuv].copy()
         uv[..., 1] = 1.0 - uv[..., 1]
         self.uvs = uv.astype(np.float32)
@@ -217,8 +239,10 @@ class MakeHumanAssets:
         self.face_low = (kind == 0) & (self.coord[self.faces][:, :, 1].mean(axis=1) < LOW_SKIN_Y)
         self.face_group = extra_groups
         self.gid = gid
-        # Every used vertex travels with the instance (a few thousand, cheap); faces use a part.
-        self.n_render_verts = len(self.used)
+        # Every used vertex of the head travels with the instance (a few thousand, cheap);
+        # faces use a part. VERSION 6 instances carry the upper body's too.
+        self.n_render_verts = len(used)
+        self.n_body_verts = len(self.used)
         # Teeth and tongue have their own boundaries: measure on the skin only.
         self.neck_dist = _distance_to_boundary(self.coord, self.faces[kind == 0],
                                                self.n_render_verts)
@@ -242,7 +266,29 @@ class MakeHumanAssets:
                 continue
             vec = tz[key[:-6] + ".vector"].astype(np.float32)[m] * TARGET_SCALE
             self.targets[name] = (r[m], vec)
-        self.shape_targets = sorted(k for k in self.targets if k.split("/", 1)[0] in SHAPE_GROUPS)
+        # Targets that move the head: the upper body's vertices must not add any (the random
+        # identities of every version draw from this list).
+        self.shape_targets = sorted(k for k in self.targets if k.split("/", 1)[0] in SHAPE_GROUPS
+                                    and (self.targets[k][0] < self.n_render_verts).any())
+        self._surface: np.ndarray | None = None
+        named = {k: coord[v] for k, v in self.base_landmarks["named"].items()}
+        self.face_regions = appearance.face_regions(
+            named, coord[self.base_landmarks["ear_l"]].mean(axis=0))
+
+    def body_skin(self) -> tuple[np.ndarray, np.ndarray]:
+        """VERSION 6's skin triangles: ``(F, 3)`` vertex ids (head, neck, then the upper body's)
+        and their ``(F, 3, 2)`` uvs; teeth, tongue and lash fins left out."""
+        skin = self.face_kind == 0
+        return (np.concatenate([self.faces[skin], self.torso_faces]),
+                np.concatenate([self.uvs[skin], self.torso_uvs]))
+
+    def surface_map(self) -> np.ndarray:
+        """``(S, S, 3)`` rest position (dm) under each texel of the skin map, NaN off the
+        skin (:mod:`asgpose.synth.uvmap`); built on first use (~0.2 s), for VERSION 6's paint."""
+        if self._surface is None:
+            faces, uvs = self.body_skin()
+            self._surface = uvmap.surface_positions(uvs, self.coord[faces], self.texture_size)
+        return self._surface
 
     def _all_clos(self):
         if self.eye_proxy is not None:
@@ -324,6 +370,8 @@ class MakeHumanAssets:
         meta.update(skin=skin, hair=hair, eyebrows=eyebrows, eye_color=eye_color, neck=neck,
                     skin_specular=float(rng.uniform(0.05, 0.25)),
                     skin_shininess=float(rng.uniform(8.0, 30.0)))
+        if recipe.looks:  # after every earlier draw: the same person, restyled
+            meta["look"] = appearance.sample_look(rng, meta["gender"], meta["age"])
         return self.build(weights, meta, collar_color, recipe)
 
     def build(self, weights: dict[str, float], meta: dict,
@@ -342,14 +390,21 @@ class MakeHumanAssets:
         lm = self.base_landmarks
         centre = 0.5 * (full[lm["ear_l"]].mean(axis=0) + full[lm["ear_r"]].mean(axis=0))
 
-        parts_v = [c_used[: self.n_render_verts]]
+        upper = recipe.upper_body
+        look = meta.get("look") if recipe.looks else None
+        n_skin = self.n_body_verts if upper else self.n_render_verts
+        parts_v = [c_used[:n_skin]]
         parts_f = [self.faces]
         parts_uv = [self.uvs]
         # Skin: culled, except the neck and under the jaw, whose inside shows through the
-        # neck opening (drawn dark: culling would show the background there).
-        mat_ids = [np.select([self.face_kind == 1, self.face_kind == 2, self.face_low],
-                             [1, 3, 2], 0)]
+        # neck opening (drawn dark: culling would show the background there). The upper body
+        # closes that opening: all culled.
+        mat_ids = [np.select([self.face_kind == 1, self.face_kind == 2,
+                              self.face_low & (not upper)], [1, 3, 2], 0)]
         skin_tex = load_texture(str(self.root / "skins" / "textures" / meta["skin"]), S)
+        if look is not None:
+            skin_tex = appearance.paint_skin(skin_tex, self.surface_map(), self.face_regions,
+                                             look)
         spec, shine = meta.get("skin_specular", 0.15), meta.get("skin_shininess", 20.0)
         materials = [
             Material(skin_tex, specular=spec, shininess=shine, kind="skin"),
@@ -373,7 +428,18 @@ class MakeHumanAssets:
         parts_uv[0][self.face_kind == 1] = np.array([0.75, 0.5], np.float32)
         parts_uv[0][teeth] = np.array([0.25, 0.5], np.float32)
         parts_uv[0][self.face_kind == 2] = np.array([0.5, 0.5], np.float32)
-        offset = self.n_render_verts
+        if upper:
+            # 6: the top (the painted skin map, matt), 7: the faces at the torso's cuts,
+            # two-sided with a dark inside.
+            materials += [Material(skin_tex, specular=0.04, shininess=6.0, kind="cloth"),
+                          Material(skin_tex, specular=0.04, shininess=6.0, cull=False,
+                                   back_color=(0.04, 0.04, 0.05), kind="cloth")]
+            rim = (self.cut_distance()[self.torso_faces] < body.CUT_RIM_DM).any(axis=1)
+            parts_f.append(self.torso_faces)
+            parts_uv.append(self.torso_uvs)
+            mat_ids.append(np.where(rim, 7, 6))
+        offset = n_skin
+        hair_rgb = None if look is None else look.hair_color
 
         def add_proxy(px: _Proxy, tex: np.ndarray, mat: Material, lift: float = 0.0):
             nonlocal offset
@@ -397,12 +463,16 @@ class MakeHumanAssets:
         if meta.get("eyebrows"):
             px = self._proxy("eyebrows", meta["eyebrows"])
             tex = load_texture(px.texture, S)
+            if hair_rgb is not None:  # brows a shade darker than the hair
+                tex = appearance.recolor_hair(tex, tuple(0.8 * c for c in hair_rgb))
             # Lifted 1 mm (0.01 dm) off the skin: brows are authored almost on it (z-fighting).
             add_proxy(px, tex, Material(tex, specular=0.05, shininess=10.0, alpha_test=0.5,
                                         blend=True, cull=False, kind="brow"), lift=0.01)
         if meta.get("hair") and meta["hair"] != "none":
             px = self._proxy("hair", meta["hair"])
             tex = load_texture(px.texture, S)
+            if hair_rgb is not None:
+                tex = appearance.recolor_hair(tex, hair_rgb)
             # Culled: the cards' back sides face the scalp; drawing them cost 20 % of the
             # render time and changed no pixel we could see (front, profile, back, up, down).
             add_proxy(px, tex, Material(tex, specular=0.12, shininess=12.0, alpha_test=0.5,
@@ -411,7 +481,7 @@ class MakeHumanAssets:
         # background; it fades with the neck (its rim is on the cut, alpha 0).
         cap_rim = np.zeros(0, np.int64)
         cap_centre = -1
-        if len(self.cap_edges):
+        if len(self.cap_edges) and not upper:
             # Own rim vertices, so the cap shades flat instead of taking the neck's sideways
             # normals.
             rim, local = np.unique(self.cap_edges, return_inverse=True)
@@ -440,9 +510,24 @@ class MakeHumanAssets:
             # The identity's own canonical fit (its morphs turn the face: 1.9 deg of pitch
             # from identity to identity), after the frame_pitch_deg tilt.
             M = self._Q0.astype(np.float64) @ head_frame.canonical_from_makehuman(weights)
-            verts = (_to_head_frame(verts_mh, centre).astype(np.float64) @ M.T).astype(np.float32)
+
+            def to_frame(p: np.ndarray) -> np.ndarray:
+                return (_to_head_frame(p, centre).astype(np.float64) @ M.T).astype(np.float32)
         else:  # VERSION 4: MakeHuman's axes, float32 as ever (its renders stay byte-identical)
-            verts = _to_head_frame(verts_mh, centre) @ self._Q0.T
+            def to_frame(p: np.ndarray) -> np.ndarray:
+                return _to_head_frame(p, centre) @ self._Q0.T
+        verts = to_frame(verts_mh)
+        neck_weight = neck_pivot = None
+        if upper:
+            # The body's constants are rest heights; the macro targets move the whole body
+            # (age and gender change its height), so they are taken relative to the chin and
+            # the head centre of this identity.
+            chin_id = self.remap[lm["named"][recipe.chin]]
+            chin_y = float(c_used[chin_id, 1])
+            base_y = chin_y - (float(self.coord[chin_id, 1]) - body.NECK_BASE_Y)
+            neck_weight = body.neck_weights(verts_mh[:, 1], chin_y, base_y)
+            pivot = np.asarray(body.PIVOT_MH) + centre - self._rest_centre()
+            neck_pivot = to_frame(pivot[None]).astype(np.float64)[0]
         faces = np.concatenate(parts_f).astype(np.int32)
         uvs = np.concatenate(parts_uv).astype(np.float32)
         fmat = np.concatenate(mat_ids).astype(np.int32)
@@ -464,7 +549,9 @@ class MakeHumanAssets:
         vcol = np.zeros((V, 4), np.float32)
         nr = self.n_render_verts
         ramp = np.clip(self.neck_dist[:nr] / NECK_FADE_DM, 0.0, 1.0)
-        if meta.get("neck") == "collar" and collar_color is not None:
+        if upper:
+            pass  # no cut near the head: nothing fades
+        elif meta.get("neck") == "collar" and collar_color is not None:
             band = np.clip(self.neck_dist[:nr] / (2.0 * NECK_FADE_DM), 0.0, 1.0)
             vcol[:nr, :3] = collar_color
             vcol[:nr, 3] = np.clip((1.0 - band) * 3.0, 0.0, 1.0)
@@ -475,6 +562,7 @@ class MakeHumanAssets:
         else:
             alpha[:nr] = ramp * ramp * (3 - 2 * ramp)
         alpha[cap_rim] = 0.0  # the cap fades in from the cut like the neck fades out
+        # (VERSION 6: alpha is 1 everywhere, so no face joins the band.)
         band = np.isin(fmat, [0, 2]) & (alpha[faces] < 1.0).any(axis=1)
         fmat = np.where(band, 5, fmat).astype(np.int32)
         alpha[: self.n_render_verts][self.face_kind_vertex_mask()] = 1.0
@@ -491,8 +579,22 @@ class MakeHumanAssets:
             landmarks={k: ids[k] for k in LANDMARK_NAMES},
             face_points=np.array([ids[k] for k in AFLW21_NAMES], np.int32),
             name=f"mh:{meta.get('skin')}:{meta.get('hair')}:{meta.get('eyebrows')}",
-            meta=meta,
+            meta=meta, neck_weight=neck_weight, neck_pivot=neck_pivot,
         )
+
+    def _rest_centre(self) -> np.ndarray:
+        """``(3,)`` head centre (dm) of the unmorphed base mesh."""
+        lm = self.base_landmarks
+        return 0.5 * (self.coord[self.remap[lm["ear_l"]]].mean(axis=0)
+                      + self.coord[self.remap[lm["ear_r"]]].mean(axis=0))
+
+    def cut_distance(self) -> np.ndarray:
+        """Surface distance (dm) from each upper-body vertex to the skin's cuts (the torso's
+        bottom and the arms). ``(n_body_verts,)``; built on first use."""
+        if getattr(self, "_cut_distance", None) is None:
+            faces, _ = self.body_skin()
+            self._cut_distance = _distance_to_boundary(self.coord, faces, self.n_body_verts)
+        return self._cut_distance
 
     def named_vertex(self, name: str) -> int:
         """Vertex id, in every instance this builds, of a named base landmark

@@ -39,7 +39,7 @@ class Material:
     blend: bool = False  #: blend the fractional alpha below the test over what lies behind
     cull: bool = True  #: back-face culling
     back_color: tuple[float, float, float] | None = None  #: BGR for back faces when not culled
-    kind: str = "skin"  #: "skin" | "eye" | "brow" | "hair" | "other"
+    kind: str = "skin"  #: "skin" | "eye" | "brow" | "hair" | "lash" | "cloth" | "other"
 
 
 @dataclass
@@ -62,6 +62,11 @@ class HeadInstance:
     face_points: np.ndarray  #: (21,) int32 vertex ids in AFLW21_NAMES order
     name: str = ""
     meta: dict = field(default_factory=dict)
+    #: (V,) float64 share of the head's turn each vertex follows (VERSION 6's upper body:
+    #: 1 on the head, 0 on the torso; ``synth.body``). None: the renderer's height rule.
+    neck_weight: np.ndarray | None = None
+    #: (3,) float64 head-frame pivot of the neck's turn (VERSION 6); None: the head centre.
+    neck_pivot: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def landmarks_head(self) -> dict[str, np.ndarray]:

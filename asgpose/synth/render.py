@@ -14,6 +14,7 @@ import numpy as np
 
 from asgpose import geometry
 from asgpose.crop import LANDMARK_MARGIN, expand_box, landmark_box, landmark_crop_box
+from asgpose.synth.body import articulate
 from asgpose.synth.camera import Camera, apparent_pose, ray_rotation
 from asgpose.synth.mesh import HeadInstance
 from asgpose.synth.raster import P_SPEC, occluded, rasterize
@@ -86,8 +87,11 @@ def neck_weights(instance: HeadInstance) -> np.ndarray:
 
     1 at and above the chin's height, falling smoothly (smoothstep in height) to 0 at the
     lowest vertex, the neck cut: the twist is spread over the visible neck, which stays one
-    continuous surface.
+    continuous surface. An instance with its own ``neck_weight`` (VERSION 6's upper body:
+    0 on the torso) gives those.
     """
+    if instance.neck_weight is not None:
+        return instance.neck_weight
     if "neck_weights" not in instance._cache:
         y = instance.vertices[:, 1].astype(np.float64)  # head frame: y down
         y_chin = float(y[instance.landmarks["chin"]])
@@ -98,29 +102,22 @@ def neck_weights(instance: HeadInstance) -> np.ndarray:
 
 
 def posed_vertices(instance: HeadInstance, X: np.ndarray, Q: np.ndarray,
-                   body: np.ndarray | None = None) -> np.ndarray:
-    """Per-vertex head-frame vectors ``X`` ``(V, 3)`` (positions or normals) rotated into the
-    camera frame, float64; add ``t`` for positions.
+                   body: np.ndarray | None = None, *, normals: bool = False) -> np.ndarray:
+    """Per-vertex head-frame vectors ``X`` ``(V, 3)`` (positions, or normals with
+    ``normals=True``) rotated into the camera frame, float64; add ``t`` for positions.
 
     ``body``: ``None`` turns the whole mesh with ``Q`` (the neck turns with the head).
-    Otherwise the orientation ``(3, 3)`` of the neck's base in the camera frame: each vertex
-    follows the rotation from ``body`` to ``Q`` by its :func:`neck_weights`, as a real neck
-    twists when the head turns on a still torso.
+    Otherwise the orientation ``(3, 3)`` of the neck's base (VERSION 6: the torso's) in the
+    camera frame: each vertex follows the rotation from ``body`` to ``Q`` by its
+    :func:`neck_weights` (:func:`asgpose.synth.body.articulate`), as a real neck twists when the
+    head turns on a still torso; positions turn about the instance's ``neck_pivot`` (the
+    head centre when it has none; normals never move with it).
     """
     X = np.asarray(X, np.float64)
     if body is None:
         return X @ Q.T
-    body = np.asarray(body, np.float64)
-    rvec, _ = cv2.Rodrigues(body.T @ Q)
-    theta = float(np.linalg.norm(rvec))
-    if theta < 1e-9:
-        return X @ Q.T
-    k = rvec.ravel() / theta
-    phi = (neck_weights(instance) * theta)[:, None]
-    c, s = np.cos(phi), np.sin(phi)
-    # Rodrigues per vertex: X about k by its own angle phi.
-    turned = X * c + np.cross(k, X) * s + np.outer(X @ k, k) * (1.0 - c)
-    return turned @ body.T
+    pivot = None if normals else instance.neck_pivot
+    return articulate(X, neck_weights(instance), Q, body, pivot)
 
 
 def body_orientation(Q: np.ndarray, R: np.ndarray, follow: float) -> np.ndarray:
@@ -156,7 +153,7 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
 
 
 #: Material kinds that hide a face point behind them.
-OCCLUDING_KINDS = ("skin", "hair")
+OCCLUDING_KINDS = ("skin", "hair", "cloth")
 #: A surface crossed closer than this fraction of the head width to the point does not hide it
 #: (the point's own neighbourhood at grazing angles).
 OCCLUSION_TOLERANCE = 0.1
@@ -261,7 +258,8 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
         normals = instance.normals @ Qf.T
     else:
         verts = (posed_vertices(instance, instance.vertices, Q, body) + t).astype(np.float32)
-        normals = posed_vertices(instance, instance.normals, Q, body).astype(np.float32)
+        normals = posed_vertices(instance, instance.normals, Q, body,
+                                 normals=True).astype(np.float32)
     color, alpha, _, _ = rasterize(
         verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces,
         instance.uvs, instance.face_material, packed["textures"],
