@@ -10,7 +10,8 @@ yaw error, and candidate scores of how unsure the model is:
   mirror (computed anyway when flip averaging is on);
 * ``spread_T1``: 1 - mean column norm of the expected vectors at decode temperature 1
   (the predicted distributions' spread; the file's own T is usually far lower);
-* ``norm_file``: 1 - the CSV's current ``confidence`` (mean column norm at the file's T).
+* ``norm_file``: 1 - the CSV's current ``confidence`` (mean column norm at the file's T);
+* ``abs_yaw``: the predicted |yaw| itself (a pose prior: real profiles are the hard faces).
 
 Prints each score's Spearman correlation with the absolute yaw error and the yaw MAE of the
 most and least confident quarters.
@@ -53,7 +54,7 @@ def main() -> None:
     onnx_pred = ev.OnnxPredictor(args.model, args.threads)
     model = model_from_onnx(args.model)
     size = int(model.config["input_size"])
-    errs, flip, spread, norm = [], [], [], []
+    errs, flip, spread, norm, ayaw = [], [], [], [], []
     for lo in range(0, len(recs), 64):
         batch = recs[lo:lo + 64]
         crops = np.stack([load_image(r) for r in batch])
@@ -69,6 +70,7 @@ def main() -> None:
         R = geometry.nearest_rotation(Mf)
         yaw = geometry.matrix_to_euler_deg(R)[:, 1]
         errs.append(np.abs(yaw - np.array([r.yaw_deg for r in batch])))
+        ayaw.append(np.abs(yaw))
         flip.append(geometry.geodesic_deg(geometry.nearest_rotation(M),
                                           geometry.nearest_rotation(Mb)))
         norm.append(1 - np.linalg.norm(Mf, axis=-2).mean(-1))
@@ -81,11 +83,13 @@ def main() -> None:
           "confident 25 % |")
     print("|---|---|---|---|")
     scores = {k: np.concatenate(v) for k, v in
-              (("flip", flip), ("spread_T1", spread), ("norm_file", norm))}
+              (("flip", flip), ("spread_T1", spread), ("norm_file", norm),
+               ("abs_yaw", ayaw))}
     # Combinations without fitted weights: the sum of the scores' ranks (each in [0, 1]).
     ranks = {k: np.argsort(np.argsort(v)) / (len(v) - 1) for k, v in scores.items()}
     scores["flip+norm_file"] = ranks["flip"] + ranks["norm_file"]
     scores["flip+spread_T1"] = ranks["flip"] + ranks["spread_T1"]
+    scores["abs_yaw+norm_file"] = ranks["abs_yaw"] + ranks["norm_file"]
     for name, s in scores.items():
         q1, q3 = np.quantile(s, [0.25, 0.75])
         print(f"| {name} | {spearman(s, err):.3f} | {err[s <= q1].mean():.2f} | "
