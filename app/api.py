@@ -29,7 +29,13 @@ import numpy as np
 
 from asgpose import geometry
 
-from .camera import DEFAULT_FOV_DEG, focal_from_fov, head_position
+from .camera import (
+    DEFAULT_FOV_DEG,
+    focal_from_fov,
+    head_position,
+    head_position_pnp,
+    ray_rotation,
+)
 from .detector import DET_SIZE, MIN_FACE, SCORE_THRESHOLD
 from .errors import AppError, ExitCode
 from .ortsession import DEFAULT_OPT_LEVEL
@@ -70,7 +76,10 @@ class Face:
     the subject's right eye, left eye, nose tip, right and left mouth corners),
     ``position`` ``(3,)`` the estimated head position in metres in the camera frame (x right,
     y down, z forward; an estimate from the box height and an assumed adult face,
-    ``asgapp.camera``). ``confidence``: the model's mean resultant length
+    ``asgapp.camera``, the CSV's ``pos_*``), ``position_pnp`` ``(3,)`` the same head centre
+    from the five landmarks, the pose and an average adult five-point face
+    (``camera.head_position_pnp``: nearer the truth across the line of sight, no nearer in
+    depth; ``scripts/check_position.py``). ``confidence``: the model's mean resultant length
     (``docs/PIPELINE.md`` §4). ``face_id``: the track id in a video (stable while the face
     is tracked), None for a still image.
     """
@@ -85,6 +94,7 @@ class Face:
     landmarks: np.ndarray
     position: np.ndarray
     face_id: int | None = None
+    position_pnp: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     @property
     def x(self) -> float:
@@ -117,8 +127,14 @@ class Face:
     @property
     def camera_orientation(self) -> np.ndarray:
         """``Q`` ``(3, 3)``: the head's left, down and back axes as columns, in the camera
-        frame (``geometry.to_camera_orientation``)."""
-        return geometry.to_camera_orientation(self.R)
+        frame. ``R`` is the pose a crop of the face shows (``docs/CONVENTIONS.md``); a face
+        off the optical axis is seen along its ray, so ``Q`` is
+        ``geometry.to_camera_orientation(R)`` turned from the optical axis onto the ray to
+        ``position`` (``camera.ray_rotation``; not turned where ``position`` is unknown)."""
+        Q = geometry.to_camera_orientation(self.R)
+        if not np.isfinite(self.position).all() or self.position[2] <= 0:
+            return Q
+        return ray_rotation(self.position)[0] @ Q
 
     @property
     def transform(self) -> np.ndarray:
@@ -169,6 +185,8 @@ class PoseFrame:
 
 
 def _faces(res: FrameResult, tracked: bool) -> list[Face]:
+    """``res`` -> its faces (``position_pnp`` NaN where ``res`` has none: :func:`_with_pnp`
+    fills it in)."""
     out = []
     for k in range(len(res)):
         pitch, yaw, roll = (float(v) for v in res.euler_deg[k])
@@ -176,14 +194,28 @@ def _faces(res: FrameResult, tracked: bool) -> list[Face]:
               else np.array(res.landmarks[k], np.float64))
         pos = (np.full(3, np.nan) if res.position is None
                else np.array(res.position[k], np.float64))
+        pnp = (np.full(3, np.nan) if res.position_pnp is None
+               else np.array(res.position_pnp[k], np.float64))
         out.append(Face(box=np.array(res.boxes[k], np.float64), score=float(res.det_scores[k]),
                         yaw=yaw, pitch=pitch, roll=roll, R=np.array(res.R[k], np.float64),
                         confidence=float(res.confidence[k]), landmarks=lm, position=pos,
-                        face_id=int(res.face_ids[k]) if tracked else None))
+                        face_id=int(res.face_ids[k]) if tracked else None,
+                        position_pnp=pnp))
     return out
 
 
-def _pose_frame(res: FrameResult, image: np.ndarray | None) -> PoseFrame:
+def _with_pnp(res: FrameResult, width: int, height: int, focal_px: float) -> FrameResult:
+    """``res`` with ``position_pnp`` from its landmarks and ``R`` where the pipeline left it
+    None (the pose of the frame as reported: smoothed when smoothing is on)."""
+    if res.position_pnp is None and res.landmarks is not None:
+        res.position_pnp = head_position_pnp(res.landmarks, res.R, width, height, focal_px)
+    return res
+
+
+def _pose_frame(res: FrameResult, image: np.ndarray | None, head_pose: HeadPose) -> PoseFrame:
+    if image is not None:
+        h, w = image.shape[:2]
+        res = _with_pnp(res, w, h, head_pose.focal(w))
     return PoseFrame(int(res.index), float(res.time_s), _faces(res, True), image, res.origin,
                      res)
 
@@ -269,7 +301,7 @@ class HeadPose:
         res = FrameResult(0, 0.0, np.arange(len(det)), det.boxes, det.scores, poses.R,
                           poses.euler_deg, poses.confidence, None, "", det.landmarks,
                           head_position(det.boxes, w, h, self.focal(w)))
-        return _faces(res, tracked=False)
+        return _faces(_with_pnp(res, w, h, self.focal(w)), tracked=False)
 
     __call__ = estimate
 
@@ -331,7 +363,7 @@ class Tracker:
         res = self._pipeline.process(Frame(n, time_s, img), self._stats)
         self._stats.frames += 1
         self._stats.faces += len(res)
-        return _pose_frame(res, img)
+        return _pose_frame(res, img, self._head_pose)
 
     __call__ = track
 
@@ -350,6 +382,7 @@ class Video:
         from .sources import open_source
 
         settings = roi_settings(roi)  # a bad value fails before the source opens
+        self._head_pose = head_pose
         self.source = open_source(source if isinstance(source, int) else str(source))
         self.fps = source_fps(self.source)
         # The detector one frame ahead in a thread, as the command runs it (same results;
@@ -366,7 +399,7 @@ class Video:
             raise AppError(ExitCode.USAGE, "a Video is read once; open it again to re-read")
         self._frames = self._pipeline.frames(self.source, self.stats)
         for res in self._frames:
-            yield _pose_frame(res, res.image)
+            yield _pose_frame(res, res.image, self._head_pose)
 
     def close(self) -> None:
         """Stop reading: the decoding thread ends and the decoder is released."""

@@ -16,8 +16,9 @@ class FrameResult:
     of ``asgpose.geometry``; the CSV and :class:`asgapp.Face` name them instead);
     ``confidence`` ``(K,)``; ``landmarks`` ``(K, 5, 2)`` the detector's five points (None:
     the detector gave none); ``position`` ``(K, 3)`` the head position estimate in metres
-    (:mod:`asgapp.camera`; None: not computed). ``image`` is the frame (BGR) for sinks that
-    draw.
+    (:mod:`asgapp.camera`; None: not computed); ``position_pnp`` ``(K, 3)`` the estimate from
+    the landmarks and ``R`` (``camera.head_position_pnp``; None: not computed). ``image`` is
+    the frame (BGR) for sinks that draw.
     """
 
     index: int
@@ -32,6 +33,7 @@ class FrameResult:
     origin: str = ""
     landmarks: np.ndarray | None = None
     position: np.ndarray | None = None
+    position_pnp: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.face_ids)

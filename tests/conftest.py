@@ -20,6 +20,67 @@ def shared_path(*parts: str) -> Path:
     return p
 
 
+#: Import names of the ``[train]`` extra's distributions (``pyproject.toml``; the names that
+#: differ from the distribution's: pyyaml -> yaml, scikit-image -> skimage).
+#: ``tests/test_packaging.py`` checks this against the extra.
+TRAIN_IMPORTS = frozenset({"torch", "torchvision", "onnx", "scipy", "numba", "yaml", "skimage",
+                           "tqdm"})
+
+
+class _Module(pytest.Module):
+    """A test module that imports a ``[train]`` package is skipped, with the reason, where that
+    package is absent (the runtime-only install ``scripts/test.sh`` tests on newer Pythons);
+    any other import error still fails the collection."""
+
+    def _getobj(self):
+        try:
+            return super()._getobj()
+        except pytest.Collector.CollectError as e:
+            cause = e.__cause__
+            if (isinstance(cause, ModuleNotFoundError)
+                    and (cause.name or "").split(".")[0] in TRAIN_IMPORTS):
+                raise pytest.skip.Exception(
+                    f"{self.path.name} needs {cause.name}, of the [train] extra (not "
+                    f"installed here: pip install -e '.[train]')",
+                    allow_module_level=True) from None
+            raise
+
+
+def _missing_train_package(text: str) -> str | None:
+    """The ``[train]`` package that ``text`` (a failure's report) says is missing, if it truly
+    is absent here; None otherwise (so with every extra installed nothing is ever skipped)."""
+    import importlib.util
+    import re
+
+    for name in re.findall(r"No module named '([\w.]+)'", text):
+        top = name.split(".")[0]
+        if top in TRAIN_IMPORTS and importlib.util.find_spec(top) is None:
+            return top
+    return None
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    """A test that fails because a ``[train]`` package is absent (imported inside the test, or
+    by a command it runs) is reported as skipped, with the reason, like :class:`_Module`."""
+    rep = yield
+    if rep.failed and call.excinfo is not None:
+        missing = _missing_train_package(rep.longreprtext)
+        if missing is not None:
+            rep.outcome = "skipped"
+            rep.longrepr = (str(item.path), (item.location[1] or 0) + 1,
+                            f"Skipped: {item.name} needs {missing}, of the [train] extra (not "
+                            f"installed here: pip install -e '.[train]')")
+    return rep
+
+
+def pytest_pycollect_makemodule(module_path: Path, parent: pytest.Collector):
+    """Test modules collect through :class:`_Module` (``__init__.py`` files as pytest does)."""
+    if module_path.name == "__init__.py":
+        return None
+    return _Module.from_parent(parent, path=module_path)
+
+
 def committed_path(*parts: str) -> Path:
     """A file the repository commits (``app/models/*.onnx``, ``samples/synth_clip.*``): its
     absence is a broken checkout or installation, so the test fails rather than skips."""

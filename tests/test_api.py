@@ -13,6 +13,7 @@ import asgapp
 import cv2
 import numpy as np
 import pytest
+from asgapp.camera import head_position_pnp, ray_rotation
 from asgapp.errors import AppError, ExitCode
 
 from asgpose import geometry
@@ -158,8 +159,10 @@ def test_face_fields_are_consistent(head_pose):
     assert np.allclose(face.R @ face.R.T, np.eye(3), atol=1e-9)
     T = face.transform
     assert T.shape == (4, 4) and np.array_equal(T[3], [0, 0, 0, 1])
-    assert np.allclose(T[:3, :3], geometry.to_camera_orientation(face.R))
+    assert np.allclose(T[:3, :3], ray_rotation(face.position)[0] @
+                       geometry.to_camera_orientation(face.R))
     assert np.array_equal(T[:3, 3], face.position) and face.position[2] > 0
+    assert face.position_pnp.shape == (3,) and np.isfinite(face.position_pnp).all()
     np.testing.assert_array_equal(face.landmark("nose"), face.landmarks[2])
     x0, y0, x1, y1 = face.box
     assert (face.x, face.y, face.w, face.h) == (x0, y0, x1 - x0, y1 - y0)
@@ -200,6 +203,51 @@ def test_head_position_known_answer(model):
     known = hp.estimate(img)
     ratio = [a.position[2] / b.position[2] for a, b in zip(wide, known, strict=True)]
     assert ratio == pytest.approx([asgapp.HeadPose(model).focal(640) / f] * 2)
+
+
+def test_camera_orientation_looks_along_the_ray():
+    """A face that a crop shows frontal (R = I) off the axis faces the camera: its back axis
+    (Q's third column) is the ray from the camera to it; on the axis Q is D R^T D."""
+    def face(position: list[float]) -> asgapp.Face:
+        return asgapp.Face(box=np.zeros(4), score=1.0, yaw=0.0, pitch=0.0, roll=0.0,
+                           R=np.eye(3), confidence=1.0, landmarks=np.zeros((5, 2)),
+                           position=np.array(position))
+
+    t = np.array([0.4, -0.1, 0.8])
+    np.testing.assert_allclose(face(list(t)).camera_orientation[:, 2], t / np.linalg.norm(t),
+                               atol=1e-12)
+    np.testing.assert_allclose(face([0, 0, 2.0]).camera_orientation, np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(face([np.nan] * 3).camera_orientation, np.eye(3))
+
+
+@pytest.mark.slow
+def test_pnp_position_known_answer():
+    """The shipped model's R and YuNet's landmarks on the sample clip, true focal length:
+    PnP's head centre is nearer the truth across the line of sight than the box's and within
+    7 % in depth (median; the average face is a little small for the clip's two people:
+    ``scripts/check_position.py``, which prints the figures)."""
+    pytest.importorskip("asgpose.synth.video", reason="needs the synthetic data modules")
+    from asgpose.synth.video import plan_video
+
+    committed_path("app", "models", "asgpose_default.onnx")
+    plan = plan_video(8.0, 10.0, (640, 480), 2, 21)  # samples/README.md's command
+    f = plan.camera.fx
+    hp = asgapp.HeadPose(None, threads=1, focal_px=f, max_faces=2)
+    dz, side_pnp, side_box = [], [], []
+    with hp.open_video(REPO / CLIP) as video:
+        for fr in video:
+            c = np.array([p.centre[fr.index] for p in plan.people])
+            u = f * c[:, 0] / c[:, 2] + plan.camera.cx
+            for face in fr:
+                k = int(np.argmin(np.abs(u - (face.box[0] + face.box[2]) / 2)))
+                np.testing.assert_allclose(face.position_pnp, head_position_pnp(
+                    face.landmarks[None], face.R[None], 640, 480, f)[0])
+                for p, out in ((face.position_pnp, side_pnp), (face.position, side_box)):
+                    out.append(np.linalg.norm(p[:2] - c[k, :2] * p[2] / c[k, 2]))
+                dz.append(face.position_pnp[2] / c[k, 2] - 1)
+    assert len(dz) == 160
+    assert np.median(np.abs(dz)) < 0.07 and np.max(np.abs(dz)) < 0.2
+    assert np.median(side_pnp) < 0.015 and np.median(side_pnp) < 0.6 * np.median(side_box)
 
 
 BAD_CALLS = {

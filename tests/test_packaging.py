@@ -87,3 +87,39 @@ def test_training_commands_name_the_extra_they_need(tmp_path):
     assert p.returncode == 2, p.stderr
     assert p.stderr.strip() == ("error: this command needs the training extra (torch is not "
                                 "installed): pip install 'asgpose[train]'")
+
+
+def test_the_runtime_install_has_no_torch():
+    """Neither the runtime's dependencies nor anything they pull in is torch; where
+    ``scripts/test.sh`` made a runtime-only environment (``ASGPOSE_RUNTIME_ONLY``), torch is
+    really absent from it."""
+    import importlib.util
+    import os
+    from importlib.metadata import PackageNotFoundError, requires
+
+    from packaging.requirements import Requirement
+
+    torchy = {"torch", "torchvision"}
+    declared = {Requirement(d).name for d in _project()["dependencies"]}
+    assert not declared & torchy
+    try:
+        installed = [Requirement(r) for r in requires("asgpose") or []]
+    except PackageNotFoundError:
+        pytest.skip("asgpose is not installed here (run from a source tree)")
+    # Requirements without an extra marker are what `pip install asgpose` brings.
+    runtime = {r.name for r in installed if r.marker is None}
+    assert runtime == declared and not runtime & torchy
+    if os.environ.get("ASGPOSE_RUNTIME_ONLY"):
+        assert importlib.util.find_spec("torch") is None, "torch in a runtime-only install"
+
+
+def test_conftest_knows_the_train_extra():
+    """``tests/conftest.py`` skips a test module that imports a [train] package which is
+    absent; its list of import names must cover the extra."""
+    from packaging.requirements import Requirement
+
+    from tests.conftest import TRAIN_IMPORTS
+
+    import_name = {"pyyaml": "yaml", "scikit-image": "skimage"}
+    train = {Requirement(d).name for d in _project()["optional-dependencies"]["train"]}
+    assert {import_name.get(n, n) for n in train} == set(TRAIN_IMPORTS)
