@@ -3,11 +3,14 @@
 Input ``input`` ``(B, 3, S, S)``; output ``matrix`` ``(B, 3, 3)`` whose columns are the raw
 expected left/down/front vectors. The preprocessing is read from the model's
 ``metadata_props`` (``asgpose.input_size``, ``asgpose.mean``, ``asgpose.std``,
-``asgpose.color_order``), so a model carries its own contract.
+``asgpose.color_order``), so a model carries its own contract; so is the reference of its
+confidence (``asgpose.confidence_quantiles``, :func:`confidence_of`).
 """
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -33,7 +36,7 @@ def default_model_path() -> Path:
 @dataclass
 class Poses:
     """Pose of each face: ``R`` ``(K, 3, 3)`` rotations, ``euler_deg`` ``(K, 3)`` as
-    (pitch, yaw, roll), ``confidence`` ``(K,)`` mean column norm of the raw matrix."""
+    (pitch, yaw, roll), ``confidence`` ``(K,)`` in [0, 1] (:func:`confidence_of`)."""
 
     R: np.ndarray
     euler_deg: np.ndarray
@@ -44,12 +47,118 @@ class Poses:
         return Poses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0))
 
 
-def postprocess(matrix: np.ndarray) -> Poses:
-    """Raw ``(K, 3, 3)`` expected vectors -> rotations, Euler angles and confidence."""
+#: The metadata key of a model's confidence reference (docs/ARCHITECTURE.md, ONNX contract).
+CONFIDENCE_KEY = "asgpose.confidence_quantiles"
+
+
+@dataclass(frozen=True)
+class ConfidenceQuantiles:
+    """The reference distributions of a model's two uncertainty scores, measured on its
+    synthetic validation split when it was shipped (``asgexport.confidence``): ``one_minus_norm``
+    ``(K1,)`` quantiles of 1 - the mean column norm of the raw matrix, ``abs_yaw`` ``(K2,)``
+    quantiles of the predicted |yaw| in degrees; each nondecreasing, at the probabilities
+    ``i / (K - 1)``, ``i = 0 .. K - 1``."""
+
+    one_minus_norm: np.ndarray
+    abs_yaw: np.ndarray
+
+
+def empirical_cdf(x: np.ndarray | float, table: np.ndarray) -> np.ndarray:
+    """The CDF that the quantile ``table`` ``(K,)`` (nondecreasing, at probabilities
+    ``i / (K - 1)``) describes, at ``x`` (any shape; same shape out, float64).
+
+    Linear between the table's points; 0 below its first value and 1 above its last
+    (clamped); where ``x`` equals a run of equal values ``table[a..b]`` (a plateau of the
+    data), the middle of their probabilities, ``(a + b) / 2 / (K - 1)``, as a mid-rank: the
+    function is nondecreasing and a tie is not ranked by the side it is read from. NaN stays
+    NaN. ``cpp/src/estimator.cpp`` ``empirical_cdf`` computes the same expressions.
+    """
+    q = np.asarray(table, np.float64)
+    xs = np.asarray(x, np.float64)
+    last = len(q) - 1
+    lo = np.searchsorted(q, xs, side="left")   # how many table values are < x
+    hi = np.searchsorted(q, xs, side="right")  # how many are <= x
+    i = np.clip(lo - 1, 0, last - 1)
+    j = i + 1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = (i + (xs - q[i]) / (q[j] - q[i])) / last
+    out = np.where(lo < hi, (lo + hi - 1) / 2.0 / last, between)
+    out = np.where((lo == hi) & (lo == 0), 0.0, out)
+    out = np.where((lo == hi) & (lo == last + 1), 1.0, out)
+    return np.where(np.isnan(xs), np.nan, out)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _table(obj: dict, name: str) -> np.ndarray:
+    v = obj.get(name)
+    if not isinstance(v, list) or len(v) < 2:
+        raise ValueError(f"'{name}' must be a list of at least 2 numbers")
+    # bool is an int in Python, but true/false are not numbers in JSON (nor in the C++ reader).
+    if not all(isinstance(t, int | float) and not isinstance(t, bool) for t in v):
+        raise ValueError(f"'{name}' must hold numbers only")
+    if not all(math.isfinite(float(t)) for t in v):
+        raise ValueError(f"'{name}' must hold finite numbers")
+    q = np.asarray(v, np.float64)
+    if np.any(np.diff(q) < 0):
+        raise ValueError(f"'{name}' must be nondecreasing")
+    return q
+
+
+def confidence_quantiles_from_metadata(meta: Mapping[str, str],
+                                       path: Path | str = "") -> ConfidenceQuantiles | None:
+    """``asgpose.confidence_quantiles`` -> :class:`ConfidenceQuantiles`; None when the key is
+    absent or empty (an older file: the confidence stays the mean column norm).
+
+    The value is a JSON object with the lists ``one_minus_norm`` and ``abs_yaw`` (the other
+    keys, such as ``source`` and ``n``, describe where the tables come from and are not read).
+    Anything malformed is a model error (exit 7), as in the C++ client.
+    """
+    text = meta.get(CONFIDENCE_KEY, "")
+    if not text:
+        return None
+    try:
+        # parse_constant: NaN and Infinity are not JSON (the C++ reader refuses them too).
+        obj = json.loads(text, parse_constant=_reject_constant)
+        if not isinstance(obj, dict):
+            raise ValueError("not a JSON object")
+        return ConfidenceQuantiles(_table(obj, "one_minus_norm"), _table(obj, "abs_yaw"))
+    except (ValueError, RecursionError) as e:
+        # The value is a few kB: the message names the key and the fault, not the value.
+        raise AppError(ExitCode.MODEL_INVALID,
+                       f"{path}: bad model metadata {CONFIDENCE_KEY} ({e})") from e
+
+
+def confidence_of(matrix: np.ndarray, yaw_deg: np.ndarray,
+                  quantiles: ConfidenceQuantiles | None) -> np.ndarray:
+    """Per-face confidence in [0, 1] from the raw (flip-averaged) ``matrix`` ``(K, 3, 3)``
+    and the predicted yaw ``(K,)`` in degrees.
+
+    With ``quantiles``: ``1 - (F_norm(1 - norm) + F_yaw(|yaw|)) / 2``, ``norm`` the mean
+    column norm (the mean resultant length of the three heads' distributions) and ``F_*``
+    the model's :func:`empirical_cdf` on its synthetic validation split: the average of two
+    percentiles of unsureness, a spread distribution and a turned face (real profiles are the
+    hard faces), each scored against the model's own training-domain data. Nothing is fitted
+    to real faces. Without (an older file): the mean column norm, as before.
+    """
+    M = np.asarray(matrix, np.float64).reshape(-1, 3, 3)
+    norm = np.linalg.norm(M, axis=-2).mean(axis=-1)
+    if quantiles is None:
+        return norm
+    u = (empirical_cdf(1.0 - norm, quantiles.one_minus_norm)
+         + empirical_cdf(np.abs(np.asarray(yaw_deg, np.float64)), quantiles.abs_yaw)) / 2.0
+    return 1.0 - u
+
+
+def postprocess(matrix: np.ndarray, quantiles: ConfidenceQuantiles | None = None) -> Poses:
+    """Raw ``(K, 3, 3)`` expected vectors -> rotations, Euler angles and confidence
+    (:func:`confidence_of`; ``quantiles`` None: the mean column norm)."""
     M = np.asarray(matrix, np.float64).reshape(-1, 3, 3)
     R = geometry.nearest_rotation(M)
-    conf = np.linalg.norm(M, axis=-2).mean(axis=-1)
-    return Poses(R, geometry.matrix_to_euler_deg(R), conf)
+    euler = geometry.matrix_to_euler_deg(R)
+    return Poses(R, euler, confidence_of(M, euler[:, 1], quantiles))
 
 
 def flip_averaged(run: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
@@ -198,6 +307,8 @@ class PoseEstimator:
         self.input_size = input_size_from(meta, shape, path)
         self.spec = spec_from(meta, path)
         self.flip_average = self.spec.flip_average if flip_average is None else flip_average
+        #: The confidence's reference tables (None: the file has none; mean column norm).
+        self.confidence_quantiles = confidence_quantiles_from_metadata(meta, path)
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
         # A model exported with a fixed batch of 1 still works, one face per run; so does a
@@ -253,6 +364,6 @@ class PoseEstimator:
     def estimate(self, frame_bgr: np.ndarray, boxes: np.ndarray) -> Poses:
         if len(boxes) == 0:
             return Poses.empty()
-        return postprocess(self.infer(self.crops(frame_bgr, boxes)))
+        return postprocess(self.infer(self.crops(frame_bgr, boxes)), self.confidence_quantiles)
 
     __call__ = estimate

@@ -2,6 +2,7 @@
 column"): validation only, nothing is fitted.
 
     python experiments/confidence_probe.py [--model M.onnx] [--data ../shared/data/aflw-yaw-val]
+                                           [--conf-model M_WITH_TABLES.onnx]
 
 For each aflw-yaw-val crop (the whole crop, flip averaging as the file says): the absolute
 yaw error, and candidate scores of how unsure the model is:
@@ -11,7 +12,11 @@ yaw error, and candidate scores of how unsure the model is:
 * ``spread_T1``: 1 - mean column norm of the expected vectors at decode temperature 1
   (the predicted distributions' spread; the file's own T is usually far lower);
 * ``norm_file``: 1 - the CSV's current ``confidence`` (mean column norm at the file's T);
-* ``abs_yaw``: the predicted |yaw| itself (a pose prior: real profiles are the hard faces).
+* ``abs_yaw``: the predicted |yaw| itself (a pose prior: real profiles are the hard faces);
+* ``runtime_conf`` (with ``--conf-model``, the same network with ``asgpose.confidence_quantiles``
+  from ``python -m asgexport.confidence``): 1 - the CSV's confidence as the runtime computes
+  it, through ``asgapp.estimator`` (1 - the mean of the percentiles of 1 - norm and |yaw| on
+  the synthetic val split: a rank sum whose ranks come from training-domain data).
 
 Prints each score's Spearman correlation with the absolute yaw error and the yaw MAE of the
 most and least confident quarters.
@@ -48,13 +53,22 @@ def main() -> None:
                     "aflw-yaw-val")
     ap.add_argument("--n", type=int, default=None)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--conf-model", type=Path, default=None,
+                    help="the model with confidence tables (asgexport.confidence)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     recs = read_dataset(args.data, "aflw-yaw")[: args.n]
     onnx_pred = ev.OnnxPredictor(args.model, args.threads)
     model = model_from_onnx(args.model)
     size = int(model.config["input_size"])
-    errs, flip, spread, norm, ayaw = [], [], [], [], []
+    scored = None
+    if args.conf_model is not None:
+        from asgapp.estimator import PoseEstimator, postprocess
+
+        scored = PoseEstimator(args.conf_model, threads=args.threads)
+        if scored.confidence_quantiles is None:
+            raise SystemExit(f"{args.conf_model} has no asgpose.confidence_quantiles")
+    errs, flip, spread, norm, ayaw, runtime = [], [], [], [], [], []
     for lo in range(0, len(recs), 64):
         batch = recs[lo:lo + 64]
         crops = np.stack([load_image(r) for r in batch])
@@ -77,6 +91,12 @@ def main() -> None:
         with torch.no_grad():
             out = model(torch.from_numpy(x))
         spread.append(1 - np.linalg.norm(out["matrix"].numpy(), axis=-2).mean(-1))
+        if scored is not None:
+            # The runtime's own path: its flip default, its post-processing and tables.
+            p = postprocess(scored.infer(crops), scored.confidence_quantiles)
+            if np.abs(p.euler_deg[:, 1] - yaw).max() > 1e-3:
+                raise SystemExit(f"{args.conf_model} is not the network of {args.model}")
+            runtime.append(1 - p.confidence)
     err = np.concatenate(errs)
     print(f"{args.model.name}: {len(err)} faces, yaw MAE {err.mean():.2f}")
     print("| score | Spearman with abs. yaw error | MAE, most confident 25 % | least "
@@ -84,7 +104,7 @@ def main() -> None:
     print("|---|---|---|---|")
     scores = {k: np.concatenate(v) for k, v in
               (("flip", flip), ("spread_T1", spread), ("norm_file", norm),
-               ("abs_yaw", ayaw))}
+               ("abs_yaw", ayaw), ("runtime_conf", runtime)) if v}
     # Combinations without fitted weights: the sum of the scores' ranks (each in [0, 1]).
     ranks = {k: np.argsort(np.argsort(v)) / (len(v) - 1) for k, v in scores.items()}
     scores["flip+norm_file"] = ranks["flip"] + ranks["norm_file"]

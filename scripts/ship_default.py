@@ -11,6 +11,10 @@ Steps, each printed with its figures:
    the runtimes' default for test-time flip averaging; defaults: the shipped recipe's, see
    docs/EXPERIMENTS.md "Session 7"), and check it against torch in onnxruntime and Debian's
    OpenCV 4.6 DNN;
+   the confidence reference: quantile tables of its two uncertainty scores (1 - mean column
+   norm, predicted |yaw|) on the synthetic val split, as the runtimes run it by default,
+   stored as ``asgpose.confidence_quantiles`` (``python -m asgexport.confidence``; the
+   runtimes' ``confidence`` = 1 - the mean of the two percentiles; nothing from real faces);
 2. evaluate it, as the runtimes run it by default, on the validation sets only: the synthetic
    val split (MAE, MAEV, yaw bins), ``aflw-yaw-val`` (real AFLW, yaw only, the whole 120 px
    crop) and the 16 pose fixtures (a sanity check, not a benchmark);
@@ -114,6 +118,10 @@ def main() -> int:
         print(f"error: {aflw} is absent: without real validation nothing is shipped",
               file=sys.stderr)
         return 2
+    if not synth_val.is_dir():
+        print(f"error: {synth_val} is absent: the confidence tables come from the synthetic val "
+              "split (pass --synth-val)", file=sys.stderr)
+        return 2
     ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
     model, _ = load_checkpoint(args.checkpoint)
     version = args.version or f"{datetime.now(UTC):%Y.%m.%d}-{git_commit()}"
@@ -136,6 +144,11 @@ def main() -> int:
         if not ort["ok"] or not cv.get("ok", "skipped" in cv):
             print("error: the exported model does not match torch", file=sys.stderr)
             return 1
+        # Before the evaluation: the figures are those of the very file that ships.
+        from asgexport.confidence import add_confidence_tables, summary
+
+        tables = add_confidence_tables(cand, synth_val, cand, threads=2, in_place=True)
+        print(f"confidence tables: {summary(tables)}")
 
         figures: dict[str, dict] = {}
         sets = [("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", synth_val, "csv"),

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from asgapp.errors import AppError, ExitCode
-from asgapp.estimator import PoseEstimator, postprocess
+from asgapp.estimator import (
+    ConfidenceQuantiles,
+    PoseEstimator,
+    confidence_of,
+    confidence_quantiles_from_metadata,
+    empirical_cdf,
+    postprocess,
+)
 
 from asgpose import crop, geometry
 from tests.app_support import make_standin_model
@@ -201,3 +208,108 @@ def test_session_options_are_settable(model):
     for name in ("disable", "extended"):
         got = PoseEstimator(model, threads=1, optimization=name, spinning=True).infer(crops)
         np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+# ------------------------------------------------------------------ confidence
+
+
+def test_empirical_cdf_known_answers():
+    """Linear between the quantiles (a uniform's table gives x itself), clamped outside, the
+    middle of the probabilities on a run of equal quantiles, NaN kept; cpp/tests/test_core.cpp
+    checks the same answers."""
+    lin = np.linspace(0.0, 1.0, 11)
+    x = np.array([0.0, 0.05, 0.1, 0.37, 0.5, 0.999, 1.0])
+    np.testing.assert_allclose(empirical_cdf(x, lin), x, atol=1e-12)
+    assert empirical_cdf(-3.0, lin) == 0.0 and empirical_cdf(7.0, lin) == 1.0
+    assert np.isnan(empirical_cdf(np.nan, lin))
+    uneven = np.array([0.0, 1.0, 5.0])  # probabilities 0, 1/2, 1
+    np.testing.assert_allclose(empirical_cdf([0.5, 3.0], uneven), [0.25, 0.75])
+    ties = np.array([0.0, 1.0, 1.0, 1.0, 2.0])  # probabilities 0, .25, .5, .75, 1
+    np.testing.assert_allclose(empirical_cdf([1.0, 0.5, 1.5], ties), [0.5, 0.125, 0.875])
+    np.testing.assert_array_equal(empirical_cdf([2.9, 3.0, 3.1], [3.0, 3.0]), [0.0, 0.5, 1.0])
+    sweep = empirical_cdf(np.linspace(-1, 3, 401), ties)
+    assert np.all(np.diff(sweep) >= 0) and sweep.min() == 0 and sweep.max() == 1
+    assert empirical_cdf(np.zeros((2, 3)), lin).shape == (2, 3)
+
+
+def test_confidence_of_uses_the_tables_or_the_norm():
+    R = geometry.euler_deg_to_matrix([0.0, 30.0, 0.0])
+    M = (R * np.array([0.5, 0.9, 1.0]))[None]  # column norms 0.5, 0.9, 1: norm 0.8
+    assert confidence_of(M, np.array([30.0]), None)[0] == pytest.approx(0.8)
+    q = ConfidenceQuantiles(np.array([0.0, 0.4]), np.array([0.0, 60.0, 90.0]))
+    # 1 - norm = 0.2: F = 0.5; |yaw| 30: F = 0.25; |yaw| 95: above the table, F = 1.
+    np.testing.assert_allclose(confidence_of(np.repeat(M, 2, 0), np.array([-30.0, 95.0]), q),
+                               [1 - (0.5 + 0.25) / 2, 1 - (0.5 + 1.0) / 2])
+    p = postprocess(M, q)
+    assert p.euler_deg[0, 1] == pytest.approx(30.0)
+    assert p.confidence[0] == pytest.approx(1 - (0.5 + 0.25) / 2)
+
+
+def _quantiles_meta(value: str) -> dict[str, str]:
+    return {"asgpose.confidence_quantiles": value}
+
+
+GOOD_TABLES = ('{"one_minus_norm": [0, 1e-3, 2.5E-3], "abs_yaw": [-0.0, 10, 80.5], '
+               '"source": "val \\"v5\\" \\u00e9", "n": 2000, "x": {"y": [true, null, {}]}}')
+BAD_TABLES = [
+    "not json", "[0, 1]", '{"abs_yaw": [0, 1]}', '{"one_minus_norm": [0, 1]}',
+    '{"one_minus_norm": [0], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [1, 0], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, NaN], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, 1e400], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, true], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, "1"], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": 0.5, "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1],}',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1]} x',
+    '{"one_minus_norm": [0, 01], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, .5], "abs_yaw": [0, 1]}',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1], "s": "\\x"}',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1]',
+]
+
+
+def test_confidence_quantiles_metadata():
+    """Absent or empty: None (the mean column norm); the tables of a good value (the last of
+    a duplicated key, other keys ignored); every malformed value a model error. The same
+    cases as cpp/tests/test_core.cpp."""
+    assert confidence_quantiles_from_metadata({}) is None
+    assert confidence_quantiles_from_metadata(_quantiles_meta("")) is None
+    q = confidence_quantiles_from_metadata(_quantiles_meta(GOOD_TABLES))
+    np.testing.assert_array_equal(q.one_minus_norm, [0, 1e-3, 2.5e-3])
+    np.testing.assert_array_equal(q.abs_yaw, [0, 10, 80.5])
+    dup = '{"one_minus_norm": [5], "abs_yaw": [0, 1], "one_minus_norm": [0, 2]}'
+    assert confidence_quantiles_from_metadata(_quantiles_meta(dup)).one_minus_norm[1] == 2.0
+    for bad in BAD_TABLES:
+        with pytest.raises(AppError) as e:
+            confidence_quantiles_from_metadata(_quantiles_meta(bad), "m.onnx")
+        assert e.value.code == ExitCode.MODEL_INVALID, bad
+        assert "asgpose.confidence_quantiles" in e.value.message, bad
+
+
+def test_estimator_confidence_comes_from_the_file(model, tmp_path):
+    """A file with tables scores faces by them; without, the mean column norm; a bad value
+    refuses the model at load time."""
+    # The stand-in's raw columns are not unit-bounded (norms about 2): a wide norm table.
+    value = '{"one_minus_norm": [-10, 10], "abs_yaw": [0, 90]}'
+    with_tables = make_standin_model(tmp_path / "q.onnx", input_size=48,
+                                     metadata_extra=_quantiles_meta(value))
+    rng = np.random.default_rng(4)
+    img = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    boxes = np.array([[10, 10, 60, 70], [80, 30, 150, 110]], float)
+    plain = PoseEstimator(model, threads=1)
+    scored = PoseEstimator(with_tables, threads=1)
+    assert plain.confidence_quantiles is None and scored.confidence_quantiles is not None
+    a, b = plain.estimate(img, boxes), scored.estimate(img, boxes)
+    np.testing.assert_allclose(a.R, b.R, atol=1e-9)
+    raw = plain.infer(plain.crops(img, boxes))
+    np.testing.assert_allclose(a.confidence, np.linalg.norm(raw, axis=-2).mean(-1))
+    # Linear tables: F_n(1 - norm) = (11 - norm) / 20, F_y(|yaw|) = |yaw| / 90.
+    assert np.all((a.confidence > 1) & (a.confidence < 11))
+    want = 1 - ((11 - a.confidence) / 20 + np.abs(a.euler_deg[:, 1]) / 90) / 2
+    np.testing.assert_allclose(b.confidence, want, atol=1e-12)
+    bad = make_standin_model(tmp_path / "bad.onnx", input_size=48,
+                             metadata_extra=_quantiles_meta(BAD_TABLES[5]))
+    with pytest.raises(AppError) as e:
+        PoseEstimator(bad)
+    assert e.value.code == ExitCode.MODEL_INVALID and "nondecreasing" in e.value.message

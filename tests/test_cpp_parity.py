@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 import os
 import shutil
 import subprocess
@@ -601,6 +602,11 @@ BAD_METADATA = {
     "zero std": {"asgpose.std": "0,0,0"},
     "nan mean": {"asgpose.mean": "nan,0.4,0.4"},
     "four stds": {"asgpose.std": "0.2,0.2,0.2,"},
+    "confidence tables not JSON": {"asgpose.confidence_quantiles": "{one_minus_norm: [0, 1]}"},
+    "confidence table decreasing": {
+        "asgpose.confidence_quantiles": '{"one_minus_norm": [0, 1], "abs_yaw": [5, 1]}'},
+    "confidence table NaN": {
+        "asgpose.confidence_quantiles": '{"one_minus_norm": [0, NaN], "abs_yaw": [0, 1]}'},
 }
 
 
@@ -611,6 +617,9 @@ def test_bad_metadata_same_exit_code(cpp_build: Path, tmp_path: Path, case: str)
     model = _load_standin().build(224)
     for prop in model.metadata_props:
         prop.value = BAD_METADATA[case].get(prop.key, prop.value)
+    for key in BAD_METADATA[case].keys() - {p.key for p in model.metadata_props}:
+        entry = model.metadata_props.add()  # a key the stand-in does not have
+        entry.key, entry.value = key, BAD_METADATA[case][key]
     path = tmp_path / "bad.onnx"
     onnx.save(model, str(path))
     video = _noise_clip(tmp_path)
@@ -731,3 +740,120 @@ def test_flip_average_parity(cpp_build: Path, tmp_path: Path) -> None:
     moved = [abs(float(x["yaw"]) - float(y["yaw"])) for x, y in zip(a, b, strict=True)
              if x["yaw"] != ""]
     assert 0.05 < max(moved) < 15.0
+
+
+# ------------------------------------------------------------------ confidence
+
+
+def _with_tables(tmp: Path, value: str, size: int = 224, name: str = "q.onnx") -> Path:
+    """The stand-in with ``asgpose.confidence_quantiles`` = ``value``."""
+    import onnx
+
+    model = _load_standin().build(size)
+    entry = model.metadata_props.add()
+    entry.key, entry.value = "asgpose.confidence_quantiles", value
+    path = tmp / name
+    onnx.save(model, str(path))
+    return path
+
+
+def test_confidence_tables_match_python(cpp_build: Path, tmp_path: Path) -> None:
+    """empirical_cdf and confidence_of on the same tables and inputs: the same expressions in
+    both, so the same doubles up to the norm's last bits; a file without tables: the norm."""
+    pytest.importorskip("onnx")
+    from asgapp.estimator import confidence_of, confidence_quantiles_from_metadata, empirical_cdf
+
+    norm_q = [-0.5, -0.1, -0.1, -0.1, 0.0, 0.05, 0.3]  # a run of ties, negative values
+    yaw_q = [0.0, 2.5, 10.0, 10.0, 31.0, 64.0, 90.0]
+    value = json.dumps({"one_minus_norm": norm_q, "abs_yaw": yaw_q, "source": "t", "n": 7})
+    model = _with_tables(tmp_path, value)
+    q = confidence_quantiles_from_metadata({"asgpose.confidence_quantiles": value})
+    rng = np.random.default_rng(5)
+    xs = np.r_[norm_q, yaw_q, -1.0, 95.0, rng.uniform(-0.6, 0.4, 30), rng.uniform(0, 95, 30),
+               np.add(norm_q[:-1], norm_q[1:]) / 2]
+    R = geometry.random_rotations(40, rng)
+    mats = R * rng.uniform(0.3, 1.2, (40, 1, 3))
+    yaws = rng.uniform(-100, 100, 40)
+    f = tmp_path / "conf.txt"
+    lines = [f"X {float(x)!r}" for x in xs]
+    lines += ["M " + " ".join(repr(float(v)) for v in np.r_[m.reshape(9), y])
+              for m, y in zip(mats, yaws, strict=True)]
+    f.write_text("\n".join(lines) + "\n")
+    io = str(cpp_build / "tests" / "asgpose_confidence_io")
+    out = subprocess.run([io, str(model), str(f)], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert len(out) == len(xs) + len(mats)
+    got_n = np.array([float(t.split()[1]) for t in out[:len(xs)]])
+    got_y = np.array([float(t.split()[3]) for t in out[:len(xs)]])
+    np.testing.assert_array_equal(got_n, empirical_cdf(xs, q.one_minus_norm))
+    np.testing.assert_array_equal(got_y, empirical_cdf(xs, q.abs_yaw))
+    got_c = np.array([float(t.split()[1]) for t in out[len(xs):]])
+    want = confidence_of(mats, yaws, q)
+    assert ((want > 0) & (want < 1)).mean() > 0.8  # the inputs reach the tables' slopes
+    np.testing.assert_allclose(got_c, want, atol=1e-12)
+    # Without the key: the mean column norm, as before.
+    plain = tmp_path / "plain.onnx"
+    import onnx
+
+    onnx.save(_load_standin().build(224), str(plain))
+    out = subprocess.run([io, str(plain), str(f)], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0] == "none"
+    np.testing.assert_allclose([float(t.split()[1]) for t in out[len(xs):]],
+                               np.linalg.norm(mats, axis=-2).mean(-1), atol=1e-12)
+    # Every malformed value the Python tests refuse is a model error in C++ too.
+    from tests.test_app_estimator import BAD_TABLES
+
+    for k, bad in enumerate(BAD_TABLES):
+        r = subprocess.run([io, str(_with_tables(tmp_path, bad, 32, f"bad{k}.onnx")), str(f)],
+                           capture_output=True, text=True)
+        assert r.returncode == 7 and "asgpose.confidence_quantiles" in r.stderr, (bad, r.stderr)
+
+
+def test_confidence_parity_with_tables(cpp_build: Path, tmp_path: Path) -> None:
+    """A model with tables: the C++ estimator's confidence of a crop is the Python
+    runtime's within 1e-4 (the issue's bound), and the CSVs agree to their last digit."""
+    pytest.importorskip("onnx")
+    import cv2
+    from asgapp.estimator import PoseEstimator, postprocess
+
+    video = committed_path("samples", "synth_clip.mp4")
+    ok, frame = cv2.VideoCapture(str(video)).read()
+    assert ok
+    h, w = frame.shape[:2]
+    rng = np.random.default_rng(6)
+    boxes = []
+    for _ in range(10):
+        side = rng.uniform(0.3, 0.9) * min(h, w)
+        x0, y0 = rng.uniform(0, w - side), rng.uniform(0, h - side)
+        boxes.append([x0, y0, x0 + side, y0 + side])
+    # Tables spanning this model's scores on these crops: the CDFs' slopes, not their clamps.
+    plain = tmp_path / "plain.onnx"
+    import onnx
+
+    onnx.save(_load_standin().build(224), str(plain))
+    est = PoseEstimator(plain, threads=1)
+    from asgpose import crop
+
+    p0 = postprocess(est.infer(np.stack([crop.crop(frame, np.array(b), 224) for b in boxes])))
+    k = np.linspace(0, 1, 5)
+    value = json.dumps({"one_minus_norm": list(np.quantile(1 - p0.confidence, k)),
+                        "abs_yaw": list(np.quantile(np.abs(p0.euler_deg[:, 1]), k))})
+    model = _with_tables(tmp_path, value)
+    scored = PoseEstimator(model, threads=1)
+    diffs, confs = [], []
+    for b in boxes:
+        prefix = tmp_path / "probe"
+        r = subprocess.run([str(cpp_build / "tests" / "asgpose_probe"), str(video), str(model),
+                            *(repr(float(v)) for v in b), str(prefix)], check=True,
+                           capture_output=True, text=True)
+        got = float(next(t for t in r.stdout.splitlines() if t.startswith("conf ")).split()[1])
+        # The C++ crop itself: what is compared is the estimator, not the two resamplers.
+        c = np.fromfile(f"{prefix}.crop.raw", np.uint8).reshape(1, 224, 224, 3)
+        want = postprocess(scored.infer(c), scored.confidence_quantiles).confidence[0]
+        diffs.append(abs(got - want))
+        confs.append(want)
+    assert max(diffs) <= 1e-4, diffs
+    assert max(confs) - min(confs) > 0.2, confs  # the scores moved: the tables were used
+    d = both(cpp_build, tmp_path, video, model)
+    assert d["confidence"] <= 1.5e-4, d["confidence"]  # 1e-4 plus the CSV's rounding (%.4f)

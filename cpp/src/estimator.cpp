@@ -2,11 +2,36 @@
 #include <opencv2/core.hpp>
 #include <opencv2/dnn.hpp>
 
+#include <algorithm>
+#include <cmath>
 #include <fstream>
 
 #include "asgpose/asgpose.hpp"
 
 namespace asgpose {
+
+double empirical_cdf(double x, const std::vector<double>& q) {
+  if (std::isnan(x)) return x;
+  const size_t k = q.size(), last = k - 1;
+  const size_t lo = static_cast<size_t>(std::lower_bound(q.begin(), q.end(), x) - q.begin());
+  const size_t hi = static_cast<size_t>(std::upper_bound(q.begin(), q.end(), x) - q.begin());
+  // x equals q[lo .. hi - 1]: the middle of their probabilities (a mid-rank).
+  if (lo < hi) return static_cast<double>(lo + hi - 1) / 2.0 / static_cast<double>(last);
+  if (lo == 0) return 0.0;  // below the table
+  if (lo == k) return 1.0;  // above it
+  const size_t i = lo - 1, j = lo;
+  return (static_cast<double>(i) + (x - q[i]) / (q[j] - q[i])) / static_cast<double>(last);
+}
+
+double confidence_of(const cv::Matx33d& raw, double yaw_deg, const ConfidenceQuantiles& q) {
+  const double norm = geometry::confidence(raw);
+  if (!q.present()) return norm;
+  const double u =
+      (empirical_cdf(1.0 - norm, q.one_minus_norm) + empirical_cdf(std::fabs(yaw_deg), q.abs_yaw)) /
+      2.0;
+  return 1.0 - u;
+}
+
 namespace {
 
 // app/estimator.py input_size_from: asgpose.input_size, else the declared input's fixed S.
@@ -35,6 +60,7 @@ int input_size_from(const Preprocessing& pp, const std::vector<int64_t>& shape,
 
 struct Estimator::Impl {
   Preprocessing pp;
+  ConfidenceQuantiles quantiles;
   bool flip_average = false;
   bool batch2 = false;  // flip averaging as one batch of 2 (checked at load time)
   cv::dnn::Net net;
@@ -106,6 +132,7 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     throw Error(ExitCode::kModelInvalid, "pose model not found: " + onnx_path);
   const auto meta = read_onnx_metadata(onnx_path);
   impl_->pp = preprocessing_from_metadata(meta);
+  impl_->quantiles = confidence_quantiles_from_metadata(meta);
   const auto shape = read_onnx_input_shape(onnx_path, "input");
   if (shape.size() != 4)
     throw Error(ExitCode::kModelInvalid,
@@ -161,6 +188,8 @@ Estimator::~Estimator() = default;
 
 const Preprocessing& Estimator::preprocessing() const { return impl_->pp; }
 
+const ConfidenceQuantiles& Estimator::confidence_quantiles() const { return impl_->quantiles; }
+
 bool Estimator::flip_batched() const { return impl_->batch2; }
 
 void Estimator::estimate(const cv::Mat& frame, const cv::Vec4d& crop_box, PoseOutput& out) {
@@ -184,7 +213,7 @@ void Estimator::estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out) {
   }
   out.R = geometry::nearest_rotation(out.raw);
   out.pyr_deg = geometry::matrix_to_euler_deg(out.R);
-  out.confidence = geometry::confidence(out.raw);
+  out.confidence = confidence_of(out.raw, out.pyr_deg[1], d.quantiles);
 }
 
 }  // namespace asgpose

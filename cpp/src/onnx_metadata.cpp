@@ -279,4 +279,280 @@ Preprocessing preprocessing_from_metadata(const std::map<std::string, std::strin
   return pp;
 }
 
+namespace {
+// A strict JSON reader for asgpose.confidence_quantiles: what Python's json.loads accepts
+// (without its NaN / Infinity extension, which app/estimator.py refuses too), into the few
+// values the runtime reads; every other value is checked and skipped.
+// What a table's value held: a list (`list`), how many values, whether one was no number.
+struct TableRead {
+  bool list = false, non_number = false;
+  size_t count = 0;
+  std::vector<double> values;
+};
+
+class Json {
+ public:
+  explicit Json(const std::string& s) : s_(s) {}
+
+  // The top-level object: the two tables (the last of a duplicated key, as Python's).
+  void read(TableRead& norm, TableRead& yaw) {
+    ws();
+    expect('{');
+    ws();
+    if (peek() != '}') {
+      while (true) {
+        ws();
+        const std::string key = string();
+        ws();
+        expect(':');
+        ws();
+        if (key == "one_minus_norm" || key == "abs_yaw") {
+          TableRead& table = key == "one_minus_norm" ? norm : yaw;
+          table = TableRead{};
+          numbers(table);
+        } else {
+          skip(0);
+        }
+        ws();
+        if (peek() == ',') {
+          ++i_;
+          continue;
+        }
+        break;
+      }
+    }
+    expect('}');
+    ws();
+    if (i_ != s_.size()) fail("extra data after the object");
+  }
+
+  struct Fail {
+    std::string why;
+  };
+
+ private:
+  const std::string& s_;
+  size_t i_ = 0;
+
+  [[noreturn]] void fail(const std::string& why) { throw Fail{why}; }
+  char peek() const { return i_ < s_.size() ? s_[i_] : '\0'; }
+  void ws() {
+    while (i_ < s_.size() && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r'))
+      ++i_;
+  }
+  void expect(char c) {
+    if (peek() != c || i_ >= s_.size()) fail(std::string("expected '") + c + "'");
+    ++i_;
+  }
+
+  static void utf8(uint32_t cp, std::string& out) {
+    if (cp < 0x80) {
+      out += static_cast<char>(cp);
+    } else if (cp < 0x800) {
+      out += static_cast<char>(0xC0 | (cp >> 6));
+      out += static_cast<char>(0x80 | (cp & 0x3F));
+    } else if (cp < 0x10000) {
+      out += static_cast<char>(0xE0 | (cp >> 12));
+      out += static_cast<char>(0x80 | ((cp >> 6) & 0x3F));
+      out += static_cast<char>(0x80 | (cp & 0x3F));
+    } else {
+      out += static_cast<char>(0xF0 | (cp >> 18));
+      out += static_cast<char>(0x80 | ((cp >> 12) & 0x3F));
+      out += static_cast<char>(0x80 | ((cp >> 6) & 0x3F));
+      out += static_cast<char>(0x80 | (cp & 0x3F));
+    }
+  }
+
+  uint32_t hex4() {
+    if (s_.size() - i_ < 4) fail("truncated \\u escape");
+    uint32_t v = 0;
+    for (int k = 0; k < 4; ++k) {
+      const char c = s_[i_++];
+      const int d = c >= '0' && c <= '9'   ? c - '0'
+                    : c >= 'a' && c <= 'f' ? c - 'a' + 10
+                    : c >= 'A' && c <= 'F' ? c - 'A' + 10
+                                           : -1;
+      if (d < 0) fail("bad \\u escape");
+      v = v * 16 + static_cast<uint32_t>(d);
+    }
+    return v;
+  }
+
+  // A string, escapes decoded (keys are compared decoded, as Python does).
+  std::string string() {
+    expect('"');
+    std::string out;
+    while (true) {
+      if (i_ >= s_.size()) fail("unterminated string");
+      const char c = s_[i_++];
+      if (c == '"') return out;
+      if (static_cast<unsigned char>(c) < 0x20) fail("control character in a string");
+      if (c != '\\') {
+        out += c;
+        continue;
+      }
+      if (i_ >= s_.size()) fail("unterminated string");
+      const char e = s_[i_++];
+      switch (e) {
+        case '"': out += '"'; break;
+        case '\\': out += '\\'; break;
+        case '/': out += '/'; break;
+        case 'b': out += '\b'; break;
+        case 'f': out += '\f'; break;
+        case 'n': out += '\n'; break;
+        case 'r': out += '\r'; break;
+        case 't': out += '\t'; break;
+        case 'u': {
+          uint32_t cp = hex4();
+          // A surrogate pair is one code point; a lone surrogate is kept as Python keeps it.
+          if (cp >= 0xD800 && cp < 0xDC00 && s_.compare(i_, 2, "\\u") == 0) {
+            const size_t at = i_;
+            i_ += 2;
+            const uint32_t lo = hex4();
+            if (lo >= 0xDC00 && lo < 0xE000)
+              cp = 0x10000 + ((cp - 0xD800) << 10) + (lo - 0xDC00);
+            else
+              i_ = at;
+          }
+          utf8(cp, out);
+          break;
+        }
+        default: fail("bad escape in a string");
+      }
+    }
+  }
+
+  // A JSON number: -?(0|[1-9][0-9]*)(.[0-9]+)?([eE][+-]?[0-9]+)?; false when there is none.
+  bool number(double& v) {
+    const size_t start = i_;
+    auto digits = [&] {
+      const size_t b = i_;
+      while (i_ < s_.size() && s_[i_] >= '0' && s_[i_] <= '9') ++i_;
+      return i_ - b;
+    };
+    if (peek() == '-') ++i_;
+    if (peek() == '0') {
+      ++i_;
+    } else if (digits() == 0) {
+      i_ = start;
+      return false;
+    }
+    if (peek() == '.') {
+      ++i_;
+      if (digits() == 0) fail("bad number");
+    }
+    if (peek() == 'e' || peek() == 'E') {
+      ++i_;
+      if (peek() == '+' || peek() == '-') ++i_;
+      if (digits() == 0) fail("bad number");
+    }
+    // Python's float() of the same text: the correctly rounded double (or inf, refused later).
+    v = std::strtod(s_.substr(start, i_ - start).c_str(), nullptr);
+    return true;
+  }
+
+  // A list of numbers into `out` (any other value is checked, skipped and noted in `out`).
+  void numbers(TableRead& out) {
+    if (peek() != '[') {
+      skip(0);
+      return;
+    }
+    out.list = true;
+    ++i_;
+    ws();
+    if (peek() != ']') {
+      while (true) {
+        ws();
+        double v = 0;
+        ++out.count;
+        if (number(v)) {
+          out.values.push_back(v);
+        } else {
+          out.non_number = true;
+          skip(1);
+        }
+        ws();
+        if (peek() == ',') {
+          ++i_;
+          continue;
+        }
+        break;
+      }
+    }
+    expect(']');
+  }
+
+  // Any JSON value, checked and skipped. Nesting is bounded (Python's parser has a
+  // recursion limit too), so a hostile file cannot exhaust the stack.
+  void skip(int depth) {
+    if (depth > 500) fail("nested too deeply");
+    ws();
+    const char c = peek();
+    if (c == '"') {
+      string();
+    } else if (c == '{' || c == '[') {
+      const char close = c == '{' ? '}' : ']';
+      ++i_;
+      ws();
+      if (peek() == close) {
+        ++i_;
+        return;
+      }
+      while (true) {
+        ws();
+        if (c == '{') {
+          string();
+          ws();
+          expect(':');
+        }
+        skip(depth + 1);
+        ws();
+        if (peek() == ',') {
+          ++i_;
+          continue;
+        }
+        break;
+      }
+      expect(close);
+    } else if (s_.compare(i_, 4, "true") == 0 || s_.compare(i_, 4, "null") == 0) {
+      i_ += 4;
+    } else if (s_.compare(i_, 5, "false") == 0) {
+      i_ += 5;
+    } else {
+      double v = 0;
+      if (!number(v)) fail("not a JSON value");
+    }
+  }
+};
+
+// app/estimator.py _table, checked in its order: >= 2 finite numbers, nondecreasing.
+std::vector<double> checked_table(const TableRead& t, const std::string& name) {
+  if (!t.list || t.count < 2) throw Json::Fail{"'" + name + "' must be a list of at least 2 numbers"};
+  if (t.non_number) throw Json::Fail{"'" + name + "' must hold numbers only"};
+  for (double v : t.values)
+    if (!std::isfinite(v)) throw Json::Fail{"'" + name + "' must hold finite numbers"};
+  for (size_t k = 1; k < t.values.size(); ++k)
+    if (t.values[k] < t.values[k - 1]) throw Json::Fail{"'" + name + "' must be nondecreasing"};
+  return t.values;
+}
+}  // namespace
+
+ConfidenceQuantiles confidence_quantiles_from_metadata(
+    const std::map<std::string, std::string>& meta) {
+  ConfidenceQuantiles q;
+  const auto it = meta.find("asgpose.confidence_quantiles");
+  if (it == meta.end() || it->second.empty()) return q;  // absent: the mean column norm
+  try {
+    TableRead norm, yaw;
+    Json(it->second).read(norm, yaw);
+    q.one_minus_norm = checked_table(norm, "one_minus_norm");
+    q.abs_yaw = checked_table(yaw, "abs_yaw");
+  } catch (const Json::Fail& f) {
+    // The value is a few kB: the message names the key and the fault, not the value.
+    throw Error(ExitCode::kModelInvalid,
+                "bad model metadata asgpose.confidence_quantiles (" + f.why + ")");
+  }
+  return q;
+}
+
 }  // namespace asgpose

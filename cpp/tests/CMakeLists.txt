@@ -15,6 +15,9 @@ set_tests_properties(cli_config PROPERTIES PASS_REGULAR_EXPRESSION "crop.DETECTI
 add_executable(asgpose_geometry_io geometry_io.cpp)
 target_link_libraries(asgpose_geometry_io PRIVATE asgpose)
 
+add_executable(asgpose_confidence_io confidence_io.cpp)
+target_link_libraries(asgpose_confidence_io PRIVATE asgpose)
+
 # Parity with the Python runtime: tests/test_cpp_parity.py run against this build. Needs a
 # Python with numpy, onnx, onnxruntime and the project installed (the repo's .venv by default);
 # pytest skips (exit 5 is not produced: a skip-only run exits 0) when data or asgapp are absent.

@@ -1,7 +1,7 @@
 // Stage probe for the parity tests: first frame of a video (or an image), one box.
 //   probe VIDEO MODEL x0 y0 x1 y1 OUT_PREFIX
 // writes OUT_PREFIX.crop.raw (S*S*3 uint8 BGR), OUT_PREFIX.blob.raw (3*S*S float32) and
-// prints "raw <9 floats>" from the pose network.
+// prints "raw <9 floats>" from the pose network and "conf <confidence>" (17 digits).
 #include <opencv2/videoio.hpp>
 
 #include <cstdio>
@@ -37,6 +37,6 @@ int main(int argc, char** argv) {
   est.estimate_crop(crop, out);
   std::printf("raw");
   for (double v : out.raw.val) std::printf(" %.9g", v);
-  std::printf("\n");
+  std::printf("\nconf %.17g\n", out.confidence);
   return 0;
 }

@@ -2,6 +2,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -269,8 +270,93 @@ static void test_camera_and_landmarks() {
   CHECK(out.landmarks.size() == 1 && std::isnan(out.landmarks[0][0].x));
 }
 
+// empirical_cdf and confidence_of against known answers (app/estimator.py's tests mirror them).
+static void test_confidence() {
+  using asgpose::empirical_cdf;
+  // The quantiles of a uniform on [0, 1] (K = 11): the CDF is x itself, clamped outside.
+  std::vector<double> lin;
+  for (int i = 0; i <= 10; ++i) lin.push_back(i / 10.0);
+  for (double x : {0.0, 0.05, 0.1, 0.37, 0.5, 0.999, 1.0}) CHECK(near(empirical_cdf(x, lin), x, 1e-12));
+  CHECK(empirical_cdf(-3.0, lin) == 0.0 && empirical_cdf(7.0, lin) == 1.0);
+  CHECK(std::isnan(empirical_cdf(NAN, lin)));
+  // Uneven spacing: linear between the points; probabilities i / (K - 1) = 0, 1/2, 1.
+  const std::vector<double> uneven{0.0, 1.0, 5.0};
+  CHECK(near(empirical_cdf(0.5, uneven), 0.25) && near(empirical_cdf(3.0, uneven), 0.75));
+  // A run of equal values (a plateau of the data): the middle of its probabilities.
+  const std::vector<double> ties{0.0, 1.0, 1.0, 1.0, 2.0};  // probabilities 0, .25, .5, .75, 1
+  CHECK(near(empirical_cdf(1.0, ties), 0.5));
+  CHECK(near(empirical_cdf(0.5, ties), 0.125) && near(empirical_cdf(1.5, ties), 0.875));
+  const std::vector<double> flat{3.0, 3.0};
+  CHECK(near(empirical_cdf(3.0, flat), 0.5) && empirical_cdf(2.9, flat) == 0.0 &&
+        empirical_cdf(3.1, flat) == 1.0);
+  // Nondecreasing over a dense sweep of a table with ties.
+  double prev = -1;
+  bool monotone = true;
+  for (int k = -100; k <= 300; ++k) {
+    const double v = empirical_cdf(k / 100.0, ties);
+    monotone = monotone && v >= prev && v >= 0 && v <= 1;
+    prev = v;
+  }
+  CHECK(monotone);
+
+  // confidence_of: without tables the mean column norm; with, 1 - the mean of two CDFs.
+  const cv::Matx33d R = g::euler_deg_to_matrix({0, 30, 0});
+  cv::Matx33d M = R;
+  for (int r = 0; r < 3; ++r) M(r, 0) *= 0.5, M(r, 1) *= 0.9;  // column norms 0.5, 0.9, 1
+  asgpose::ConfidenceQuantiles none;
+  CHECK(!none.present() && near(asgpose::confidence_of(M, 30, none), 0.8, 1e-12));
+  asgpose::ConfidenceQuantiles q;
+  q.one_minus_norm = {0.0, 0.4};    // 1 - 0.8 = 0.2: F = 0.5
+  q.abs_yaw = {0.0, 60.0, 90.0};    // |yaw| 30: F = 0.25
+  CHECK(q.present() && near(asgpose::confidence_of(M, -30, q), 1 - (0.5 + 0.25) / 2, 1e-12));
+  CHECK(near(asgpose::confidence_of(M, 95, q), 1 - (0.5 + 1.0) / 2, 1e-12));
+
+  // asgpose.confidence_quantiles: JSON, each bad value a model error (exit 7).
+  using Meta = std::map<std::string, std::string>;
+  auto read = [](const std::string& v) {
+    return asgpose::confidence_quantiles_from_metadata(Meta{{"asgpose.confidence_quantiles", v}});
+  };
+  CHECK(!asgpose::confidence_quantiles_from_metadata(Meta{}).present());
+  CHECK(!read("").present());  // empty counts as absent
+  const auto ok = read(
+      " {\"one_minus_norm\": [0, 1e-3, 2.5E-3], \"abs_yaw\": [-0.0, 10, 80.5],\n"
+      "  \"source\": \"val \\\"v5\\\" \\u00e9\\ud83d\\ude00\", \"n\": 2000, \"x\": {\"y\": [true, "
+      "null, false, {}, []]}} ");
+  CHECK(ok.one_minus_norm.size() == 3 && ok.one_minus_norm[1] == 1e-3 &&
+        ok.one_minus_norm[2] == 2.5e-3 && ok.abs_yaw[2] == 80.5);
+  // A duplicated key: the last one, as Python's json.
+  CHECK(read("{\"one_minus_norm\": [5], \"abs_yaw\": [0, 1], \"one_minus_norm\": [0, 2]}")
+            .one_minus_norm[1] == 2.0);
+  auto rejects = [&](const std::string& v) {
+    try {
+      read(v);
+    } catch (const asgpose::Error& e) {
+      return e.code() == asgpose::ExitCode::kModelInvalid;
+    }
+    return false;
+  };
+  for (const char* v : {
+           "not json", "[0, 1]", "{\"abs_yaw\": [0, 1]}", "{\"one_minus_norm\": [0, 1]}",
+           "{\"one_minus_norm\": [0], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [1, 0], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, NaN], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, 1e400], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, true], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, \"1\"], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": 0.5, \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, 1], \"abs_yaw\": [0, 1],}",
+           "{\"one_minus_norm\": [0, 1], \"abs_yaw\": [0, 1]} x",
+           "{\"one_minus_norm\": [0, 01], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, .5], \"abs_yaw\": [0, 1]}",
+           "{\"one_minus_norm\": [0, 1], \"abs_yaw\": [0, 1], \"s\": \"\\x\"}",
+           "{\"one_minus_norm\": [0, 1], \"abs_yaw\": [0, 1]",
+       })
+    CHECK(rejects(v));
+}
+
 int main() {
   test_geometry();
+  test_confidence();
   test_camera_and_landmarks();
   test_crop();
   test_metadata();

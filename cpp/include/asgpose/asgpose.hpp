@@ -114,6 +114,30 @@ std::map<std::string, std::string> read_onnx_metadata(const std::string& path);
 std::vector<int64_t> read_onnx_input_shape(const std::string& path, const std::string& name);
 Preprocessing preprocessing_from_metadata(const std::map<std::string, std::string>& meta);
 
+// The reference distributions of a model's confidence (asgpose.confidence_quantiles, a JSON
+// object; app/estimator.py ConfidenceQuantiles): quantiles of 1 - the mean column norm and of
+// the predicted |yaw| (degrees) on its synthetic validation split, each nondecreasing, at the
+// probabilities i / (K - 1). Empty tables: the file has none (the confidence stays the mean
+// column norm).
+struct ConfidenceQuantiles {
+  std::vector<double> one_minus_norm;
+  std::vector<double> abs_yaw;
+  bool present() const { return !one_minus_norm.empty(); }
+};
+// asgpose.confidence_quantiles parsed and checked (absent or empty: no tables); throws
+// Error(kModelInvalid) when it is not JSON, or a table is not >= 2 finite nondecreasing numbers.
+ConfidenceQuantiles confidence_quantiles_from_metadata(
+    const std::map<std::string, std::string>& meta);
+// The CDF a quantile table describes, at x: linear between its points, 0 below and 1 above
+// (clamped), the middle of the probabilities on a run of equal values, NaN for NaN
+// (app/estimator.py empirical_cdf, the same expressions). `table`: >= 2 nondecreasing values,
+// as confidence_quantiles_from_metadata checks.
+double empirical_cdf(double x, const std::vector<double>& table);
+// Confidence in [0, 1] of the raw (flip-averaged) matrix and its predicted yaw (degrees):
+// 1 - (F_norm(1 - norm) + F_yaw(|yaw|)) / 2 with the tables; without, the mean column norm
+// (app/estimator.py confidence_of).
+double confidence_of(const cv::Matx33d& raw, double yaw_deg, const ConfidenceQuantiles& q);
+
 // ---------------------------------------------------------------- detector
 // YuNet's five points in frame pixels, in its order: the subject's right eye (on the image's
 // left), left eye, nose tip, right and left mouth corners (app/sinks.py LANDMARK_NAMES).
@@ -174,7 +198,7 @@ struct PoseOutput {
   cv::Matx33d raw;       // "matrix" output: columns = expected left, down, front vectors
   cv::Matx33d R;         // nearest rotation
   cv::Vec3d pyr_deg;     // (pitch, yaw, roll), degrees
-  double confidence = 0;
+  double confidence = 0;  // confidence_of(raw, yaw, the model's confidence_quantiles())
 };
 
 class Estimator {
@@ -184,6 +208,8 @@ class Estimator {
   Estimator(const Estimator&) = delete;
   Estimator& operator=(const Estimator&) = delete;
   const Preprocessing& preprocessing() const;
+  // The model's asgpose.confidence_quantiles (empty: none, the mean column norm).
+  const ConfidenceQuantiles& confidence_quantiles() const;
   // Crop `crop_box` out of the frame and run the network on it.
   void estimate(const cv::Mat& frame_bgr, const cv::Vec4d& crop_box, PoseOutput& out);
   // Run the network on an already cropped (S, S, 3) BGR image.

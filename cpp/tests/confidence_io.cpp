@@ -1,0 +1,60 @@
+// Confidence parity probe: a model's asgpose.confidence_quantiles as the C++ client reads
+// them, applied to lines from a file written by Python (tests/test_cpp_parity.py compares
+// with app/estimator.py), printed at full precision:
+//   "X x"                     -> "N <empirical_cdf(x, one_minus_norm)> Y <empirical_cdf(x, abs_yaw)>"
+//   "M m00 ... m22 yaw_deg"   -> "C <confidence_of(M, yaw_deg, tables)>"
+// A model error (bad metadata) prints its one line on stderr and exits 7.
+#include <cstdio>
+#include <fstream>
+#include <sstream>
+#include <string>
+
+#include "asgpose/asgpose.hpp"
+
+int main(int argc, char** argv) {
+  if (argc != 3) {
+    std::fprintf(stderr, "usage: confidence_io MODEL.onnx FILE\n");
+    return 2;
+  }
+  asgpose::ConfidenceQuantiles q;
+  try {
+    q = asgpose::confidence_quantiles_from_metadata(asgpose::read_onnx_metadata(argv[1]));
+  } catch (const asgpose::Error& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return static_cast<int>(e.code());
+  }
+  std::ifstream in(argv[2]);
+  if (!in) {
+    std::fprintf(stderr, "cannot open %s\n", argv[2]);
+    return 2;
+  }
+  std::string line;
+  while (std::getline(in, line)) {
+    std::istringstream ss(line);
+    std::string kind;
+    ss >> kind;
+    if (kind == "X") {
+      double x = 0;
+      ss >> x;
+      if (q.present())
+        std::printf("N %.17g Y %.17g", asgpose::empirical_cdf(x, q.one_minus_norm),
+                    asgpose::empirical_cdf(x, q.abs_yaw));
+      else
+        std::printf("none");
+    } else if (kind == "M") {
+      cv::Matx33d M;
+      double yaw = 0;
+      for (double& v : M.val) ss >> v;
+      ss >> yaw;
+      std::printf("C %.17g", asgpose::confidence_of(M, yaw, q));
+    } else {
+      continue;
+    }
+    if (ss.fail()) {
+      std::fprintf(stderr, "bad line: %s\n", line.c_str());
+      return 2;
+    }
+    std::printf("\n");
+  }
+  return 0;
+}
