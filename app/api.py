@@ -79,9 +79,10 @@ class Face:
     ``asgapp.camera``, the CSV's ``pos_*``), ``position_pnp`` ``(3,)`` the same head centre
     from the five landmarks, the pose and an average adult five-point face
     (``camera.head_position_pnp``: nearer the truth across the line of sight, no nearer in
-    depth; ``scripts/check_position.py``). ``confidence``: the model's mean resultant length
-    (``docs/PIPELINE.md`` §4). ``face_id``: the track id in a video (stable while the face
-    is tracked), None for a still image.
+    depth; ``scripts/check_position.py``). ``confidence``: how sure the model is, in
+    [0, 1]: a rank by the distributions' spread and |yaw| where the file carries quantile
+    tables, else the mean resultant length (``docs/PIPELINE.md`` §4). ``face_id``: the
+    track id in a video (stable while the face is tracked), None for a still image.
     """
 
     box: np.ndarray

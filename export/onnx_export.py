@@ -35,7 +35,8 @@ from asgpose.errors import UserError
 OPSET = 17
 OUTPUTS_DOC = {
     "matrix": "(B,3,3) columns = raw expected left, down, front vectors; "
-              "R = nearest_rotation(matrix); confidence = mean column norm",
+              "R = nearest_rotation(matrix); confidence from the mean column norm "
+              "(docs/PIPELINE.md section 4)",
     "asg": "(B,3,2) ASG (lambda, eta) per column head",
     "probs": "(B,3,M) softmax over the Fibonacci lattice (asgpose.lattice, M points) per head",
 }
