@@ -1,31 +1,62 @@
-"""``asgapp batch``: every video of a folder to its own CSV, in parallel, resumable.
+"""``asgapp batch``: every video of a folder to its own poses table, in parallel, resumable.
 
-An output that exists is finished (CSVs appear only by atomic rename after the whole
+An output that exists is finished (tables appear only by atomic rename after the whole
 file), so a second run skips it. Interrupted or failed files leave no output and are
 redone next time.
 
-Use: ``summary = run(prepare(in_dir, out_dir), opts, workers)``.
+Use: ``summary = run(prepare(in_dir, out_dir), opts, workers)``. The files run in this
+process or a local pool of workers; an :class:`Executor` (``asgapp.cluster.RayExecutor``:
+``--engine ray``) runs them elsewhere, with the same plan, summary and manifest.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
+import re
 import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+from asgpose.atomic import TempSibling, csv_text
 
 from .errors import AppError, ExitCode, Interrupted
-from .runner import Options, build_parts, run_video_to_csv
+from .runner import Options, build_parts
+from .sinks import (
+    TableFormat,
+    check_outputs,
+    count_frames_faces,
+    require_pyarrow,
+    table_sink,
+    write_error,
+)
 from .sources import VIDEO_EXTENSIONS, check_input
+
+if TYPE_CHECKING:
+    from .pipeline import Stats
+
+#: The manifest's name in the output folder, before its format's suffix. The leading
+#: underscore keeps it out of a folder read as one dataset (pyarrow, Spark and Hive skip
+#: ``_`` and ``.`` names).
+MANIFEST_STEM = "_manifest"
+#: One row per recording of the folder, in name order (``write_manifest``).
+MANIFEST_COLUMNS = ("path", "output", "status", "code", "message", "frames", "faces",
+                    "model_sha256", "asgpose_version")
+MANIFEST_INT_COLUMNS = frozenset({"code", "frames", "faces"})
 
 
 @dataclass
 class Job:
+    """One recording ``src`` and the table ``out`` it becomes, in ``fmt``."""
+
     src: Path
     out: Path
+    fmt: TableFormat = TableFormat.csv
 
 
 @dataclass
@@ -67,30 +98,56 @@ class Summary:
 
 @dataclass
 class Plan:
-    """The jobs of one folder; ``todo``: those without an output yet."""
+    """The jobs of one folder; ``todo``: those without an output yet; ``manifest``: where
+    :func:`run` writes the manifest (None: no manifest)."""
 
     out_dir: Path
     jobs: list[Job]
     todo: list[Job]
+    manifest: Path | None = None
 
 
-def plan(in_dir: Path, out_dir: Path) -> list[Job]:
-    """Video files of ``in_dir`` (sorted, not recursive) and their output CSVs.
+class Executor(Protocol):
+    """Runs a batch's files somewhere other than this machine's pool (``--engine``).
 
-    Output = ``out_dir/<stem>.csv``; inputs sharing a stem get ``<name>.csv`` instead.
+    Called once with the files to do and the options (``threads`` resolved); it reports
+    every file's :class:`FileResult` through ``tally`` as it ends, and returns when all have
+    been reported. An interruption (``Interrupted``, ``KeyboardInterrupt``) aborts the files
+    in progress and propagates; a file's failure is its FileResult, never an exception.
     """
+
+    #: onnxruntime threads per model per worker when ``--threads`` is 0.
+    default_threads: int
+
+    def __call__(self, todo: list[Job], opts: Options,
+                 tally: Callable[[FileResult], None]) -> None: ...
+
+
+def plan(in_dir: Path, out_dir: Path, fmt: TableFormat = TableFormat.csv) -> list[Job]:
+    """Video files of ``in_dir`` (sorted, not recursive) and their output tables.
+
+    Output = ``out_dir/<stem>.csv`` (``.parquet``); inputs sharing a stem get
+    ``<name>.csv`` instead.
+    """
+    fmt = TableFormat(fmt)
     files = sorted(p for p in in_dir.iterdir()
                    if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
     stems: dict[str, int] = {}
     for p in files:
         stems[p.stem] = stems.get(p.stem, 0) + 1
-    return [Job(p, out_dir / (f"{p.stem}.csv" if stems[p.stem] == 1 else f"{p.name}.csv"))
+    return [Job(p, out_dir / f"{p.stem if stems[p.stem] == 1 else p.name}{fmt.suffix}", fmt)
             for p in files]
 
 
-def prepare(in_dir: Path, out_dir: Path) -> Plan:
+def prepare(in_dir: Path, out_dir: Path, fmt: TableFormat = TableFormat.csv,
+            manifest: bool = False) -> Plan:
     """Check the folders (creating ``out_dir``) and plan the jobs; AppError when ``in_dir``
-    is not a readable folder with videos or ``out_dir`` cannot be written."""
+    is not a readable folder with videos or ``out_dir`` cannot be written, USAGE when
+    ``fmt`` is Parquet without pyarrow. ``manifest``: also plan
+    ``out_dir/_manifest.<fmt>`` (OUTPUT_UNWRITABLE if a recording's table would be it)."""
+    fmt = TableFormat(fmt)
+    if fmt is TableFormat.parquet:
+        require_pyarrow()
     check_input(in_dir)
     if not in_dir.is_dir():
         raise AppError(ExitCode.INPUT_UNREADABLE, f"not a folder: {in_dir}")
@@ -101,22 +158,29 @@ def prepare(in_dir: Path, out_dir: Path) -> Plan:
                        f"cannot create {out_dir}: {e.strerror or e}") from e
     if not os.access(out_dir, os.W_OK | os.X_OK):
         raise AppError(ExitCode.OUTPUT_UNWRITABLE, f"output folder not writable: {out_dir}")
-    jobs = plan(in_dir, out_dir)
+    jobs = plan(in_dir, out_dir, fmt)
     if not jobs:
         raise AppError(ExitCode.INPUT_UNREADABLE, f"no video files in folder: {in_dir}")
-    return Plan(out_dir, jobs, [j for j in jobs if not j.out.exists()])
+    manifest_path = out_dir / f"{MANIFEST_STEM}{fmt.suffix}" if manifest else None
+    if manifest_path is not None:
+        check_outputs([], [manifest_path, *(j.out for j in jobs)])
+    return Plan(out_dir, jobs, [j for j in jobs if not j.out.exists()], manifest_path)
 
 
 def run(planned: Plan, opts: Options, workers: int = 1,
-        on_file: Callable[[FileResult], None] | None = None) -> Summary:
-    """Process ``planned.todo``: in this process (``workers`` 1) or in a pool of workers.
+        on_file: Callable[[FileResult], None] | None = None,
+        executor: Executor | None = None) -> Summary:
+    """Process ``planned.todo``: in this process (``workers`` 1), in a pool of workers, or
+    through ``executor``; then write ``planned.manifest`` when there is one.
 
-    ``opts.threads`` 0: cores / workers. ``on_file`` sees each file's result as it ends (in
-    completion order). An interruption aborts the files in progress (no partial CSV) and
-    propagates.
+    ``opts.threads`` 0: cores / workers (``executor.default_threads`` with an executor).
+    ``on_file`` sees each file's result as it ends (in completion order). An interruption
+    aborts the files in progress (no partial table) and propagates, and no manifest is
+    written.
     """
     if not opts.threads:
-        opts = dataclasses.replace(opts, threads=default_threads(workers))
+        opts = dataclasses.replace(opts, threads=default_threads(workers) if executor is None
+                                   else executor.default_threads)
     # Load once here: a broken model is one error, not one per file.
     from .estimator import PoseEstimator
 
@@ -124,8 +188,10 @@ def run(planned: Plan, opts: Options, workers: int = 1,
     summary = Summary(len(planned.jobs), planned.out_dir,
                       skipped=len(planned.jobs) - len(planned.todo))
     start = time.perf_counter()
+    results: dict[str, FileResult] = {}
 
     def tally(r: FileResult) -> None:
+        results[r.name] = r
         if r.code:
             summary.failures.append(r)
         else:
@@ -135,10 +201,13 @@ def run(planned: Plan, opts: Options, workers: int = 1,
         if on_file is not None:
             on_file(r)
 
-    if workers == 1 or len(planned.todo) <= 1:
+    if executor is not None:
+        if planned.todo:
+            executor(planned.todo, opts, tally)
+    elif workers == 1 or len(planned.todo) <= 1:
         parts = build_parts(opts) if planned.todo else None
         for j in planned.todo:
-            tally(_process(j, opts, parts))
+            tally(process_file(j, opts, parts))
     else:
         import multiprocessing as mp
 
@@ -154,7 +223,101 @@ def run(planned: Plan, opts: Options, workers: int = 1,
         finally:
             pool.join()
     summary.wall_s = time.perf_counter() - start
+    if planned.manifest is not None:
+        write_manifest(planned, results, opts.model)
     return summary
+
+
+def manifest_rows(planned: Plan, results: dict[str, FileResult],
+                  model: Path) -> list[dict[str, str | int]]:
+    """One row per recording of ``planned.jobs`` (MANIFEST_COLUMNS), in the plan's order.
+
+    A file done now gives its own counts; one finished before gives its table's
+    (:func:`asgapp.sinks.count_frames_faces`), so a rerun after an interruption writes the
+    manifest of a clean run. ``path``: the recording's absolute path; ``output``: the
+    table's name in the manifest's folder.
+    """
+    import asgapp
+
+    sha256 = file_sha256(model)
+    version = asgapp.__version__
+    rows: list[dict[str, str | int]] = []
+    for job in planned.jobs:
+        r = results.get(job.src.name)
+        if r is None:
+            try:
+                frames, faces = count_frames_faces(job.out)
+            except (OSError, ValueError, KeyError) as e:  # pyarrow's errors are ValueErrors
+                raise AppError(ExitCode.INPUT_CORRUPT, f"cannot read the finished table "
+                                                       f"{job.out} for the manifest ({e}); "
+                                                       f"delete it to redo it") from e
+            r = FileResult(job.src.name, 0, "", frames, faces)
+        rows.append({"path": str(job.src.absolute()), "output": job.out.name,
+                     "status": "failed" if r.code else "ok", "code": r.code,
+                     "message": r.message, "frames": r.frames, "faces": r.faces,
+                     "model_sha256": sha256, "asgpose_version": version})
+    return rows
+
+
+def write_manifest(planned: Plan, results: dict[str, FileResult], model: Path) -> Path:
+    """Write ``planned.manifest`` atomically (CSV, or Parquet when the plan's tables are
+    Parquet, with int64 ``code``, ``frames``, ``faces`` and strings elsewhere);
+    OUTPUT_UNWRITABLE if that fails."""
+    path = planned.manifest
+    assert path is not None
+    rows = manifest_rows(planned, results, model)
+    try:
+        with TempSibling(path) as staged:
+            if path.suffix == TableFormat.parquet.suffix:
+                pa = require_pyarrow()
+                schema = pa.schema([(c, pa.int64() if c in MANIFEST_INT_COLUMNS else
+                                     pa.string()) for c in MANIFEST_COLUMNS])
+                table = pa.Table.from_pylist(rows, schema=schema)
+                with staged.open("wb") as fh:
+                    pa.parquet.write_table(table, fh, compression="snappy")
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            else:
+                with staged.open("w", newline="\n", encoding="utf-8") as fh:
+                    fh.write(csv_text(rows, MANIFEST_COLUMNS))
+                    fh.flush()
+                    os.fsync(fh.fileno())
+    except OSError as e:
+        raise write_error(path, e) from e
+    return path
+
+
+def file_sha256(path: Path) -> str:
+    """Hex sha256 of a file, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(partial(fh.read, 1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def remove_temporaries(jobs: list[Job]) -> list[Path]:
+    """Delete the temporary siblings of ``jobs``' outputs (``.NAME.XXXXXXXX.tmp``, the names
+    :class:`asgpose.atomic.TempSibling` gives) and return them: what a worker killed by
+    SIGKILL, or lost with its node, could not discard itself. Only for when no worker of
+    this batch is writing any more (one batch per output folder at a time)."""
+    removed = []
+    for folder in {j.out.parent for j in jobs}:
+        names = {j.out.name for j in jobs if j.out.parent == folder}
+        try:
+            entries = list(folder.iterdir())
+        except OSError:
+            continue
+        for p in entries:
+            m = _TEMPORARY.match(p.name)
+            if m is not None and m.group(1) in names:
+                p.unlink(missing_ok=True)
+                removed.append(p)
+    return sorted(removed)
+
+
+#: ``TempSibling``'s name for a temporary file of NAME: ``.NAME.`` + 8 hex digits + ``.tmp``.
+_TEMPORARY = re.compile(r"^\.(.+)\.[0-9a-f]{8}\.tmp$")
 
 
 _parts = None
@@ -225,13 +388,26 @@ def worker_init(opts: Options, parent_pid: int | None = None) -> None:
     _parts = build_parts(opts)
 
 
-def _process(job: Job, opts: Options, parts,
-             before_commit: Callable[[], None] | None = None) -> FileResult:
-    """One file. Its failure is a FileResult (one bad file must not stop the batch); an
-    interruption propagates (its CSV is discarded: ``keep_partial=False``)."""
+def run_video_to_table(opts: Options, parts, job: Job,
+                       before_commit: Callable[[], None] | None = None) -> Stats:
+    """One recording -> its table in ``job.fmt``, discarded on an interruption (a batch
+    redoes the file); ``before_commit``: the sink's last check before the rename."""
+    from . import runner
+    from .sources import open_source
+
+    source = open_source(str(job.src))
+    check_outputs(source.input_files, [job.out])
+    return runner.run(opts, parts, source, [partial(table_sink(job.fmt), job.out,
+                                                    before_commit=before_commit,
+                                                    partial=False)])
+
+
+def process_file(job: Job, opts: Options, parts,
+                 before_commit: Callable[[], None] | None = None) -> FileResult:
+    """One file, by any engine's worker. Its failure is a FileResult (one bad file must not
+    stop the batch); an interruption propagates (its table is discarded)."""
     try:
-        stats = run_video_to_csv(opts, parts, job.src, job.out, keep_partial=False,
-                                 before_commit=before_commit)
+        stats = run_video_to_table(opts, parts, job, before_commit)
         return FileResult(job.src.name, 0, "", stats.frames, stats.faces, stats.wall_s)
     except AppError as e:
         return FileResult(job.src.name, int(e.code), e.message)
@@ -247,7 +423,7 @@ def work(job: Job) -> FileResult:
     assert _opts is not None
     try:
         _busy = True
-        return _process(job, _opts, _parts, before_commit=_check_parent)
+        return process_file(job, _opts, _parts, before_commit=_check_parent)
     except Interrupted as e:
         os._exit(128 + e.signum)
     finally:

@@ -15,6 +15,7 @@ os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
 import functools  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
+from enum import StrEnum  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Annotated, Any  # noqa: E402
 
@@ -26,6 +27,7 @@ from .detector import DET_SIZE  # noqa: E402
 from .errors import EXIT_CODE_HELP, AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
 from .ortsession import DEFAULT_OPT_LEVEL  # noqa: E402
 from .roi import ROI_FULL_EVERY, ROI_MIN_SCORE, ROI_SCALE, ROI_SIZE  # noqa: E402
+from .sinks import TableFormat  # noqa: E402
 
 # click's base exception, from click or from the copy newer typer releases vendor.
 _ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
@@ -196,6 +198,17 @@ SpinningOpt = Annotated[bool, typer.Option(
 OutCsvOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", readable=False, help="Poses CSV (default: stdout).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No summary line.")]
+FormatOpt = Annotated[TableFormat | None, typer.Option(
+    "--format", help="Poses table format: csv, or parquet (the same columns and values; "
+                     "needs pyarrow: pip install 'asgpose[parquet]'). Default: parquet for "
+                     "an output ending in .parquet, else csv.", show_default=False)]
+
+
+class Engine(StrEnum):
+    """Where ``asgapp batch`` runs its files."""
+
+    local = "local"
+    ray = "ray"
 
 
 def _options(model, det_size=DET_SIZE, threads=0, max_faces=0, smooth=False, every=1,
@@ -271,19 +284,26 @@ def _run_stream(source_spec, out: Path | None, annotate: Path | None, model, max
                 smooth: bool, every: int, det_size: int, threads: int, progress: bool | None,
                 quiet: bool, flip_average: bool | None = None, provider: str | None = None,
                 focal_px: float | None = None, fov_deg: float = DEFAULT_FOV_DEG,
-                tuning: dict[str, Any] | None = None) -> None:
+                tuning: dict[str, Any] | None = None, fmt: TableFormat | None = None) -> None:
     from . import runner
     from .annotate import AnnotatedVideoSink
-    from .sinks import CsvSink, StdoutSink, check_outputs
+    from .sinks import StdoutSink, check_outputs, require_pyarrow, table_format_of, table_sink
     from .sources import open_source
 
+    fmt = table_format_of(out, fmt)
+    if fmt is TableFormat.parquet:
+        if out is None:
+            raise AppError(ExitCode.USAGE, "--format parquet needs --out FILE (only CSV "
+                                           "goes to stdout)")
+        require_pyarrow()
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
                     focal_px, fov_deg, **(tuning or {}))
     source = open_source(source_spec)
     check_outputs(source.input_files, [out, annotate])
     parts = runner.build_parts(opts)
     # partial=True: Ctrl-C / SIGTERM / a closed stdout keep the finished frames.
-    sinks = [functools.partial(CsvSink, out, partial=True) if out is not None else StdoutSink]
+    sinks = [functools.partial(table_sink(fmt), out, partial=True) if out is not None
+             else StdoutSink]
     video_sinks: list[AnnotatedVideoSink] = []
     if annotate is not None:
         def open_video_sink() -> AnnotatedVideoSink:
@@ -328,15 +348,16 @@ def video(
     spinning: SpinningOpt = False,
     progress: ProgressOpt = None,
     quiet: QuietOpt = False,
+    fmt: FormatOpt = None,
 ) -> None:
-    """Poses of every face in every frame of a video, as CSV: one row per face per frame
-    (frame, time_s, face_id, box, det_score, yaw, pitch, roll, rotation matrix, confidence,
-    five landmarks, head position in metres; a frame without faces is one row with empty
-    pose fields). time_s is the container's timestamp of each frame."""
+    """Poses of every face in every frame of a video, as CSV (or Parquet): one row per face
+    per frame (frame, time_s, face_id, box, det_score, yaw, pitch, roll, rotation matrix,
+    confidence, five landmarks, head position in metres; a frame without faces is one row
+    with empty pose fields). time_s is the container's timestamp of each frame."""
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
                 progress, quiet, flip_average, provider, focal_px, fov,
                 _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
-                        roi_min_score))
+                        roi_min_score), fmt)
 
 
 @app.command()
@@ -411,9 +432,10 @@ def image(
 def batch(
     in_dir: Annotated[Path, typer.Argument(readable=False, help="Folder of videos.")],
     out_dir: Annotated[Path, typer.Option("--out-dir", readable=False,
-                                          help="One CSV per video goes here.")],
-    workers: Annotated[int, typer.Option("--workers", "-j", min=1,
-                                         help="Videos processed in parallel.")] = 1,
+                                          help="One table per video goes here.")],
+    workers: Annotated[int, typer.Option(
+        "--workers", "-j", min=1, help="Videos processed in parallel: local worker "
+                                       "processes, or Ray actors with --engine ray.")] = 1,
     model: ModelOpt = None,
     max_faces: MaxFacesOpt = 0,
     smooth: SmoothOpt = False,
@@ -421,7 +443,8 @@ def batch(
     det_size: DetSizeOpt = DET_SIZE,
     threads: Annotated[int, typer.Option(
         "--threads", min=0, help="onnxruntime threads per model per worker (0: cores / "
-                                 "workers).")] = 0,
+                                 "workers; with --engine ray: 1, and each actor reserves "
+                                 "that many CPUs of its node).")] = 0,
     flip_average: FlipOpt = None,
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
@@ -434,11 +457,34 @@ def batch(
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
     progress: ProgressOpt = None,
+    fmt: FormatOpt = None,
+    engine: Annotated[Engine, typer.Option(
+        "--engine", help="local: worker processes on this machine; ray: Ray actors on a "
+                         "cluster (pip install 'asgpose[ray]'; input and output folders "
+                         "must be paths every node sees).")] = Engine.local,
+    address: Annotated[str | None, typer.Option(
+        "--address", help="With --engine ray: the cluster to join (HOST:PORT, auto, "
+                          "ray://HOST:PORT). Default: start a local Ray.")] = None,
+    manifest: Annotated[bool, typer.Option(
+        "--manifest/--no-manifest", help="Also write OUT_DIR/_manifest.csv (.parquet with "
+                                         "--format parquet): one row per video with its "
+                                         "path, output, status, exit code, frames, faces, "
+                                         "the model's sha256 and the asgpose version.")] = False,
 ) -> None:
-    """Every video of a folder to OUT_DIR/<stem>.csv, in parallel; reruns skip finished files."""
+    """Every video of a folder to OUT_DIR/<stem>.csv (.parquet), in parallel; reruns skip
+    finished files."""
     from . import batch as batch_mod
+    from .sinks import table_format_of
 
-    planned = batch_mod.prepare(in_dir, out_dir)
+    executor = None
+    if engine is Engine.ray:
+        from .cluster import RayExecutor, require_ray
+
+        require_ray()
+        executor = RayExecutor(address, workers)
+    elif address is not None:
+        raise AppError(ExitCode.USAGE, "--address is for --engine ray")
+    planned = batch_mod.prepare(in_dir, out_dir, table_format_of(None, fmt), manifest)
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
                     focal_px, fov, **_tuning(ort_opt_level, spinning, roi, roi_size, roi_scale,
                                              roi_full_every, roi_min_score))
@@ -449,7 +495,7 @@ def batch(
                 _say(f"asgapp: {r.name}: {r.message}")
             bar.update(1)
 
-        summary = batch_mod.run(planned, opts, workers, on_file)
+        summary = batch_mod.run(planned, opts, workers, on_file, executor)
     _say(f"asgapp: batch: {summary.line()}")
     if summary.failures:
         raise typer.Exit(int(ExitCode.BATCH_FAILURES))

@@ -11,7 +11,6 @@ import threading
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -149,20 +148,3 @@ def source_fps(source: Iterable) -> float:
     from .sources import FALLBACK_FPS
 
     return getattr(source, "fps", FALLBACK_FPS)
-
-
-def run_video_to_csv(opts: Options, parts: Parts, src_path: Path, out_csv: Path,
-                     keep_partial: bool = True,
-                     before_commit: Callable[[], None] | None = None) -> Stats:
-    """One video file -> one CSV. Returns the pipeline's Stats.
-
-    ``keep_partial``: commit the finished frames on an interruption (``CsvSink(partial=)``);
-    ``before_commit``: :class:`asgapp.sinks.CsvSink`'s last check before the rename.
-    """
-    from .sinks import CsvSink, check_outputs
-    from .sources import open_source
-
-    source = open_source(str(src_path))
-    check_outputs(source.input_files, [out_csv])
-    return run(opts, parts, source,
-               [partial(CsvSink, out_csv, before_commit=before_commit, partial=keep_partial)])

@@ -7,15 +7,22 @@ a sink opened with ``partial=True`` (what ``asgapp video`` does) and discards th
 (``asgapp batch``). The CSV is written to a hidden temporary file next to the target
 (:class:`asgpose.atomic.TempSibling`), flushed after every frame, so a partial result is
 always whole frames.
+
+The same table can be written as Parquet (:class:`ParquetSink`, ``--format parquet``; pyarrow,
+the ``parquet`` extra, imported only then): the CSV's columns in its order, ``frame`` and
+``face_id`` int64, every other column float64, empty CSV fields as nulls, and the values the
+CSV holds (each row is formatted as the CSV line, then parsed back), so the two formats of a
+run read back the same numbers.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable
+from enum import StrEnum
 from pathlib import Path
 from types import TracebackType
-from typing import IO
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,6 +30,9 @@ from asgpose.atomic import TempSibling
 
 from .errors import AppError, ExitCode, Interrupted, StdoutClosed
 from .results import FrameResult
+
+if TYPE_CHECKING:
+    import pyarrow
 
 #: Schema version 2 (``docs/PIPELINE.md`` §7). Version 1 was the columns up to ``confidence``;
 #: version 2 appends the detector's five landmarks and the head position, so a reader of
@@ -34,6 +44,24 @@ COLUMNS = ("frame", "time_s", "face_id", "x", "y", "w", "h", "det_score", "yaw",
            "roll", "r00", "r01", "r02", "r10", "r11", "r12", "r20", "r21", "r22", "confidence",
            *(f"{n}_{a}" for n in LANDMARK_NAMES for a in "xy"), "pos_x", "pos_y", "pos_z")
 HEADER = ",".join(COLUMNS)
+#: The columns of integers; every other column is a float (``parquet_schema``).
+INT_COLUMNS = frozenset({"frame", "face_id"})
+#: Columns that every row fills, a frame without faces too.
+REQUIRED_COLUMNS = frozenset({"frame", "time_s"})
+#: Rows buffered before a Parquet row group is written (memory per sink: a few MB).
+ROW_GROUP_ROWS = 16384
+PARQUET_EXTRA_HINT = 'pip install "asgpose[parquet]"'
+
+
+class TableFormat(StrEnum):
+    """The file format of a poses table (``--format``)."""
+
+    csv = "csv"
+    parquet = "parquet"
+
+    @property
+    def suffix(self) -> str:
+        return f".{self.value}"
 
 
 def format_rows(res: FrameResult) -> list[str]:
@@ -213,6 +241,160 @@ class CsvSink(Sink):
             fh, self.fh = self.fh, None
             _close_quietly(fh)
         self.staged.discard()
+
+
+def require_pyarrow() -> Any:
+    """The ``pyarrow`` module; USAGE (one line) when the ``parquet`` extra is not installed."""
+    try:
+        import pyarrow
+        import pyarrow.parquet  # noqa: F401 - the writer lives in the submodule
+    except ImportError as e:
+        raise AppError(ExitCode.USAGE, f"--format parquet needs pyarrow ({e.name or e} is "
+                                       f"not installed): {PARQUET_EXTRA_HINT}") from e
+    return pyarrow
+
+
+def parquet_schema() -> pyarrow.Schema:
+    """The Parquet schema of the poses table: ``COLUMNS`` in order, int64 for
+    ``INT_COLUMNS``, float64 otherwise; only ``REQUIRED_COLUMNS`` are non-nullable. The
+    metadata carries ``asgapp.schema_version`` (``SCHEMA_VERSION``)."""
+    pa = require_pyarrow()
+    return pa.schema([pa.field(c, pa.int64() if c in INT_COLUMNS else pa.float64(),
+                               nullable=c not in REQUIRED_COLUMNS) for c in COLUMNS],
+                     metadata={"asgapp.schema_version": str(SCHEMA_VERSION)})
+
+
+def row_values(line: str) -> list[int | float | None]:
+    """One CSV line of :func:`format_rows` -> its typed values (None for an empty field;
+    ``nan`` stays NaN), the way any CSV reader given ``parquet_schema``'s types reads it."""
+    return [None if f == "" else int(f) if c in INT_COLUMNS else float(f)
+            for c, f in zip(COLUMNS, line.split(","), strict=True)]
+
+
+class ParquetSink(Sink):
+    """The poses table as Parquet at ``path``: the same rows and values as :class:`CsvSink`,
+    in row groups of ``row_group_rows`` rows, committed (footer written, fsync, rename) or
+    discarded like the CSV. A partial result (``partial=True`` and an interruption) is the
+    finished frames, as for the CSV: rows are buffered per whole frame.
+
+    AppError USAGE when pyarrow is not installed; OUTPUT_UNWRITABLE for a failed write.
+    """
+
+    def __init__(self, path: str | Path, before_commit: Callable[[], None] | None = None,
+                 partial: bool = False, row_group_rows: int = ROW_GROUP_ROWS) -> None:
+        pa = require_pyarrow()
+        self.path = Path(path)
+        self.schema = parquet_schema()
+        self.before_commit = before_commit
+        self.partial = partial
+        self.row_group_rows = row_group_rows
+        self.frames = 0
+        self.rows = 0
+        self._pa = pa
+        self._columns: list[list[int | float | None]] = [[] for _ in COLUMNS]
+        self.staged = reserve_output(self.path)
+        self.fh: IO[bytes] | None = None
+        self.writer: Any = None  # a pyarrow.parquet.ParquetWriter while open
+        try:
+            self.fh = self.staged.open("wb")
+            # Snappy, pyarrow's default, named so that every node writes the same bytes.
+            self.writer = pa.parquet.ParquetWriter(self.fh, self.schema, compression="snappy")
+        except OSError as e:
+            self.abort()
+            raise write_error(self.path, e) from e
+        except BaseException:
+            self.abort()
+            raise
+
+    def write(self, res: FrameResult) -> None:
+        for line in format_rows(res):
+            for column, value in zip(self._columns, row_values(line), strict=True):
+                column.append(value)
+            self.rows += 1
+        self.frames += 1
+        if len(self._columns[0]) >= self.row_group_rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._columns[0]:
+            return
+        assert self.writer is not None
+        table = self._pa.Table.from_arrays(
+            [self._pa.array(col, type=field.type)
+             for col, field in zip(self._columns, self.schema, strict=True)],
+            schema=self.schema)
+        self._columns = [[] for _ in COLUMNS]
+        try:
+            # One row group per flush: whole frames, never split.
+            self.writer.write_table(table, row_group_size=len(table))
+        except OSError as e:
+            raise write_error(self.path, e) from e
+
+    def close(self) -> None:
+        """Commit: the buffered rows, the footer, fsync, ``before_commit``, rename. Whatever
+        fails discards the file."""
+        if self.fh is None:
+            return
+        try:
+            self._flush()
+            writer, self.writer = self.writer, None
+            assert writer is not None
+            writer.close()
+            fh, self.fh = self.fh, None
+            try:
+                fh.flush()
+                os.fsync(fh.fileno())
+            finally:
+                _close_quietly(fh)
+            if self.before_commit is not None:
+                self.before_commit()
+            self.staged.commit()
+        except OSError as e:
+            self.abort()
+            raise write_error(self.path, e) from e
+        except BaseException:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        writer, self.writer = self.writer, None
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001 - cleanup: the failure that led here is reported
+                pass
+        if self.fh is not None:
+            fh, self.fh = self.fh, None
+            _close_quietly(fh)
+        self.staged.discard()
+
+
+def table_sink(fmt: TableFormat | str) -> type[CsvSink] | type[ParquetSink]:
+    """The sink class that writes a poses table in ``fmt``; both take ``(path,
+    before_commit=, partial=)``."""
+    return ParquetSink if TableFormat(fmt) is TableFormat.parquet else CsvSink
+
+
+def table_format_of(path: str | Path | None, fmt: TableFormat | str | None) -> TableFormat:
+    """``fmt`` when given, else Parquet for a ``.parquet`` path and CSV for anything else."""
+    if fmt is not None:
+        return TableFormat(fmt)
+    if path is not None and Path(path).suffix.lower() == TableFormat.parquet.suffix:
+        return TableFormat.parquet
+    return TableFormat.csv
+
+
+def count_frames_faces(path: str | Path) -> tuple[int, int]:
+    """(frames, faces) of a finished poses table (CSV, or Parquet by its ``.parquet``
+    suffix): distinct ``frame`` values and rows with a ``face_id``, what the pipeline's
+    Stats counted when it wrote the file."""
+    if table_format_of(path, None) is TableFormat.parquet:
+        pa = require_pyarrow()
+        table = pa.parquet.read_table(path, columns=["frame", "face_id"])
+        frames = len(set(table.column("frame").to_pylist()))
+        return frames, len(table) - table.column("face_id").null_count
+    _, rows = read_csv(path)
+    return len({r["frame"] for r in rows}), sum(1 for r in rows if r["face_id"] != "")
 
 
 class StdoutSink(Sink):
