@@ -32,7 +32,8 @@ def run_once(policy: str, case: str, steps: int) -> float:
                           "--cases", case, "--precision", "auto", "--steps", str(steps),
                           "--rounds", "1"], env=env, capture_output=True, text=True,
                          check=True).stdout
-    m = re.search(r"pure: ([\d.]+) img/s", out)
+    # The last line of bench_train_step's table: "| CASE | PURE |".
+    m = re.search(r"^\|[^|]+\| (\d+) \|\s*$", out, re.MULTILINE)
     if m is None:
         raise SystemExit(f"error: no rate in bench_train_step's output:\n{out}")
     return float(m.group(1))
