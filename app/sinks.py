@@ -221,14 +221,7 @@ class CsvSink(Sink):
             return
         fh, self.fh = self.fh, None
         try:
-            try:
-                fh.flush()
-                os.fsync(fh.fileno())
-            finally:
-                _close_quietly(fh)
-            if self.before_commit is not None:
-                self.before_commit()
-            self.staged.commit()
+            _commit_staged(fh, self.staged, self.before_commit)
         except OSError as e:
             self.staged.discard()
             raise write_error(self.path, e) from e
@@ -241,6 +234,20 @@ class CsvSink(Sink):
             fh, self.fh = self.fh, None
             _close_quietly(fh)
         self.staged.discard()
+
+
+def _commit_staged(fh: IO[Any], staged: TempSibling,
+                   before_commit: Callable[[], None] | None) -> None:
+    """Flush and fsync ``fh``, close it, run ``before_commit``, then rename ``staged`` into
+    place: the file appears complete or not at all. The caller discards on failure."""
+    try:
+        fh.flush()
+        os.fsync(fh.fileno())
+    finally:
+        _close_quietly(fh)
+    if before_commit is not None:
+        before_commit()
+    staged.commit()
 
 
 def require_pyarrow() -> Any:
@@ -341,14 +348,7 @@ class ParquetSink(Sink):
             assert writer is not None
             writer.close()
             fh, self.fh = self.fh, None
-            try:
-                fh.flush()
-                os.fsync(fh.fileno())
-            finally:
-                _close_quietly(fh)
-            if self.before_commit is not None:
-                self.before_commit()
-            self.staged.commit()
+            _commit_staged(fh, self.staged, self.before_commit)
         except OSError as e:
             self.abort()
             raise write_error(self.path, e) from e
