@@ -149,3 +149,115 @@ def test_version6_draws_what_version5_draws(makehuman_dir):
     p5 = engine.render_sample(3, 0, 32, heads=engine.HeadSource(None, version="5"))
     p6 = engine.render_sample(3, 0, 32, heads=engine.HeadSource(None, version="6"))
     assert np.array_equal(p5.image, p6.image)
+
+
+def _rot(k: np.ndarray, phi: float) -> np.ndarray:
+    """Rotation by ``phi`` about unit axis ``k`` (Rodrigues' formula, written out)."""
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(phi) * K + (1.0 - np.cos(phi)) * K @ K
+
+
+@pytest.mark.parametrize("theta", [np.radians(50.0), 1e-7])
+def test_articulate_turns_each_vertex_by_its_weight(theta):
+    """Known answer: with ``B = Q Rot(k, theta)^T``, vertex i goes to
+    ``B Rot(k, w_i theta) (X_i - p) + Q p``; weight 1 to ``X Q^T`` bit for bit. A tiny turn
+    takes the same formula (no threshold: the neck is continuous in the turn)."""
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(7, 3))
+    w = np.array([0.0, 0.1, 0.25, 0.5, 0.9, 1.0, 1.0])
+    p = np.array([0.0, 0.3, -0.1])
+    Q = geometry.euler_deg_to_matrix([10.0, -30.0, 5.0])
+    k = np.array([0.3, -0.8, 0.2]) / np.linalg.norm([0.3, -0.8, 0.2])
+    B = Q @ _rot(k, theta).T
+    want = np.array([B @ _rot(k, wi * theta) @ (x - p) + Q @ p for x, wi in zip(X, w, strict=True)])
+    got = body.articulate(X, w, Q, B, p)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_array_equal(got[w == 1.0], (X @ Q.T)[w == 1.0])
+    axis, angle = body.axis_angle(_rot(k, theta))
+    np.testing.assert_allclose(axis * angle, k * theta, rtol=1e-6, atol=1e-15)
+
+
+def test_strands_walk_the_surface_flow():
+    """On a flat map whose rows run down the surface (y = -row / 100 dm), a strand growing
+    down covers the texels straight below its root, for its length, and nothing above."""
+    S = 32
+    r, c = np.mgrid[0:S, 0:S].astype(np.float64)
+    pos = np.stack([c / 100.0, -r / 100.0, np.zeros_like(r)], axis=-1)
+    cover, tone = np.zeros((S, S)), np.zeros((S, S))
+    appearance._draw_strands(pos, np.array([[10.0, 12.0]]), np.array([[0.0, -1.0, 0.0]]),
+                             np.array([0.05]), np.array([1.0]), 1.0, cover, tone)
+    rows, cols = np.nonzero(cover > 1e-9)
+    assert set(cols) == {12} and rows.min() == 10 and rows.max() == 15  # 5 texels = 0.05 dm
+    np.testing.assert_allclose(tone, cover)
+    # A growth direction off the surface's plane takes its tangent part: down again.
+    again = np.zeros((S, S))
+    appearance._draw_strands(pos, np.array([[10.0, 12.0]]), np.array([[0.0, -1.0, 5.0]]),
+                             np.array([0.05]), np.array([1.0]), 1.0, again, tone)
+    np.testing.assert_allclose(again, cover)
+
+
+def test_facial_hair_is_matt_and_hair_coloured(assets):
+    """A bearded identity: its beard's faces take the matt skin material; the painted texels
+    move toward the beard's colour (a dark brown here) from the bare skin's."""
+    from asgpose.synth.makehuman import BEARD_SPECULAR, RECIPES
+
+    rng = np.random.default_rng(1)
+    weights, meta = assets.sample_weights(rng, bias=RECIPES["6"].bias)
+    meta.update(skin=assets.skins[0], hair="none", eyebrows=None, eye_color=None, neck="fade")
+    look = appearance.Look(facial_hair="full", facial_hair_density=0.9, noise_seed=4,
+                           facial_hair_color=(0.05, 0.08, 0.12))
+    bare = assets.build(weights, {**meta, "look": appearance.Look()}, recipe=RECIPES["6"])
+    inst = assets.build(weights, {**meta, "look": look}, recipe=RECIPES["6"])
+    beard = inst.face_material == 8
+    assert beard.sum() > 100 and not (bare.face_material == 8).any()
+    assert inst.materials[8].kind == "skin"
+    assert inst.materials[8].specular == pytest.approx(BEARD_SPECULAR
+                                                       * inst.materials[0].specular)
+    pos = assets.surface_map()
+    m = appearance.facial_hair_mask(pos, assets.face_regions, "full") > 0.9
+    a = bare.materials[0].texture[m][:, :3].astype(float)
+    b = inst.materials[0].texture[m][:, :3].astype(float)
+    assert b.mean() < 0.6 * a.mean()
+    # Darker in the red channel than the blue, as the brown colour (BGR) is and the skin is not.
+    assert (b[:, 2] - b[:, 0]).mean() < (a[:, 2] - a[:, 0]).mean()
+
+
+def test_shared_textures_are_packed_once_and_small_maps_are_their_own_mip():
+    """Packing resizes each distinct texture once per level (copies for the materials that
+    share it), and a 256 map in a 512 stack is its own level 1, not a resize of its
+    upsampled copy."""
+    import cv2
+
+    from asgpose.synth.mesh import Material, procedural_head
+
+    inst = procedural_head(0, texture_size=64)
+    rng = np.random.default_rng(0)
+    big = rng.integers(0, 256, (128, 128, 4), dtype=np.uint8)
+    small = inst.materials[0].texture
+    inst.materials = [Material(small), Material(big), Material(small, specular=0.0)]
+    inst.invalidate()
+    lv0, lv1 = inst.packed(0)["textures"], inst.packed(1)["textures"]
+    np.testing.assert_array_equal(lv0[0], lv0[2])
+    np.testing.assert_array_equal(lv0[0], cv2.resize(small, (128, 128),
+                                                     interpolation=cv2.INTER_LINEAR))
+    np.testing.assert_array_equal(lv1[0], small)
+    np.testing.assert_array_equal(lv1[2], small)
+    np.testing.assert_array_equal(lv1[1], cv2.resize(big, (64, 64),
+                                                     interpolation=cv2.INTER_AREA))
+
+
+def test_recolor_hair_keeps_the_strands_relative_lightness():
+    """Known answer: each texel becomes ``colour * (0.35 + 0.65 lum / mean_lum)`` (the mean
+    over the opaque texels), alpha untouched."""
+    import cv2
+
+    tex = np.zeros((4, 4, 4), np.uint8)
+    tex[..., :3] = np.array([40, 80, 120, 160], np.uint8)[:, None, None]
+    tex[..., 3] = 255
+    tex[3, :, 3] = 0  # transparent: left out of the mean
+    lum = cv2.cvtColor(np.ascontiguousarray(tex[..., :3]), cv2.COLOR_BGR2GRAY).astype(float)
+    mean = lum[:3].mean()
+    out = appearance.recolor_hair(tex, (0.2, 0.4, 0.6))
+    want = np.array([0.2, 0.4, 0.6]) * (0.35 + 0.65 * lum / mean)[..., None]
+    np.testing.assert_allclose(out[..., :3], np.clip(want * 255, 0, 255), atol=0.51)
+    np.testing.assert_array_equal(out[..., 3], tex[..., 3])

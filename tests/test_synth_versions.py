@@ -156,16 +156,19 @@ def test_version5_stills_heads_dataset_and_video_are_identical(makehuman_dir, tm
 
 
 #: VERSION 6 (the default: upper body, clothing, facial variety), the same stills as above and
-#: a head of ``sample(default_rng(11))`` with its painted skin map, from the code that
-#: introduced it (issue 22), with the same toolchain.
+#: a head of ``sample(default_rng(11))`` with its painted skin map, with the same toolchain.
+#: Recomputed after issue 22's speed-up and strand facial hair (no shipped model used VERSION 6
+#: yet): the skin is painted at 256 px with other noise draws, beards are strands on a matt
+#: material, and the neck's turn is one numba pass (float rounding). The head's geometry
+#: (V6_HEAD) is the introducing commit's, b99d5bc.
 V6_STILLS = dict(zip(V4_STILLS, (
-    "b10cdf2e6694c6597d751d88f60f41fe9794b7c54bbd8a35e84a81c723a82295",
-    "c5115ea8b94493becd504c872be95e8c49608eff5e6920ee72d1f5265db07df0",
-    "9e01a4e6898554afa8c5af7170e0e2925ac68fed7431bda50277dfe0e59b1766",
-    "534191b06ff663fc55a5cdb4da7b148162643e96d426bae8a50708ad5a69e6d6",
+    "78da5575ad6854cf01abedc6dd0bfadcf8a288a22febca62f312d7612adbfa2a",
+    "4d36eda63e6c86c284fba73fb00f05b534cf723f1ec571e556f3a4b718c43646",
+    "a5527c31a364da44c3b90cfc1365b151520249126d62667e06bb33959b2e0d22",
+    "03c0f30d336f7fb47770dc5cf7d2168535624c2eb2c1babf89f57980aa394d65",
 ), strict=True))
 V6_HEAD = "5ac34204a292b9ca036d4ade77f593d795b27e1522c7b5a70f8676dd2529f0d7"
-V6_SKIN = "296011e26bd54dff9ed0167da9753af6dfc371a70eaa78ab657f7b79f2bbb136"
+V6_SKIN = "09cdeaf514a55d6d7158782b10e329ff0c9aa383dd2e9f514df3a3525631c881"
 
 
 def test_version6_is_the_default_and_renders_identically(makehuman_dir, tmp_path):

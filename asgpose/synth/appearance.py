@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numba import njit
 
 from asgpose.synth.clothing import Clothing, cloth_color, cloth_cover, sample_clothing
 
@@ -191,7 +192,159 @@ def face_mask(pos: np.ndarray, r: FaceRegions) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
+# Facial hair strands
+
+#: Strand length (dm) range of each kind of facial hair, and roots per texel of the paint
+#: map (:data:`PAINT_SIZE`, about 1.7 mm a texel on the face) at full density. Stubble is a
+#: dense field of very short hairs (a fine grain and a shadow at the renders' scale), beards
+#: fewer, longer strands that overlap into a directional texture.
+STRAND_DM = {"stubble": (0.025, 0.045), "moustache": (0.06, 0.11), "goatee": (0.08, 0.16),
+             "beard": (0.07, 0.14), "full": (0.12, 0.24)}
+STRAND_ROOTS = {"stubble": 4.0, "moustache": 1.6, "goatee": 1.5, "beard": 1.5, "full": 1.7}
+#: Opacity one strand adds per texel it crosses (the strands' sum goes through 1 - exp(-x)):
+#: low enough that the coverage grows over several strands (skin shows between them where
+#: they thin out), not a flat patch that ends at an edge.
+STRAND_OPACITY = {"stubble": 0.3, "moustache": 0.6, "goatee": 0.55, "beard": 0.55, "full": 0.6}
+#: Width (paint-map texels, the Gaussian's sigma) over which the density falls off at a
+#: region's boundary: about 7 mm, as a beard's thins out on the cheeks and the neck.
+FALLOFF_TEXELS = 2.5
+#: Growth direction on the face (MakeHuman coords, before the surface's tangent plane takes
+#: its part): down, a little backward (under the chin and jaw hair points to the throat) and
+#: outward by ``OUTWARD_*`` (a moustache's hairs fan out from the philtrum more).
+GROWTH_DOWN, GROWTH_BACK = 1.0, 0.5
+OUTWARD_FACE, OUTWARD_MOUSTACHE = 0.3, 0.9
+#: The skin's darkening under facial hair at full density (the hair's shadow, the roots
+#: showing through): BGR, less blue taken out than red (a cool shadow, as dark stubble is).
+HAIR_SHADOW = (0.12, 0.16, 0.18)
+
+
+@njit(cache=True)
+def _draw_strands(pos, roots, growth, length_dm, shade, opacity, cover, tone):
+    """Draw one strand per root into ``cover`` and ``tone`` ``(S, S)`` (accumulated).
+
+    A strand starts at ``roots[n]`` (row, col texels) and walks ``length_dm[n]`` dm on the
+    surface along ``growth[n]`` ``(3,)`` (MakeHuman coords) mapped to texel space by the local
+    Jacobian of ``pos`` (``(S, S, 3)`` surface positions, NaN off the surface), so strands
+    follow the face's 3-D flow whatever the UV layout; half-texel steps, each splatted
+    bilinearly with weight ``opacity``, tapering to the tip. ``tone`` gets ``shade[n]`` times
+    the same weights (a strand's own lightness). Stops where the surface ends.
+    """
+    S = pos.shape[0]
+    for n in range(roots.shape[0]):
+        r, c = roots[n, 0], roots[n, 1]
+        gx, gy, gz = growth[n, 0], growth[n, 1], growth[n, 2]
+        walked = 0.0
+        while walked < length_dm[n]:
+            ir, ic = int(r + 0.5), int(c + 0.5)
+            if ir < 1 or ic < 1 or ir > S - 2 or ic > S - 2:
+                break
+            # d pos / d col and d pos / d row (central differences).
+            a0 = 0.5 * (pos[ir, ic + 1, 0] - pos[ir, ic - 1, 0])
+            a1 = 0.5 * (pos[ir, ic + 1, 1] - pos[ir, ic - 1, 1])
+            a2 = 0.5 * (pos[ir, ic + 1, 2] - pos[ir, ic - 1, 2])
+            b0 = 0.5 * (pos[ir + 1, ic, 0] - pos[ir - 1, ic, 0])
+            b1 = 0.5 * (pos[ir + 1, ic, 1] - pos[ir - 1, ic, 1])
+            b2 = 0.5 * (pos[ir + 1, ic, 2] - pos[ir - 1, ic, 2])
+            aa = a0 * a0 + a1 * a1 + a2 * a2
+            bb = b0 * b0 + b1 * b1 + b2 * b2
+            ab = a0 * b0 + a1 * b1 + a2 * b2
+            det = aa * bb - ab * ab
+            if not det > 1e-12:  # NaN (an island's edge) or degenerate
+                break
+            ag = a0 * gx + a1 * gy + a2 * gz
+            bg = b0 * gx + b1 * gy + b2 * gz
+            # Least squares: the texel step whose surface step is nearest the growth direction.
+            tc = (bb * ag - ab * bg) / det
+            tr = (aa * bg - ab * ag) / det
+            tl = np.sqrt(tc * tc + tr * tr)
+            if tl < 1e-9:
+                break
+            # Splat at (r, c), tapering from root to tip.
+            w = opacity * (1.0 - 0.6 * walked / length_dm[n])
+            r0, c0 = int(np.floor(r)), int(np.floor(c))
+            fr, fc = r - r0, c - c0
+            for dr in range(2):
+                for dc in range(2):
+                    k = w * (fr if dr else 1.0 - fr) * (fc if dc else 1.0 - fc)
+                    cover[r0 + dr, c0 + dc] += k
+                    tone[r0 + dr, c0 + dc] += k * shade[n]
+            # Half a texel on, and the length of that step on the surface.
+            h = 0.5 / tl
+            c += h * tc
+            r += h * tr
+            d0, d1, d2 = tc * a0 + tr * b0, tc * a1 + tr * b1, tc * a2 + tr * b2
+            walked += h * np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) + 1e-6
+
+
+def strand_growth(pos: np.ndarray, outward: np.ndarray) -> np.ndarray:
+    """Growth direction ``(N, 3)`` at root positions ``(N, 3)``: down, back, and ``outward``
+    ``(N,)`` toward the root's side (unit vectors)."""
+    side = np.sign(pos[:, 0])
+    g = np.stack([outward * side, np.full(len(pos), -GROWTH_DOWN),
+                  np.full(len(pos), -GROWTH_BACK)], axis=1)
+    return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+def facial_hair_layer(pos: np.ndarray, r: FaceRegions, look: Look,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Facial hair of ``look`` over the paint map: ``(opacity, lightness, region)``, each
+    ``(S, S)`` float32: the strands' coverage in [0, 1], their lightness (about 1) and the
+    soft region they grow in times the density (for the skin's shadow).
+
+    Roots are drawn in the region with a probability falling with its soft mask, so the
+    density thins out at the boundary instead of ending at an edge; strands are shorter
+    there too. The result is masked to where the kind may grow (below the eyes, in front of
+    the ears, off the lips), strands that walk past included.
+    """
+    kind, dens = look.facial_hair, look.facial_hair_density
+    S = pos.shape[0]
+    on = np.isfinite(pos[..., 0])
+    m = np.zeros((S, S), np.float32)
+    m[on] = facial_hair_mask(pos[on], r, kind)
+    allowed = np.zeros((S, S), np.float32)
+    allowed[on] = _hair_allowed(pos[on], r)
+    # The blur is in texture space: kept to where hair may grow (it reaches across seams).
+    m = cv2.GaussianBlur(m, (0, 0), FALLOFF_TEXELS) * allowed
+    cells = np.flatnonzero(m > 0.02)
+    # Poisson roots per texel: density thins toward the boundary with the mask.
+    k = rng.poisson(STRAND_ROOTS[kind] * dens * m.ravel()[cells] ** 1.5)
+    cells = np.repeat(cells, k)
+    roots = np.stack([cells // S, cells % S], axis=1) + rng.random((len(cells), 2)) - 0.5
+    root_pos = pos.reshape(-1, 3)[cells]
+    outward = np.full(len(cells), OUTWARD_FACE)
+    if kind in ("moustache", "goatee", "beard", "full"):
+        must = facial_hair_mask(root_pos, r, "moustache")
+        outward = outward + (OUTWARD_MOUSTACHE - OUTWARD_FACE) * must
+    # Strands a little off the flow each (+-0.25 in the growth vector: about 15 degrees).
+    growth = strand_growth(root_pos, outward) + rng.normal(0.0, 0.25, (len(cells), 3))
+    lo, hi = STRAND_DM[kind]
+    mr = m.ravel()[cells]
+    length = rng.uniform(lo, hi, len(cells)) * (0.5 + 0.5 * mr)
+    shade = rng.uniform(0.7, 1.3, len(cells))
+    cover = np.zeros((S, S), np.float64)
+    tone = np.zeros((S, S), np.float64)
+    _draw_strands(pos.astype(np.float64), roots, growth,
+                  length, shade, STRAND_OPACITY[kind], cover, tone)
+    opacity = ((1.0 - np.exp(-cover)) * allowed).astype(np.float32)
+    light = np.where(cover > 0, tone / np.maximum(cover, 1e-9), 1.0).astype(np.float32)
+    return opacity, light, (m * dens).astype(np.float32)
+
+
+def _hair_allowed(pos: np.ndarray, r: FaceRegions) -> np.ndarray:
+    """Where strands may show (they walk past their region's edge): below the eyes, above the
+    neck's middle, in front of the ears, off the lips."""
+    y = pos[..., 1]
+    band = _smooth(r.eye_y - 0.25 - y, 0.1) * _smooth(y - (r.menton_y - 0.55), 0.08)
+    return np.nan_to_num(band * _front(pos, r) * (1.0 - lips_mask(pos, r)))
+
+
+# ---------------------------------------------------------------------------------------------
 # Painting
+
+#: Side (texels) of VERSION 6's painted skin map. The renders sample the 512 maps at mip
+#: level 1 or 2 for 128-pixel crops (``render.mip_level``): painting at 256 costs a quarter
+#: of 512 and shows the same pixels there.
+PAINT_SIZE = 256
 
 
 def _noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
@@ -207,68 +360,83 @@ def _mix(img: np.ndarray, color, alpha: np.ndarray) -> np.ndarray:
 
 def paint_skin(skin: np.ndarray, pos: np.ndarray, regions: FaceRegions, look: Look
                ) -> np.ndarray:
-    """``skin`` ``(S, S, 4)`` uint8 BGRA with ``look`` painted -> a new ``(S, S, 4)`` uint8.
+    """``skin`` ``(T, T, 4)`` uint8 BGRA with ``look`` painted -> a new ``(S, S, 4)`` uint8 at
+    the size of ``pos`` (``skin`` is resized to it first).
 
     ``pos``: ``(S, S, 3)`` rest position under each texel, NaN off the surface
-    (:func:`asgpose.synth.uvmap.surface_positions` at the same S).
+    (:func:`asgpose.synth.uvmap.surface_positions`). The masks are evaluated on the surface's
+    texels only (about a third of the map).
     """
-    S = skin.shape[0]
+    S = pos.shape[0]
+    if skin.shape[0] != S:
+        skin = cv2.resize(skin, (S, S), interpolation=cv2.INTER_AREA)
     rng = np.random.default_rng(look.noise_seed)
-    img = skin[..., :3].astype(np.float32) / 255.0
-    img = np.clip(img * np.asarray(look.skin_gain, np.float32), 0.0, 1.0)
-    if look.freckles > 0 or look.age_marks > 0:
-        face = face_mask(pos, regions)
-        if look.freckles > 0:
-            dots = rng.random((S, S)).astype(np.float32) > 1.0 - 0.08 * look.freckles
-            dots = cv2.GaussianBlur(dots.astype(np.float32), (3, 3), 0.6) * 1.8
-            img = img * (1.0 - 0.35 * np.clip(dots * face, 0, 1)[..., None]
-                         * np.array([0.9, 0.6, 0.4], np.float32))
-        if look.age_marks > 0:
-            blobs = np.clip((_noise(rng, S, 40) - 0.8) * 5.0, 0.0, 1.0) * look.age_marks
-            img = img * (1.0 - 0.25 * (blobs * face)[..., None]
-                         * np.array([0.9, 0.6, 0.45], np.float32))
-    if look.blush > 0:
-        img = _mix(img, (0.45, 0.4, 0.85), 0.35 * look.blush * cheeks_mask(pos, regions))
-    if look.eye_shadow is not None:
-        img = _mix(img, look.eye_shadow, 0.45 * lids_mask(pos, regions))
-    if look.lipstick is not None:
-        img = _mix(img, look.lipstick, 0.6 * lips_mask(pos, regions))
-    if look.facial_hair != "none":
-        m = facial_hair_mask(pos, regions, look.facial_hair)
-        strands = rng.random((S, S)).astype(np.float32)
-        if look.facial_hair == "stubble":
-            # Short hairs: sparse dark dots and a faint shadow over the whole region.
-            cover = m * (0.25 + 0.55 * (strands > 0.55)) * look.facial_hair_density
-        else:
-            # Strands: streaks of varying density, dense in the middle of the region.
-            streak = cv2.GaussianBlur(strands, (1, 5), 1.2)
-            patch = _noise(rng, S, 24)
-            cover = m * np.clip(0.55 + 0.9 * (streak - 0.5) + 0.5 * (patch - 0.5), 0, 1)
-            cover = np.clip(cover * (0.6 + 0.6 * look.facial_hair_density), 0.0, 1.0)
-        img = _mix(img, look.facial_hair_color, cover)
-    if look.clothing is not None:
-        noise = np.stack([rng.random((S, S)).astype(np.float32), _noise(rng, S, 12)], axis=-1)
-        cover = cloth_cover(pos, look.clothing)
-        img = _mix(img, cloth_color(pos, look.clothing, noise), cover)
     # Every texel, on the surface or not: the tone must reach the gutters that bilinear
     # lookups and mip levels blend in at the seams (the masks are 0 off the surface).
+    img = skin[..., :3].astype(np.float32) * np.asarray(look.skin_gain, np.float32) / 255.0
+    on = np.isfinite(pos[..., 0])
+    p = pos[on]
+    px = img[on]
+    if look.freckles > 0 or look.age_marks > 0:
+        face = face_mask(p, regions)[:, None]
+        if look.freckles > 0:
+            dots = rng.random((S, S)).astype(np.float32) > 1.0 - 0.08 * look.freckles
+            dots = cv2.GaussianBlur(dots.astype(np.float32), (3, 3), 0.6)[on, None] * 1.8
+            px = px * (1.0 - 0.35 * np.clip(dots * face, 0, 1)
+                       * np.array([0.9, 0.6, 0.4], np.float32))
+        if look.age_marks > 0:
+            blobs = np.clip((_noise(rng, S, 40)[on, None] - 0.8) * 5.0, 0.0, 1.0)
+            px = px * (1.0 - 0.25 * blobs * look.age_marks * face
+                       * np.array([0.9, 0.6, 0.45], np.float32))
+    if look.blush > 0:
+        px = _mix(px, (0.45, 0.4, 0.85), 0.35 * look.blush * cheeks_mask(p, regions))
+    if look.eye_shadow is not None:
+        px = _mix(px, look.eye_shadow, 0.45 * lids_mask(p, regions))
+    if look.lipstick is not None:
+        px = _mix(px, look.lipstick, 0.6 * lips_mask(p, regions))
+    if look.facial_hair != "none":
+        opacity, light, region = facial_hair_layer(pos, regions, look, rng)
+        # The skin's shadow under the hair, then the strands in the hair's colour.
+        px = px * (1.0 - region[on, None] * np.asarray(HAIR_SHADOW, np.float32))
+        strand = np.asarray(look.facial_hair_color, np.float32) * light[on, None]
+        a = opacity[on, None]
+        px = px * (1.0 - a) + np.clip(strand, 0.0, 1.0) * a
+    if look.clothing is not None:
+        cover = cloth_cover(p, look.clothing)
+        cl = cover > 0
+        noise = np.stack([rng.random((S, S)).astype(np.float32)[on][cl],
+                          _noise(rng, S, 12)[on][cl]], axis=-1)
+        px[cl] = _mix(px[cl], cloth_color(p[cl], look.clothing, noise), cover[cl])
+    img[on] = px
     out = skin.copy()
     out[..., :3] = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
     out.setflags(write=False)
     return out
 
 
+def facial_hair_faces(centroids: np.ndarray, regions: FaceRegions, look: Look) -> np.ndarray:
+    """Which skin faces (their rest centroids ``(F, 3)``) facial hair mostly covers -> ``(F,)``
+    bool: they get the matt facial-hair material (hair scatters, skin shines)."""
+    if look.facial_hair == "none":
+        return np.zeros(len(centroids), bool)
+    m = facial_hair_mask(centroids, regions, look.facial_hair) * look.facial_hair_density
+    return m > 0.35
+
+
 def recolor_hair(tex: np.ndarray, color: tuple[float, float, float]) -> np.ndarray:
     """A hair or brow map ``(S, S, 4)`` uint8 BGRA retinted to ``color`` (BGR [0, 1]), keeping
     its strands' light and dark (luminance about its mean) and its alpha. -> new array."""
-    lum = cv2.cvtColor(np.ascontiguousarray(tex[..., :3]), cv2.COLOR_BGR2GRAY).astype(np.float32)
-    opaque = tex[..., 3] >= 128
-    mean = float(lum[opaque].mean()) if opaque.any() else float(lum.mean())
-    rel = lum / max(mean, 1.0)
+    rgb = np.ascontiguousarray(tex[..., :3])
+    alpha = np.ascontiguousarray(tex[..., 3])
+    lum = cv2.cvtColor(rgb, cv2.COLOR_BGR2GRAY)
+    opaque = cv2.compare(alpha, 128, cv2.CMP_GE)
+    mean = cv2.mean(lum, mask=opaque)[0] if cv2.countNonZero(opaque) else cv2.mean(lum)[0]
+    rel = np.arange(256, dtype=np.float32) / max(mean, 1.0)
     # Relative contrast kept, compressed a little for light colours (blond strands do not go
-    # to white).
-    out = np.asarray(color, np.float32) * (0.35 + 0.65 * rel)[..., None]
-    res = tex.copy()
-    res[..., :3] = np.clip(out * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    # to white). A function of the luminance only: one 256-entry table per channel (the
+    # per-texel float version cost 14 ms a map).
+    lut = np.asarray(color, np.float32) * (0.35 + 0.65 * rel)[:, None]
+    lut = np.clip(lut * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    res = cv2.merge([*cv2.split(cv2.LUT(cv2.merge([lum, lum, lum]), lut[:, None, :])), alpha])
     res.setflags(write=False)
     return res

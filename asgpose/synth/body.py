@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from numba import njit
 
 from asgpose import geometry
 
@@ -81,6 +82,33 @@ def torso_orientation(Q: np.ndarray, turn_deg: np.ndarray) -> np.ndarray:
     return np.asarray(Q, np.float64) @ Qrel.T
 
 
+@njit(cache=True)
+def _bend_neck(X, w, p, B, k, theta, Qp, out):
+    """:func:`articulate`'s per-vertex maths, over the vertices with weight below 1 (those at
+    1 keep ``out``'s ``X Q^T``): ``out_i = B Rot(k, w_i theta) (X_i - p) + Q p``.
+
+    One pass without temporaries: numpy's masked version cost 1.2 ms a call (three calls a
+    sample), this a few microseconds, whatever the turn (no threshold: the neck stays a
+    continuous function of the turn)."""
+    for i in range(X.shape[0]):
+        wi = w[i]
+        if wi >= 1.0:
+            continue
+        y0, y1, y2 = X[i, 0] - p[0], X[i, 1] - p[1], X[i, 2] - p[2]
+        if wi > 0.0:
+            # Rodrigues: Y about k by its own angle phi.
+            phi = wi * theta
+            c, s = np.cos(phi), np.sin(phi)
+            kd = (k[0] * y0 + k[1] * y1 + k[2] * y2) * (1.0 - c)
+            x0 = k[1] * y2 - k[2] * y1
+            x1 = k[2] * y0 - k[0] * y2
+            x2 = k[0] * y1 - k[1] * y0
+            y0, y1, y2 = (y0 * c + x0 * s + k[0] * kd, y1 * c + x1 * s + k[1] * kd,
+                          y2 * c + x2 * s + k[2] * kd)
+        for r in range(3):
+            out[i, r] = B[r, 0] * y0 + B[r, 1] * y1 + B[r, 2] * y2 + Qp[r]
+
+
 def articulate(X: np.ndarray, weights: np.ndarray, Q: np.ndarray, body: np.ndarray,
                pivot: np.ndarray | None = None) -> np.ndarray:
     """Head-frame vectors ``X`` ``(V, 3)`` posed on a neck between head ``Q`` and torso
@@ -89,25 +117,33 @@ def articulate(X: np.ndarray, weights: np.ndarray, Q: np.ndarray, body: np.ndarr
     ``pivot``: ``(3,)`` head frame for positions; None (normals, or a pivot at the head
     centre) turns about the origin. Vertices with weight 1 are exactly ``X @ Q.T``.
     """
-    X = np.asarray(X, np.float64)
-    Q, body = np.asarray(Q, np.float64), np.asarray(body, np.float64)
+    X = np.ascontiguousarray(X, np.float64)
+    Q, body = np.asarray(Q, np.float64), np.ascontiguousarray(body, np.float64)
     p = np.zeros(3) if pivot is None else np.asarray(pivot, np.float64)
-    rvec, _ = cv2.Rodrigues(body.T @ Q)
-    theta = float(np.linalg.norm(rvec))
+    k, theta = axis_angle(body.T @ Q)
     out = X @ Q.T
-    if theta < 1e-9:
+    if theta == 0.0:  # B == Q: the formula gives X Q^T for every weight
         return out
-    # Only the neck band needs a rotation of its own: the head is Q, the torso B about p.
-    w = np.asarray(weights, np.float64)
-    torso = w <= 0.0
-    out[torso] = (X[torso] - p) @ body.T + Q @ p
-    band = (w > 0.0) & (w < 1.0)
-    if band.any():
-        k = rvec.ravel() / theta
-        Y = X[band] - p
-        phi = (w[band] * theta)[:, None]
-        c, s = np.cos(phi), np.sin(phi)
-        # Rodrigues per vertex: Y about k by its own angle phi.
-        turned = Y * c + np.cross(k, Y) * s + np.outer(Y @ k, k) * (1.0 - c)
-        out[band] = turned @ body.T + Q @ p
+    # Only the neck and torso need maths of their own: the head is Q, the torso B about p.
+    _bend_neck(X, np.ascontiguousarray(weights, np.float64), p, body, k, theta, Q @ p, out)
     return out
+
+
+def axis_angle(M: np.ndarray) -> tuple[np.ndarray, float]:
+    """Unit axis ``(3,)`` and angle (radians, [0, pi]) of a rotation matrix ``(3, 3)``.
+
+    From the antisymmetric part (accurate for small angles; cv2.Rodrigues returns no
+    rotation below 1e-5 rad, which would snap the torso to the head's turn there), from
+    cv2.Rodrigues near a half turn, where that part vanishes. Angle 0: axis (0, 0, 1).
+    """
+    M = np.asarray(M, np.float64)
+    v = 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+    s, c = float(np.linalg.norm(v)), 0.5 * (float(np.trace(M)) - 1.0)
+    theta = float(np.arctan2(s, c))
+    if theta > np.pi - 1e-3:
+        rvec, _ = cv2.Rodrigues(M)
+        theta = float(np.linalg.norm(rvec))
+        return rvec.ravel() / theta, theta
+    if s == 0.0:
+        return np.array([0.0, 0.0, 1.0]), 0.0
+    return v / s, theta

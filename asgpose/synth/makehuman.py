@@ -43,6 +43,8 @@ NECK_CUT_Y, NECK_TOP_Y, NECK_RADIUS, NECK_Z = 5.4, 6.0, 0.56, 0.22
 NECK_FADE_DM = 0.4
 #: Skin faces below this height (dm) are drawn two-sided (the inside seen through the neck).
 LOW_SKIN_Y = 6.4
+#: VERSION 6: the specular of skin under facial hair, a fraction of the identity's skin's.
+BEARD_SPECULAR = 0.3
 TARGET_SCALE = 1e-3  # int16 target offsets -> decimetres
 DM = 0.1  # decimetres -> metres
 #: Shape-target groups sampled for identity (small random weights).
@@ -282,12 +284,18 @@ class MakeHumanAssets:
         return (np.concatenate([self.faces[skin], self.torso_faces]),
                 np.concatenate([self.uvs[skin], self.torso_uvs]))
 
+    def paint_size(self) -> int:
+        """Side of VERSION 6's painted skin maps: :data:`appearance.PAINT_SIZE`, or the
+        texture size when that is smaller."""
+        return min(appearance.PAINT_SIZE, self.texture_size)
+
     def surface_map(self) -> np.ndarray:
-        """``(S, S, 3)`` rest position (dm) under each texel of the skin map, NaN off the
-        skin (:mod:`asgpose.synth.uvmap`); built on first use (~0.2 s), for VERSION 6's paint."""
+        """``(S, S, 3)`` rest position (dm) under each texel of the painted skin map
+        (S = :meth:`paint_size`), NaN off the skin (:mod:`asgpose.synth.uvmap`); built on
+        first use (~0.1 s), for VERSION 6's paint."""
         if self._surface is None:
             faces, uvs = self.body_skin()
-            self._surface = uvmap.surface_positions(uvs, self.coord[faces], self.texture_size)
+            self._surface = uvmap.surface_positions(uvs, self.coord[faces], self.paint_size())
         return self._surface
 
     def _all_clos(self):
@@ -430,14 +438,21 @@ class MakeHumanAssets:
         parts_uv[0][self.face_kind == 2] = np.array([0.5, 0.5], np.float32)
         if upper:
             # 6: the top (the painted skin map, matt), 7: the faces at the torso's cuts,
-            # two-sided with a dark inside.
+            # two-sided with a dark inside, 8: skin under facial hair (matt: hair scatters
+            # the light the skin would reflect; per face, each about a pixel at 128 px).
             materials += [Material(skin_tex, specular=0.04, shininess=6.0, kind="cloth"),
                           Material(skin_tex, specular=0.04, shininess=6.0, cull=False,
-                                   back_color=(0.04, 0.04, 0.05), kind="cloth")]
+                                   back_color=(0.04, 0.04, 0.05), kind="cloth"),
+                          Material(skin_tex, specular=BEARD_SPECULAR * spec, shininess=6.0,
+                                   kind="skin")]
             rim = (self.cut_distance()[self.torso_faces] < body.CUT_RIM_DM).any(axis=1)
             parts_f.append(self.torso_faces)
             parts_uv.append(self.torso_uvs)
             mat_ids.append(np.where(rim, 7, 6))
+            if look is not None:
+                bearded = appearance.facial_hair_faces(self._face_centroids(), self.face_regions,
+                                                       look)
+                mat_ids[0] = np.where(bearded & (mat_ids[0] == 0), 8, mat_ids[0])
         offset = n_skin
         hair_rgb = None if look is None else look.hair_color
 
@@ -581,6 +596,12 @@ class MakeHumanAssets:
             name=f"mh:{meta.get('skin')}:{meta.get('hair')}:{meta.get('eyebrows')}",
             meta=meta, neck_weight=neck_weight, neck_pivot=neck_pivot,
         )
+
+    def _face_centroids(self) -> np.ndarray:
+        """``(F, 3)`` rest centroids (dm) of the head's faces (``self.faces``); cached."""
+        if getattr(self, "_centroids", None) is None:
+            self._centroids = self.coord[self.faces].mean(axis=1)
+        return self._centroids
 
     def _rest_centre(self) -> np.ndarray:
         """``(3,)`` head centre (dm) of the unmorphed base mesh."""

@@ -82,11 +82,26 @@ class HeadInstance:
             return cache
         import cv2
 
+        # Materials often share one texture (the skin's, up to seven times in VERSION 6):
+        # each distinct texture is resized once per level and copied into the stack.
+        first: dict[int, int] = {}
+        for k, m in enumerate(self.materials):
+            first.setdefault(id(m.texture), k)
         if level > 0:
             base = self.packed(level - 1)
             S = max(base["textures"].shape[1] // 2, 1)
-            tex = np.stack([cv2.resize(t, (S, S), interpolation=cv2.INTER_AREA)
-                            for t in base["textures"]])
+            tex = np.empty((len(self.materials), S, S, 4), np.uint8)
+            for k, m in enumerate(self.materials):
+                j = first[id(m.texture)]
+                if j < k:
+                    tex[k] = tex[j]
+                elif m.texture.shape[:2] == (S, S):
+                    # A map smaller than the stack's (VERSION 6's painted skin) is its own
+                    # level here, not the halving of its upsampled copy.
+                    tex[k] = m.texture
+                else:
+                    tex[k] = cv2.resize(base["textures"][k], (S, S),
+                                        interpolation=cv2.INTER_AREA)
             out = {"textures": tex, "params": base["params"]}
             self._cache[key] = out
             return out
@@ -94,10 +109,17 @@ class HeadInstance:
         tex = np.zeros((len(self.materials), size, size, 4), np.uint8)
         params = np.zeros((len(self.materials), 8), np.float32)
         for k, m in enumerate(self.materials):
+            j = first[id(m.texture)]
             t = m.texture
-            if t.shape[0] != size or t.shape[1] != size:
-                t = cv2.resize(t, (size, size), interpolation=cv2.INTER_AREA)
-            tex[k] = t
+            if j < k:
+                tex[k] = tex[j]
+            elif t.shape[0] != size or t.shape[1] != size:
+                # INTER_AREA shrinks; enlarging it is nearest-neighbour (blocky texels).
+                up = t.shape[0] < size
+                tex[k] = cv2.resize(t, (size, size), interpolation=cv2.INTER_LINEAR if up
+                                    else cv2.INTER_AREA)
+            else:
+                tex[k] = t
             back = m.back_color if m.back_color is not None else (-1.0, -1.0, -1.0)
             params[k] = (m.specular, m.shininess, m.alpha_test, float(m.blend), float(m.cull),
                          back[0], back[1], back[2])

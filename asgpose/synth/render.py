@@ -113,11 +113,23 @@ def posed_vertices(instance: HeadInstance, X: np.ndarray, Q: np.ndarray,
     head turns on a still torso; positions turn about the instance's ``neck_pivot`` (the
     head centre when it has none; normals never move with it).
     """
-    X = np.asarray(X, np.float64)
     if body is None:
-        return X @ Q.T
+        return np.asarray(X, np.float64) @ Q.T
     pivot = None if normals else instance.neck_pivot
-    return articulate(X, neck_weights(instance), Q, body, pivot)
+    own = X is instance.vertices or X is instance.normals
+    if not own:
+        return articulate(np.asarray(X, np.float64), neck_weights(instance), Q, body, pivot)
+    # The engine poses a sample's vertices twice (its face points, then its render): the
+    # last posing of the instance's own arrays is kept (``invalidate`` drops it).
+    key = (X is instance.normals, normals, np.asarray(Q, np.float64).tobytes(),
+           np.asarray(body, np.float64).tobytes())
+    last = instance._cache.get("posed")
+    if last is not None and last[0] == key:
+        return last[1]
+    out = articulate(np.asarray(X, np.float64), neck_weights(instance), Q, body, pivot)
+    out.setflags(write=False)
+    instance._cache["posed"] = (key, out)
+    return out
 
 
 def body_orientation(Q: np.ndarray, R: np.ndarray, follow: float) -> np.ndarray:
