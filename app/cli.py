@@ -162,9 +162,10 @@ AnnotateOpt = Annotated[Path | None, typer.Option(
     help="Also write an annotated video: .mp4/.mov (H.264 where this OpenCV can write it, "
          "else MPEG-4 Part 2), .webm (VP9: plays in browsers), .avi/.mkv (MJPG).")]
 ProviderOpt = Annotated[str | None, typer.Option(
-    "--provider", help="onnxruntime execution providers, comma-separated, in order of "
-                       "preference: cpu, cuda, tensorrt, openvino, coreml, directml, ... or a "
-                       "full name (CUDAExecutionProvider). Default: cpu.")]
+    "--provider", "--providers",
+    help="onnxruntime execution providers, comma-separated, in order of preference: cpu, "
+         "cuda, tensorrt, openvino, coreml, directml, ... or a full name "
+         "(CUDAExecutionProvider). Default: cpu.")]
 FocalOpt = Annotated[float | None, typer.Option(
     "--focal-px", min=1e-6, help="The camera's focal length in pixels, for the head "
                                  "position columns (default: from --fov).")]

@@ -390,13 +390,14 @@ def test_version_and_help_stand_alone():
 
 
 @pytest.mark.parametrize("args", [["--provider", "nosuch"], ["--provider", "cpu,nosuch"],
+                                  ["--providers", "cpu,nosuch"],
                                   ["--fov", "0"], ["--fov", "180"], ["--focal-px", "0"]])
 def test_bad_provider_or_camera_is_a_usage_error(model, noise_video, tmp_path, args):
     out = tmp_path / "p.csv"
     p = run_cli("video", str(noise_video), "--out", str(out), "--model", str(model), *args)
     assert_one_line_error(p, ExitCode.USAGE)
     assert not out.exists()
-    if args[0] == "--provider":
+    if args[0].startswith("--provider"):
         assert "not available in this onnxruntime" in p.stderr
 
 
