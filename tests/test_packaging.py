@@ -72,10 +72,24 @@ def test_runtime_dependencies_are_what_the_runtime_imports():
     assert deps == {"numpy", "opencv-python-headless", "onnxruntime", "typer", "rich"}
     dist = {"numpy": "numpy", "cv2": "opencv-python-headless", "onnxruntime": "onnxruntime",
             "typer": "typer", "rich": "rich"}
+    #: The runtime's optional extras: imported only inside the functions that need them, so
+    #: the runtime without the extra never imports them.
+    extras = {"ray": "ray", "pyarrow": "parquet"}
+    optional = _project()["optional-dependencies"]
+    for module, extra in extras.items():
+        assert any(Requirement(d).name == module for d in optional[extra]), (module, extra)
     stdlib = set(sys.stdlib_module_names)
-    external = {i.target for i in imports() if i.importer.split(".")[0] == "asgapp"
-                and i.target.split(".")[0] not in ("asgapp", "asgpose")}
-    assert {t for t in external if t not in stdlib and t != "__future__"} <= set(dist)
+    found = [i for i in imports() if i.importer.split(".")[0] == "asgapp"
+             and i.target.split(".")[0] not in ("asgapp", "asgpose")
+             and i.target not in stdlib and i.target != "__future__"]
+    assert {i.target for i in found} <= set(dist) | set(extras)
+    # Every runtime module imports without loading an extra (a TYPE_CHECKING import is fine).
+    mods = sorted({i.importer for i in found if i.target in extras})
+    code = (f"import importlib, sys\nfor m in {mods!r}: importlib.import_module(m)\n"
+            f"print(sorted(set(sys.modules) & {set(extras)!r}))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=REPO, check=True)
+    assert p.stdout.strip() == "[]", f"{mods} load an extra on import: {p.stdout}"
 
 
 def test_training_commands_name_the_extra_they_need(tmp_path):
