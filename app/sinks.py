@@ -18,7 +18,8 @@ run read back the same numbers.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
 from types import TracebackType
@@ -302,16 +303,10 @@ class ParquetSink(Sink):
         self.staged = reserve_output(self.path)
         self.fh: IO[bytes] | None = None
         self.writer: Any = None  # a pyarrow.parquet.ParquetWriter while open
-        try:
+        with self._aborting():
             self.fh = self.staged.open("wb")
             # Snappy, pyarrow's default, named so that every node writes the same bytes.
             self.writer = pa.parquet.ParquetWriter(self.fh, self.schema, compression="snappy")
-        except OSError as e:
-            self.abort()
-            raise write_error(self.path, e) from e
-        except BaseException:
-            self.abort()
-            raise
 
     def write(self, res: FrameResult) -> None:
         for line in format_rows(res):
@@ -342,13 +337,20 @@ class ParquetSink(Sink):
         fails discards the file."""
         if self.fh is None:
             return
-        try:
+        with self._aborting():
             self._flush()
             writer, self.writer = self.writer, None
             assert writer is not None
             writer.close()
             fh, self.fh = self.fh, None
             _commit_staged(fh, self.staged, self.before_commit)
+
+    @contextmanager
+    def _aborting(self) -> Iterator[None]:
+        """Whatever fails inside discards the staged file; an OSError becomes the one-line
+        OUTPUT_UNWRITABLE error."""
+        try:
+            yield
         except OSError as e:
             self.abort()
             raise write_error(self.path, e) from e
