@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from asgpose.atomic import TempSibling, csv_text
 
+from . import interrupts
 from .errors import AppError, ExitCode, Interrupted
 from .runner import Options, build_parts
 from .sinks import (
@@ -332,9 +333,10 @@ PR_SET_PDEATHSIG = 1
 PARENT_POLL_S = 0.5
 
 
-def _on_sigterm(signum, _frame):
+def _on_sigterm(signum, frame):
     if _busy:
-        raise Interrupted(signum)
+        interrupts.raise_interrupted(signum, frame)
+        return
     # Idle in the pool's task queue: nothing to clean up.
     os._exit(128 + signum)
 

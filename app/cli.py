@@ -22,6 +22,7 @@ from typing import Annotated, Any  # noqa: E402
 import typer  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402
 
+from . import interrupts  # noqa: E402
 from .camera import DEFAULT_FOV_DEG  # noqa: E402
 from .detector import DET_SIZE  # noqa: E402
 from .errors import EXIT_CODE_HELP, AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
@@ -88,18 +89,12 @@ def _main(version: Annotated[bool, typer.Option(
     torch). Also a Python API: asgapp.estimate(image), asgapp.open_video(path)."""
 
 
-def _raise_interrupted(signum, _frame):
-    raise Interrupted(signum)
-
-
 def handled(fn):
     """One-line errors and exit codes instead of tracebacks; SIGINT/SIGTERM -> Interrupted."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-        for s in old:
-            signal.signal(s, _raise_interrupted)
+        old = interrupts.install()
         try:
             fn(*args, **kwargs)
         except AppError as e:
@@ -126,8 +121,7 @@ def handled(fn):
                 raise
             raise typer.Exit(int(ExitCode.INTERNAL)) from None
         finally:
-            for s, h in old.items():
-                signal.signal(s, h)
+            interrupts.restore(old)
 
     return wrapper
 

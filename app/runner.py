@@ -6,14 +6,13 @@
 from __future__ import annotations
 
 import os
-import signal
-import threading
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from . import interrupts
 from .camera import DEFAULT_FOV_DEG
 from .detector import DET_SIZE, MIN_FACE, SCORE_THRESHOLD
 from .errors import AppError, ExitCode
@@ -109,23 +108,13 @@ def make_pipeline(opts: Options, parts: Parts, sinks: list[Sink], fps: float) ->
                     fov_deg=opts.fov_deg, roi=opts.roi)
 
 
-#: Signals that stop a run (Ctrl-C, kill, a batch worker's dying parent).
-_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
-
-
 def _enter_uninterrupted(stack: ExitStack, open_sink: Callable[[], Sink]) -> Sink:
     """Open a sink and hand it to ``stack`` with the stop signals held back in between: a
     signal landing after the sink made its temporary file but before the stack owned it would
-    leave that file behind (seen with a batch worker whose parent was killed). The signal is
-    delivered, and its handler runs, as soon as the sink is owned."""
-    if threading.current_thread() is not threading.main_thread() \
-            or not hasattr(signal, "pthread_sigmask"):
+    leave that file behind (seen with a batch worker whose parent was killed). A held signal
+    is raised as soon as the sink is owned, which then discards it."""
+    with interrupts.held():
         return stack.enter_context(open_sink())
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-    try:
-        return stack.enter_context(open_sink())
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def run(opts: Options, parts: Parts, source: Iterable, sinks: Iterable[Callable[[], Sink]],

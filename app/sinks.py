@@ -29,6 +29,7 @@ import numpy as np
 
 from asgpose.atomic import TempSibling
 
+from . import interrupts
 from .errors import AppError, ExitCode, Interrupted, StdoutClosed
 from .results import FrameResult
 
@@ -169,10 +170,13 @@ class Sink:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if exc_type is None or (self.partial and issubclass(exc_type, INTERRUPTIONS)):
-            self.close()
-        else:
-            self.abort()
+        # A stop signal must not cut a commit or a discard short (the temporary file would
+        # stay behind): it is held, and raised once the sink is committed or gone.
+        with interrupts.held():
+            if exc_type is None or (self.partial and issubclass(exc_type, INTERRUPTIONS)):
+                self.close()
+            else:
+                self.abort()
 
 
 class CsvSink(Sink):
