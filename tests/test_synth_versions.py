@@ -174,7 +174,7 @@ V6_SKIN = "09cdeaf514a55d6d7158782b10e329ff0c9aa383dd2e9f514df3a3525631c881"
 def test_version6_is_the_default_and_renders_identically(makehuman_dir, tmp_path):
     from asgpose.synth.makehuman import RECIPES, load_assets
 
-    assert engine.VERSION == "6" and engine.ENGINE_VERSIONS == ("4", "5", "6")
+    assert engine.VERSION == "6" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7")
     heads = HeadSource(str(makehuman_dir))
     assert heads.version == "6"
     got = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads) for key in V6_STILLS}

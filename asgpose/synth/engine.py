@@ -45,13 +45,15 @@ from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 #: torso orientation of its own (``body``), in a procedural top (``clothing``); faces with
 #: facial hair, recoloured skin tones, freckles, age marks, make-up and hair colours
 #: (``appearance``).
+#: 7: VERSION 6 with VERSION 3's framing: the crop box from the face points facing the camera
+#: (``render.facing_points_2d``), not from those the occlusion test marks.
 VERSION = "6"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
 #: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
 #: poses and scenes as VERSION 5's.
-ENGINE_VERSIONS = ("4", "5", "6")
+ENGINE_VERSIONS = ("4", "5", "6", "7")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
@@ -164,6 +166,12 @@ MIN_FACE_FRACTION = 0.5
 MAX_ASPECT = 1.8
 
 
+#: Engine versions whose crops are framed by the face points facing the camera
+#: (:func:`asgpose.synth.render.facing_points_2d`, VERSION 3's rule) rather than by those the
+#: occlusion test marks; VERSION 7 is VERSION 6 with this framing.
+FACING_FRAMING = ("7",)
+
+
 def _framing_points(pts: np.ndarray, inst, cam, t: np.ndarray) -> np.ndarray:
     """Visible face points, or the corners of a minimum-size box around them (see above)."""
     head = inst.vertices[inst.face_points].astype(np.float64)
@@ -222,7 +230,7 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     :mod:`asgpose.synth.scene`, :mod:`~asgpose.synth.backgrounds`, :mod:`~asgpose.synth.occluders`
     and :mod:`~asgpose.synth.post`.
     """
-    from asgpose.synth.render import face_points_2d, place_head, render_head
+    from asgpose.synth.render import face_points_2d, facing_points_2d, place_head, render_head
 
     heads = HeadSource() if heads is None else heads
     rng = sample_rng(seed, index, split)
@@ -237,7 +245,9 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     if getattr(inst, "neck_weight", None) is not None:  # VERSION 6: the torso turns apart
         torso = body.torso_orientation(Q, body.sample_torso_turn(body_rng(seed, index, split)))
     marked = face_points_2d(inst, Q, t, cam, torso)
-    box, framing, _ = scene.sample_crop_box(_framing_points(marked, inst, cam, t), rng,
+    # The occlusion test's points still place the occluders and the eyes' effects.
+    framer = facing_points_2d(inst, Q, t, cam) if heads.version in FACING_FRAMING else marked
+    box, framing, _ = scene.sample_crop_box(_framing_points(framer, inst, cam, t), rng,
                                             detector_p=detector_p)
     lighting = scene.sample_lighting(rng).to_lighting()
     bg = backgrounds.random_background(rng, size, size)

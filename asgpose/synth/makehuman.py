@@ -102,6 +102,8 @@ RECIPES: dict[str, HeadRecipe] = {
     "4": HeadRecipe(canonical_frame=False, chin="chin"),
     "5": HeadRecipe(bias=PROPORTION_BIAS),
     "6": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True),
+    # VERSION 7 changes the engine's framing only (engine.FACING_FRAMING).
+    "7": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True),
 }
 #: The recipe :meth:`MakeHumanAssets.sample` and :meth:`~MakeHumanAssets.build` use when given
 #: none: VERSION 5's head (and neck), which the head-only tools and tests measure. The engine

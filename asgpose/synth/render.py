@@ -164,6 +164,42 @@ def face_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     return p
 
 
+#: VERSION 7's framing rule (VERSION 3's): a face point frames the crop when its normal makes
+#: at least this cosine with the direction toward the camera (slightly negative: points on
+#: the silhouette still count).
+FACING_COS = -0.05
+#: Head-frame direction the face looks along at R = I (toward the camera, which looks along +z).
+FACE_FORWARD = np.array([0.0, 0.0, -1.0])
+
+
+def facing_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
+                     camera: Camera) -> np.ndarray:
+    """Projected AFLW21-like points, NaN where the surface there faces away from the camera.
+    ``(21, 2)``.
+
+    Engine VERSION 7 frames its crops with these, as VERSION 3 did: a model trained on
+    VERSION 3's crops read real profiles 2° better than one trained on the occlusion test's
+    (:func:`face_points_2d`; ``docs/EXPERIMENTS.md``, "Recipe v4 lengthened"), and VERSION 5's
+    frame and VERSION 6's faces kept the occlusion test's framing. The eye centres have no
+    surface of their own: they face :data:`FACE_FORWARD`. Face points are head vertices, which
+    follow ``Q`` fully whatever the neck does, so no body orientation is needed.
+    """
+    from asgpose.synth.mesh import AFLW21_NAMES
+
+    ids = instance.face_points
+    X = instance.vertices[ids].astype(np.float64) @ Q.T + t
+    n = instance.normals[ids].astype(np.float64)
+    for name in ("right_eye_center", "left_eye_center"):
+        n[AFLW21_NAMES.index(name)] = FACE_FORWARD
+    n = n @ Q.T
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    view = np.broadcast_to(FACE_FORWARD, X.shape) if camera.ortho else -X
+    view = view / np.linalg.norm(view, axis=1, keepdims=True)
+    p = camera.project(X)
+    p[np.sum(n * view, axis=1) < FACING_COS] = np.nan
+    return p
+
+
 #: Material kinds that hide a face point behind them.
 OCCLUDING_KINDS = ("skin", "hair", "cloth")
 #: A surface crossed closer than this fraction of the head width to the point does not hide it
