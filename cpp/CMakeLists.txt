@@ -14,6 +14,7 @@ endif()
 
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc dnn videoio imgcodecs)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(Threads REQUIRED)  # asgpose-cli decodes ahead in a thread
 include(GNUInstallDirs)
 
 if(ASGPOSE_SANITIZE)
@@ -68,7 +69,8 @@ target_compile_options(asgpose PRIVATE -Wall -Wextra)
 set_target_properties(asgpose PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
 add_executable(asgpose-cli tools/asgpose_cli.cpp)
-target_link_libraries(asgpose-cli PRIVATE asgpose opencv_videoio opencv_imgproc opencv_imgcodecs)
+target_link_libraries(asgpose-cli PRIVATE asgpose opencv_videoio opencv_imgproc opencv_imgcodecs
+                      Threads::Threads)
 target_compile_options(asgpose-cli PRIVATE -Wall -Wextra)
 target_compile_definitions(asgpose-cli PRIVATE
   ASGPOSE_YUNET_BUILD="${ASGPOSE_YUNET_SOURCE}"

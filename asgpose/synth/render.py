@@ -181,8 +181,11 @@ def facing_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
     VERSION 3's crops read real profiles 2° better than one trained on the occlusion test's
     (:func:`face_points_2d`; ``docs/EXPERIMENTS.md``, "Recipe v4 lengthened"), and VERSION 5's
     frame and VERSION 6's faces kept the occlusion test's framing. The eye centres have no
-    surface of their own: they face :data:`FACE_FORWARD`. Face points are head vertices, which
-    follow ``Q`` fully whatever the neck does, so no body orientation is needed.
+    surface of their own: they face :data:`FACE_FORWARD`. The ears never frame: their marked
+    vertices sit inside the lobe, with normals pointing back and inward, so a normal test would
+    mark the far ear at profile; VERSION 3's test dropped the ears (``tests/test_makehuman.py``).
+    Face points are head vertices, which follow ``Q`` fully whatever the neck does, so no body
+    orientation is needed.
     """
     from asgpose.synth.mesh import AFLW21_NAMES
 
@@ -193,10 +196,12 @@ def facing_points_2d(instance: HeadInstance, Q: np.ndarray, t: np.ndarray,
         n[AFLW21_NAMES.index(name)] = FACE_FORWARD
     n = n @ Q.T
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    view = np.broadcast_to(FACE_FORWARD, X.shape) if camera.ortho else -X
+    # Toward the camera: -z for an orthographic one (it looks along +z), else toward its centre.
+    view = np.broadcast_to([0.0, 0.0, -1.0], X.shape) if camera.ortho else -X
     view = view / np.linalg.norm(view, axis=1, keepdims=True)
     p = camera.project(X)
     p[np.sum(n * view, axis=1) < FACING_COS] = np.nan
+    p[[AFLW21_NAMES.index("right_ear"), AFLW21_NAMES.index("left_ear")]] = np.nan
     return p
 
 

@@ -11,6 +11,7 @@
 #include <opencv2/videoio.hpp>
 
 #include <fcntl.h>
+#include <pthread.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -23,9 +24,15 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <condition_variable>
 #include <cstring>
+#include <exception>
 #include <iostream>
+#include <memory>
+#include <mutex>
 #include <string>
+#include <thread>
+#include <utility>
 #include <vector>
 
 #include "asgpose/asgpose.hpp"
@@ -434,6 +441,124 @@ void open_source(const std::string& spec, Source& src) {
   src.fps = src.file_fps;
 }
 
+// app/sources.py open_source: which sources decode ahead (Prefetch). Video files, folders and
+// HTTP video files; a live source is read in the loop (its time is the capture time, and
+// asgapp's LiveCapture has a thread of its own), a still image is one frame.
+bool prefetched(const Source& src) { return !src.live && !src.image; }
+
+// app/sources.py Prefetch (app/prefetch.py iter_ahead): the source read ahead in a thread
+// through a queue bounded at `depth` frames (docs/PIPELINE.md §1: 4), so that the next frame
+// decodes while this one is processed. The frames, their indices and times are the source's,
+// in its order; an error of the source (a corrupt or truncated file) is thrown by read() at
+// the position it happened, after every frame before it. The frame buffers circulate (at
+// most depth + 2: the queue, the one being decoded, the caller's): no allocation per frame
+// in steady state. Stopping (the destructor: the run ended, failed or was interrupted) makes
+// the thread stop before its next frame and joins it; the caller's Source outlives this.
+class Prefetch {
+ public:
+  static constexpr int kDepth = 4;  // app/sources.py Prefetch(depth=4)
+
+  explicit Prefetch(Source& src, int depth = kDepth)
+      : src_(src), ring_(static_cast<size_t>(std::max(1, depth))) {
+    spare_.reserve(ring_.size() + 2);
+    worker_ = std::thread([this] { work(); });
+  }
+  Prefetch(const Prefetch&) = delete;
+  Prefetch& operator=(const Prefetch&) = delete;
+  ~Prefetch() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+    }
+    changed_.notify_all();
+    worker_.join();
+  }
+
+  // Source::read's contract: the next frame into `frame`, false at the end of the source;
+  // throws what the source threw. The buffer `frame` held goes back to the thread, which
+  // decodes into it again: keep no other cv::Mat on it.
+  bool read(cv::Mat& frame, int& index, double& t) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    if (!frame.empty()) spare_.push_back(std::move(frame));
+    frame.release();
+    changed_.notify_all();
+    changed_.wait(lock, [this] { return count_ > 0 || ended_; });
+    if (count_ == 0) {
+      if (error_) std::rethrow_exception(std::exchange(error_, nullptr));
+      return false;
+    }
+    Item& item = ring_[head_];
+    frame = std::move(item.image);
+    index = item.index;
+    t = item.t;
+    head_ = (head_ + 1) % ring_.size();
+    --count_;
+    lock.unlock();
+    changed_.notify_all();
+    return true;
+  }
+
+ private:
+  struct Item {
+    cv::Mat image;
+    int index = 0;
+    double t = 0;
+  };
+
+  void work() {
+    // Stop signals go to the main thread, whose loop checks them between frames.
+    sigset_t block;
+    sigemptyset(&block);
+    for (int s : {SIGINT, SIGTERM, SIGPIPE}) sigaddset(&block, s);
+    pthread_sigmask(SIG_BLOCK, &block, nullptr);
+    try {
+      while (true) {
+        cv::Mat image;
+        {
+          std::unique_lock<std::mutex> lock(mutex_);
+          changed_.wait(lock, [this] { return stop_ || count_ < ring_.size(); });
+          if (stop_) return;
+          if (!spare_.empty()) {
+            image = std::move(spare_.back());
+            spare_.pop_back();
+          }
+        }
+        Item item;
+        item.image = std::move(image);
+        const bool ok = src_.read(item.image, item.index, item.t, 0.0);
+        {
+          std::lock_guard<std::mutex> lock(mutex_);
+          if (ok) {
+            ring_[(head_ + count_) % ring_.size()] = std::move(item);
+            ++count_;
+          } else {
+            ended_ = true;
+          }
+        }
+        changed_.notify_all();
+        if (!ok) return;
+      }
+    } catch (...) {
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        error_ = std::current_exception();
+        ended_ = true;
+      }
+      changed_.notify_all();
+    }
+  }
+
+  Source& src_;
+  std::vector<Item> ring_;     // the queue: count_ frames from head_
+  size_t head_ = 0, count_ = 0;
+  std::vector<cv::Mat> spare_;  // buffers handed back by the caller, reused by the decoder
+  bool ended_ = false, stop_ = false;
+  std::exception_ptr error_;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::thread worker_;  // last: starts after the members above exist
+};
+
 // ---- atomic output (app/sinks.py open_atomic): a hidden temporary sibling, renamed on commit
 std::string parent_dir(const std::string& p) {
   const auto k = p.find_last_of('/');
@@ -808,13 +933,19 @@ int run(const Args& a) {
     return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
   };
   double total_ms = 0;
+  // Declared after the outputs: an error that ends the run stops and joins the decoding
+  // thread before the outputs are discarded. decode_ms (--times) is then this loop's wait
+  // for the next frame, as asgapp's "decode" stage.
+  std::unique_ptr<Prefetch> ahead;
+  if (prefetched(src)) ahead = std::make_unique<Prefetch>(src);
   const auto start = Clock::now();
   int stopped_by = 0;  // the signal that ended the loop (SIGPIPE: stdout's reader left)
   while (!(stopped_by = g_signal.load())) {
     auto t0 = Clock::now();
     int index = 0;
     double t = 0;
-    if (!src.read(frame, index, t, ms(start) / 1000.0)) break;
+    if (!(ahead ? ahead->read(frame, index, t) : src.read(frame, index, t, ms(start) / 1000.0)))
+      break;
     if (frame.channels() == 1) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
     else if (frame.channels() == 4) cv::cvtColor(frame, frame, cv::COLOR_BGRA2BGR);
     const double decode_ms = ms(t0);
