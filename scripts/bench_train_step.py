@@ -9,13 +9,18 @@ For each case (backbone, input size) and precision, each round times
 
 * ``pure``: the trainer's own step (``asgpose.train.TrainStep``: autocast forward, loss,
   backward, AdamW, EMA) on one random batch reused, i.e. the network alone;
+* ``pure real`` (with ``--data`` and ``--pure-real``): the same, on the loop's first real batch
+  reused: what the network costs on real pixels and labels, without the batch source's work
+  (the step's speed can depend on the values: denormals, the loss's branches);
 * ``loop PIPELINE`` (with ``--data``, a folder of ``asgpose synth`` renders): the same step fed
   by the trainer's batch source (``asgpose.train.build_batches``) on those renders with the
   config's augmentation: ``batch`` = packed uint8 memory map + per-batch torch augmentation
   (the default), ``sample`` = the per-sample DataLoader path with ``data.num_workers``.
 
-``--threads``, ``--batch`` and ``--compile`` (``torch.compile``, inductor) take several values:
-every combination is a case, to compare compute options in one run. The cases run
+``--flush-denormal`` runs every case with ``torch.set_flush_denormal(True)`` (denormal floats
+as zero, where the CPU supports it). ``--threads``, ``--batch`` and ``--compile``
+(``torch.compile``, inductor) take several values: every combination is a case, to compare
+compute options in one run. The cases run
 interleaved, ``--rounds`` times, and the median is printed with the loop's
 share of the pure rate: on a machine whose speed drifts, a ratio is only read from one
 invocation. Run it on an otherwise idle machine. The first line names the CPU.
@@ -77,6 +82,13 @@ def pure_batches(cfg: cfgs.Config):
         yield x, R
 
 
+def reused(batches):
+    """The first batch of ``batches``, forever."""
+    x, R = next(iter(batches))
+    while True:
+        yield x, R
+
+
 def loop_batches(cfg: cfgs.Config, epoch: int):
     from torch.utils.data import DistributedSampler
 
@@ -120,6 +132,10 @@ def main() -> None:
     ap.add_argument("--precision", choices=["auto", "both", "fp32", "bf16"], default="both",
                     help="auto: what train.amp auto picks on this CPU")
     ap.add_argument("--pipeline", choices=["batch", "sample", "both"], default="batch")
+    ap.add_argument("--pure-real", action="store_true",
+                    help="also time the pure step on one real batch reused (needs --data)")
+    ap.add_argument("--flush-denormal", action="store_true",
+                    help="torch.set_flush_denormal(True) for every case")
     ap.add_argument("--rounds", type=int, default=1,
                     help="interleaved repeats of all cases; the median is printed")
     args = ap.parse_args()
@@ -135,7 +151,12 @@ def main() -> None:
     precisions = {"both": [False, True], "fp32": [False], "bf16": [True],
                   "auto": [auto.bf16]}[args.precision]
     pipelines = {"both": ["batch", "sample"]}.get(args.pipeline, [args.pipeline])
-    kinds = ["pure"] + ([f"loop {p}" for p in pipelines] if args.data else [])
+    if args.pure_real and not args.data:
+        ap.error("--pure-real needs --data")
+    if args.flush_denormal and not torch.set_flush_denormal(True):
+        ap.error("--flush-denormal: this CPU does not support it")
+    kinds = ["pure"] + (["pure real"] if args.pure_real else []) \
+        + ([f"loop {p}" for p in pipelines] if args.data else [])
 
     compiles = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
     variants = [(bb, size, bf16, th, b, comp) for bb, size in args.cases for bf16 in precisions
@@ -152,6 +173,8 @@ def main() -> None:
                 step = make_step(cfg, prec, compiled)
                 if kind == "pure":
                     batches = pure_batches(cfg)
+                elif kind == "pure real":
+                    batches = reused(loop_batches(cfg, epoch=r)[1])
                 else:
                     c = cfgs.parse(cfgs.apply_overrides(
                         cfg.to_dict(), [f"data.pipeline={kind.split()[1]}"]))
@@ -162,7 +185,8 @@ def main() -> None:
                       flush=True)
 
     print(f"CPU: {cpu_name()}; torch {torch.__version__}, {args.steps} steps, median of "
-          f"{args.rounds} interleaved round(s); amp auto here: {auto.name} ({auto.reason})")
+          f"{args.rounds} interleaved round(s); amp auto here: {auto.name} ({auto.reason})"
+          + ("; denormals flushed" if args.flush_denormal else ""))
     print("| case | " + " | ".join(f"{k} img/s" for k in kinds)
           + "".join(f" | {k} / pure" for k in kinds[1:]) + " |")
     print("|---" * (2 * len(kinds)) + "|")

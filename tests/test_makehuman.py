@@ -331,3 +331,50 @@ def test_face_point_visibility_follows_aflw_annotation(assets):
                     & vis), yaw
         w, h = np.ptp(pts, axis=0)
         assert 0.75 < h / w < 1.35, (yaw, h / w)
+
+
+def test_version_7_frames_by_the_points_facing_the_camera(assets):
+    """Engine VERSION 7's framing points (``render.facing_points_2d``), known answers on the
+    base mesh: frontal, everything but the ears; at yaw +-70 the far brow, far mouth corner,
+    far nostril and the chin (an outline point) drop, the ears never frame, the result mirrors
+    between the two sides, and the box of the points is tall (h/w 1.55: the ear no longer
+    widens it, as it does with the occlusion test's ~1.0)."""
+    from asgpose import geometry
+    from asgpose.synth.camera import perspective_camera
+    from asgpose.synth.render import facing_points_2d, place_head
+
+    inst = assets.build({}, {"skin": assets.skins[0], "hair": "none",
+                             "eyebrows": assets.eyebrows[0], "eye_color": "brown_eye",
+                             "neck": "fade"})
+    cam = perspective_camera(640, 480, 60.0)
+
+    def hidden(yaw: float) -> tuple[set[str], float]:
+        Q, t = place_head(inst, geometry.euler_deg_to_matrix(np.array([0.0, yaw, 0.0])), cam)
+        p = facing_points_2d(inst, Q, t, cam)
+        ok = np.isfinite(p).all(axis=1)
+        w, h = np.ptp(p[ok], axis=0)
+        return {n for n, v in zip(AFLW21_NAMES, ok, strict=True) if not v}, h / w
+
+    front, _ = hidden(0.0)
+    assert front == {"left_ear", "right_ear"}
+    mirror = {n: n.replace("left", "@").replace("right", "left").replace("@", "right")
+              for n in AFLW21_NAMES}
+    a, ha = hidden(70.0)
+    b, hb = hidden(-70.0)
+    assert {mirror[n] for n in a} == b
+    far = "right"  # yaw +70 turns the subject's right side away (test above)
+    assert {f"{far}_brow_outer", f"mouth_{far}", f"nose_{far}", "chin", "left_ear",
+            "right_ear"} <= a
+    assert not ({"left_eye_center", "left_eye_outer", "nose_tip", "mouth_center"} & a)
+    assert 1.4 < ha < 1.7 and abs(ha - hb) < 0.01  # the base mesh is symmetric to 0.1 %
+
+
+def test_version_7_changes_the_crop_only(makehuman_dir):
+    """VERSION 7 is VERSION 6 framed differently: the same label, another crop box."""
+    from asgpose.synth import engine
+
+    a = engine.render_sample(3, 0, 48, heads=engine.HeadSource(str(makehuman_dir), version="6"))
+    b = engine.render_sample(3, 0, 48, heads=engine.HeadSource(str(makehuman_dir), version="7"))
+    assert np.array_equal(a.R, b.R) and np.array_equal(a.angles, b.angles)
+    assert a.meta == b.meta
+    assert not np.array_equal(a.image, b.image)
