@@ -8,6 +8,9 @@
 #     TRAIN_SET="train.init_from=$ASGPOSE_WORK/runs/recipe_v9/best.pt" scripts/train_default.sh
 # recipe_v9/best.pt comes from configs/recipe_v9_cpu.yaml, itself warm-started from the
 # shipped ONNX of the time, so the chain regenerates from the repo (no old checkout).
+# Started as 7 epochs; lengthened to 9 at epoch 2, step ~470 (a stop and a resume with
+# TRAIN_SET="train.epochs=9": the cosine follows the new total from then on) after epoch 1's
+# real-face monitor read 7.97 yaw against recipe v9's 8.40; this file says 9.
 seed: 0
 model:
   name: asg
@@ -29,7 +32,7 @@ data:
   aug: {flip: true, zoom: [0.6, 1.15], shift: 0.1}
   pipeline: auto
 train:
-  epochs: 7
+  epochs: 9
   epoch_samples: 100000
   batch_size: 64
   optimizer: adamw
