@@ -1,7 +1,7 @@
 """Validate a trained checkpoint and, if it passes the gate, make it the shipped default model.
 
     python scripts/ship_default.py [CHECKPOINT] [--work DIR] [--temperature T]
-                                   [--[no-]flip-average] [--dry-run]
+                                   [--[no-]flip-average] [--recipe CONFIG] [--dry-run]
 
 Steps, each printed with its figures:
 
@@ -99,8 +99,13 @@ def main() -> int:
                     help="decode temperature recorded in the file (1: the paper's expectation)")
     ap.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=True,
                     help="make test-time flip averaging the file's default in the runtimes")
+    ap.add_argument("--recipe", default="configs/default_cpu.yaml",
+                    help="the recipe (repo path) that trained the checkpoint, for the metadata")
     ap.add_argument("--dry-run", action="store_true", help="validate, but ship nothing")
     args = ap.parse_args()
+    if not (REPO / args.recipe).is_file():
+        print(f"error: --recipe {args.recipe}: no such file in the repo", file=sys.stderr)
+        return 2
 
     import torch
     from asgexport.onnx_export import export_onnx, read_metadata
@@ -127,7 +132,7 @@ def main() -> int:
     version = args.version or f"{datetime.now(UTC):%Y.%m.%d}-{git_commit()}"
     meta = {"asgpose.model_version": version,
             "asgpose.training_data": "MakeHuman CC0 1.0 synthetic renders (asgpose synth)",
-            "asgpose.training_recipe": "configs/default_cpu.yaml",
+            "asgpose.training_recipe": args.recipe,
             "asgpose.checkpoint_epoch": str(ckpt.get("epoch", "?"))}
     tmpdir = Path(tempfile.mkdtemp(prefix="asgship"))
     try:
