@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     if not tools:
         raise SystemExit("bench_realtime: no tool can run")
     print(machine_line())
-    print(f"video {args.video} ; {args.rounds} rounds, interleaved; max faces {args.max_faces}")
+    print(f"video {args.video}; {args.rounds} rounds, interleaved; max faces {args.max_faces}")
     with tempfile.TemporaryDirectory(prefix="bench_realtime_") as tmp:
         out_csv = Path(tmp) / "poses.csv"
         cmds = commands(args, out_csv)
