@@ -1,10 +1,11 @@
-"""Contact sheet of synthetic renders: engine VERSION 5 and VERSION 6, pose for pose.
+"""Contact sheet of synthetic renders: two or more engine versions, pose for pose.
 
     python scripts/contact_sheet.py --assets ../shared/assets/makehuman \
-        --out docs/images/contact_sheet_v6.png
+        --out docs/images/contact_sheet_v6.png                  # VERSION 5 against 6
+    python scripts/contact_sheet.py --versions 6,7 --out docs/images/contact_sheet_v7.png
     python scripts/contact_sheet.py --real ../shared/data/aflw-yaw-val --out /tmp/sheet_real.png
 
-Each column is one sample ``(seed, index)`` rendered by both versions (every version draws the
+Each column is one sample ``(seed, index)`` rendered by every version (every version draws the
 same pose, camera, light and background for a sample), 128 px crops as the trainer sees them;
 the columns are picked to span yaw from one profile to the other, one identity each.
 
@@ -98,21 +99,28 @@ def main() -> None:
                                                        str(REPO / "../shared/assets/makehuman")))
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--columns", type=int, default=8)
-    ap.add_argument("--rows", type=int, default=2, help="V5/V6 row pairs (other identities)")
+    ap.add_argument("--versions", default="5,6",
+                    help="comma-separated engine versions, one row each (default 5,6)")
+    ap.add_argument("--rows", type=int, default=2,
+                    help="groups of one row per version (other identities)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--split", default="val")
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--real", default=None, help="aflw-yaw folder: add real crops (local only)")
     a = ap.parse_args()
+    versions = [v.strip() for v in a.versions.split(",") if v.strip()]
+    bad = [v for v in versions if v not in engine.ENGINE_VERSIONS]
+    if not versions or bad:
+        ap.error(f"--versions: each of {', '.join(engine.ENGINE_VERSIONS)}, not {a.versions!r}")
     if a.real and inside_repo(a.out):
         ap.error("--real: write the sheet outside the repository (research-only photos)")
     cv2.setNumThreads(1)
     rows = []
     for r in range(a.rows):
         idx = pick_samples(a.columns, a.seed + r, a.split)
-        v5, yaws = render_row(idx, a.seed + r, "5", a.assets, a.split, a.size)
-        v6, _ = render_row(idx, a.seed + r, "6", a.assets, a.split, a.size)
-        rows += [label(v5, "v5"), label(v6, "v6")]
+        for v in versions:
+            row, yaws = render_row(idx, a.seed + r, v, a.assets, a.split, a.size)
+            rows.append(label(row, f"v{v}"))
         if a.real:
             rows.append(label(real_row(a.real, yaws, a.size), "real"))
     a.out.parent.mkdir(parents=True, exist_ok=True)
