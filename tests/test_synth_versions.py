@@ -171,12 +171,10 @@ V6_HEAD = "5ac34204a292b9ca036d4ade77f593d795b27e1522c7b5a70f8676dd2529f0d7"
 V6_SKIN = "09cdeaf514a55d6d7158782b10e329ff0c9aa383dd2e9f514df3a3525631c881"
 
 
-def test_version6_is_the_default_and_renders_identically(makehuman_dir, tmp_path):
+def test_version6_renders_identically(makehuman_dir, tmp_path):
     from asgpose.synth.makehuman import RECIPES, load_assets
 
-    assert engine.VERSION == "6" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7")
-    heads = HeadSource(str(makehuman_dir))
-    assert heads.version == "6"
+    heads = HeadSource(str(makehuman_dir), version="6")
     got = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads) for key in V6_STILLS}
     assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
             for key, s in got.items()} == V6_STILLS
@@ -184,6 +182,6 @@ def test_version6_is_the_default_and_renders_identically(makehuman_dir, tmp_path
     assert (_head_hash(inst), _sha(inst.materials[0].texture.tobytes())) == (V6_HEAD, V6_SKIN)
     # Labels hold the drawn poses, which every version draws alike.
     man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
-                                                    assets=str(makehuman_dir)))
+                                                    assets=str(makehuman_dir), version="6"))
     assert (man["version"], man["head_frame"]) == ("6", "canonical")
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS

@@ -47,7 +47,7 @@ from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 #: (``appearance``).
 #: 7: VERSION 6 with VERSION 3's framing: the crop box from the face points facing the camera
 #: (``render.facing_points_2d``), not from those the occlusion test marks.
-VERSION = "6"
+VERSION = "7"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
