@@ -185,3 +185,26 @@ def test_version6_renders_identically(makehuman_dir, tmp_path):
                                                     assets=str(makehuman_dir), version="6"))
     assert (man["version"], man["head_frame"]) == ("6", "canonical")
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
+
+
+#: sha256 of image + label of VERSION 7 stills (the same keys as V4_STILLS).
+V7_STILLS = dict(zip(V4_STILLS, (
+    "TBD0", "TBD1", "TBD2", "TBD3",
+), strict=True))
+
+
+def test_version7_is_the_default_and_renders_identically(makehuman_dir, tmp_path):
+    assert engine.VERSION == "7" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7")
+    heads = HeadSource(str(makehuman_dir))
+    assert heads.version == "7"
+    got = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads) for key in V7_STILLS}
+    assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
+            for key, s in got.items()} == V7_STILLS
+    # VERSION 6's labels: only the crop changed.
+    six = HeadSource(str(makehuman_dir), version="6")
+    for key, s in got.items():
+        assert np.array_equal(s.R, render_sample(key[2], key[1], key[3], key[0], heads=six).R)
+    man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
+                                                    assets=str(makehuman_dir)))
+    assert (man["version"], man["head_frame"]) == ("7", "canonical")
+    assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
