@@ -189,7 +189,10 @@ def test_version6_renders_identically(makehuman_dir, tmp_path):
 
 #: sha256 of image + label of VERSION 7 stills (the same keys as V4_STILLS).
 V7_STILLS = dict(zip(V4_STILLS, (
-    "TBD0", "TBD1", "TBD2", "TBD3",
+    "57d98a225eaaa3c5e669eddf38a28c539934bd155aed52299726a398c1ab9b83",
+    "bb542bc73704dee74a064271daffddbe38985cbb190968baa61ff0662a6af6dd",
+    "5b8a390f09171ef310b78180ac7d92760258f2203f40497451c67f326d6c7a44",
+    "7488ee32ab67085ee06cd930b2c708ee67090030b462a2cf15b912ffae666948",
 ), strict=True))
 
 
