@@ -109,7 +109,7 @@ def test_version5_manifest_refuses_the_old_version5_folders(tmp_path):
         write_dataset(tmp_path, spec)
 
 
-#: VERSION 5 (the default), the same stills, heads, dataset and clip as the V4_* hashes above,
+#: VERSION 5, the same stills, heads, dataset and clip as the V4_* hashes above,
 #: computed from commit ffee6cd (before issue 19 split makehuman.py and gave raster.py's passes
 #: 1 and 3 one scan), with the same toolchain.
 V5_STILLS = dict(zip(V4_STILLS, (
