@@ -337,8 +337,18 @@ def _on_sigterm(signum, frame):
     if _busy:
         interrupts.raise_interrupted(signum, frame)
         return
-    # Idle in the pool's task queue: nothing to clean up.
-    os._exit(128 + signum)
+    # Idle in the pool's task queue: nothing should be staged, and nothing may stay behind.
+    _exit(128 + signum)
+
+
+def _exit(code: int) -> None:
+    """Leave the pool worker now. The file in progress was discarded on the way here; should
+    an interruption have taken another path (one landing before a discard could start), its
+    temporaries go too: a killed batch must leave nothing a rerun would have to clean."""
+    from asgpose.atomic import discard_live
+
+    discard_live()
+    os._exit(code)
 
 
 def _parent_alive() -> bool:
@@ -427,7 +437,7 @@ def work(job: Job) -> FileResult:
         _busy = True
         return process_file(job, _opts, _parts, before_commit=_check_parent)
     except Interrupted as e:
-        os._exit(128 + e.signum)
+        _exit(128 + e.signum)
     finally:
         _busy = False
 

@@ -21,6 +21,20 @@ from typing import IO
 #: Random names tried before giving up (each collision is a 1 in 2**32 event).
 NAME_ATTEMPTS = 100
 
+#: Temporary files of this process not yet committed or discarded (see :func:`discard_live`).
+_LIVE: set[Path] = set()
+
+
+def discard_live() -> list[Path]:
+    """Remove every temporary file this process reserved and has neither committed nor
+    discarded; returns them. For a process about to ``os._exit`` on an interruption (a batch
+    worker): whatever path the interruption took, none of its temporaries outlives it."""
+    gone = sorted(_LIVE)
+    for tmp in gone:
+        tmp.unlink(missing_ok=True)
+    _LIVE.clear()
+    return gone
+
 
 class TempSibling:
     """A temporary file reserved next to ``path``: ``.NAME.XXXXXXXX`` + ``suffix``.
@@ -45,6 +59,7 @@ class TempSibling:
             except FileExistsError:
                 continue
             self.tmp = tmp
+            _LIVE.add(tmp)
             return
         raise FileExistsError(f"no free temporary name next to {self.path}")
 
@@ -76,6 +91,7 @@ class TempSibling:
             self.discard()
             raise
         self.done = True
+        _LIVE.discard(self.tmp)
 
     def discard(self) -> None:
         """Remove the temporary file (idempotent; ``path`` is left as it was)."""
@@ -84,6 +100,7 @@ class TempSibling:
             self.close_fd()
         finally:
             self.tmp.unlink(missing_ok=True)
+            _LIVE.discard(self.tmp)
 
     def __enter__(self) -> TempSibling:
         return self

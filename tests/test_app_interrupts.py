@@ -154,3 +154,20 @@ def test_a_parquet_discard_is_held_too(handlers, tmp_path):
         with Sink(Path(tmp_path) / "p.parquet"):
             raise AppError(1, "the run failed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_batch_worker_leaving_on_an_interruption_leaves_no_temporary(monkeypatch, tmp_path):
+    """The last net: whatever path an interruption took (one landing before a discard could
+    start), the worker's exit removes the temporaries it still holds."""
+    from asgapp import batch
+
+    from asgpose import atomic
+
+    atomic.discard_live()
+    sink = CsvSink(tmp_path / "p.csv")  # staged, never closed nor aborted
+    codes = []
+    monkeypatch.setattr(batch.os, "_exit", codes.append)
+    batch._exit(143)
+    assert codes == [143]
+    assert list(tmp_path.iterdir()) == []
+    assert sink.staged.tmp not in atomic._LIVE

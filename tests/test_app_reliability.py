@@ -165,7 +165,7 @@ def test_sigkill_of_batch_stops_its_workers(model, long_clip, tmp_path):
     # Nothing was committed after the parent died, and the files in progress were discarded.
     time.sleep(0.5)
     assert sorted(out.glob("*.csv")) == committed
-    assert leftovers(out) == []
+    assert leftovers(out) == [], (tmp_path / "stderr.txt").read_text()
 
 
 def test_a_worker_whose_parent_is_gone_commits_nothing(monkeypatch, tmp_path):

@@ -73,3 +73,20 @@ def test_temp_siblings_of_one_target_never_collide(tmp_path):
     b.discard()
     b.discard()  # idempotent
     assert list(tmp_path.iterdir()) == []
+
+
+def test_discard_live_removes_only_what_is_still_staged(tmp_path):
+    from asgpose import atomic
+
+    atomic.discard_live()  # whatever earlier tests left registered
+    kept = atomic.TempSibling(tmp_path / "kept.csv")
+    kept.close_fd()
+    kept.commit()
+    gone = atomic.TempSibling(tmp_path / "gone.csv")
+    gone.discard()
+    live = atomic.TempSibling(tmp_path / "live.csv")
+    live.close_fd()
+    assert live.tmp.exists()
+    assert atomic.discard_live() == [live.tmp]
+    assert [p.name for p in tmp_path.iterdir()] == ["kept.csv"]
+    assert atomic.discard_live() == []
