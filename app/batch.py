@@ -393,6 +393,10 @@ def worker_init(opts: Options, parent_pid: int | None = None) -> None:
     # aborted (its temporary CSV removed) and the worker exits.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    # A worker that dies of a fault (a decoder's segfault) says where, on the batch's stderr.
+    import faulthandler
+
+    faulthandler.enable()
     _parent_pid = parent_pid
     if parent_pid is not None:
         _die_with_parent()
