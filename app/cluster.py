@@ -30,11 +30,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from . import extras
 from .batch import FileResult, Job, process_file, remove_temporaries
 from .errors import AppError, ExitCode
 from .runner import Options, build_parts
 
-RAY_EXTRA_HINT = 'pip install "asgpose[ray]"'
 #: Runs of a recording after the first when its worker process dies (bounded: a recording
 #: that kills its worker every time fails after 1 + RETRIES attempts).
 RETRIES = 2
@@ -45,12 +45,7 @@ KILL_WAIT_S = 10.0
 
 def require_ray() -> Any:
     """The ``ray`` module; USAGE (one line) when the ``[ray]`` extra is not installed."""
-    try:
-        import ray
-    except ImportError as e:
-        raise AppError(ExitCode.USAGE, f"--engine ray needs Ray ({e.name or e} is not "
-                                       f"installed): {RAY_EXTRA_HINT}") from e
-    return ray
+    return extras.require(("ray",), "ray", "--engine ray needs Ray")
 
 
 class BatchActor:

@@ -29,7 +29,7 @@ import numpy as np
 
 from asgpose.atomic import TempSibling
 
-from . import interrupts
+from . import extras, interrupts
 from .errors import AppError, ExitCode, Interrupted, StdoutClosed
 from .results import FrameResult
 
@@ -52,7 +52,6 @@ INT_COLUMNS = frozenset({"frame", "face_id"})
 REQUIRED_COLUMNS = frozenset({"frame", "time_s"})
 #: Rows buffered before a Parquet row group is written (memory per sink: a few MB).
 ROW_GROUP_ROWS = 16384
-PARQUET_EXTRA_HINT = 'pip install "asgpose[parquet]"'
 
 
 class TableFormat(StrEnum):
@@ -256,14 +255,10 @@ def _commit_staged(fh: IO[Any], staged: TempSibling,
 
 
 def require_pyarrow() -> Any:
-    """The ``pyarrow`` module; USAGE (one line) when the ``parquet`` extra is not installed."""
-    try:
-        import pyarrow
-        import pyarrow.parquet  # noqa: F401 - the writer lives in the submodule
-    except ImportError as e:
-        raise AppError(ExitCode.USAGE, f"--format parquet needs pyarrow ({e.name or e} is "
-                                       f"not installed): {PARQUET_EXTRA_HINT}") from e
-    return pyarrow
+    """The ``pyarrow`` module (its ``parquet`` writer loaded); USAGE (one line) when the
+    ``parquet`` extra is not installed."""
+    return extras.require(("pyarrow", "pyarrow.parquet"), "parquet",
+                          "--format parquet needs pyarrow")
 
 
 def parquet_schema() -> pyarrow.Schema:
