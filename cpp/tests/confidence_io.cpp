@@ -5,11 +5,11 @@
 //   "M m00 ... m22 yaw_deg"   -> "C <confidence_of(M, yaw_deg, tables)>"
 // A model error (bad metadata) prints its one line on stderr and exits 7.
 #include <cstdio>
-#include <fstream>
 #include <sstream>
 #include <string>
 
 #include "asgpose/asgpose.hpp"
+#include "line_probe.hpp"
 
 int main(int argc, char** argv) {
   if (argc != 3) {
@@ -23,16 +23,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return static_cast<int>(e.code());
   }
-  std::ifstream in(argv[2]);
-  if (!in) {
-    std::fprintf(stderr, "cannot open %s\n", argv[2]);
-    return 2;
-  }
-  std::string line;
-  while (std::getline(in, line)) {
-    std::istringstream ss(line);
-    std::string kind;
-    ss >> kind;
+  return run_line_probe(argv[2], [&](const std::string& kind, std::istringstream& ss) {
     if (kind == "X") {
       double x = 0;
       ss >> x;
@@ -41,20 +32,16 @@ int main(int argc, char** argv) {
                     asgpose::empirical_cdf(x, q.abs_yaw));
       else
         std::printf("none");
-    } else if (kind == "M") {
+      return true;
+    }
+    if (kind == "M") {
       cv::Matx33d M;
       double yaw = 0;
       for (double& v : M.val) ss >> v;
       ss >> yaw;
       std::printf("C %.17g", asgpose::confidence_of(M, yaw, q));
-    } else {
-      continue;
+      return true;
     }
-    if (ss.fail()) {
-      std::fprintf(stderr, "bad line: %s\n", line.c_str());
-      return 2;
-    }
-    std::printf("\n");
-  }
-  return 0;
+    return false;
+  });
 }

@@ -4,12 +4,11 @@
 //   "E pitch yaw roll" (radians) -> "R <euler_to_matrix 9>"
 //   "F m00 ... m22 n00 ... n22"   -> "X <mirror_x(M) 9> A <flip_average(M, N) 9>"
 #include <cstdio>
-#include <fstream>
-#include <iostream>
 #include <sstream>
 #include <string>
 
 #include "asgpose/asgpose.hpp"
+#include "line_probe.hpp"
 
 namespace g = asgpose::geometry;
 
@@ -23,16 +22,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "usage: geometry_io FILE\n");
     return 2;
   }
-  std::ifstream in(argv[1]);
-  if (!in) {
-    std::fprintf(stderr, "cannot open %s\n", argv[1]);
-    return 2;
-  }
-  std::string line;
-  while (std::getline(in, line)) {
-    std::istringstream ss(line);
-    std::string kind;
-    ss >> kind;
+  return run_line_probe(argv[1], [](const std::string& kind, std::istringstream& ss) {
     if (kind == "M") {
       cv::Matx33d M;
       for (double& v : M.val) ss >> v;
@@ -44,12 +34,16 @@ int main(int argc, char** argv) {
       put("E", e.val, 3);
       put("Q", Q.val, 9);
       put("C", &c, 1);
-    } else if (kind == "E") {
+      return true;
+    }
+    if (kind == "E") {
       cv::Vec3d a;
       ss >> a[0] >> a[1] >> a[2];
       const cv::Matx33d R = g::euler_to_matrix(a);
       put("R", R.val, 9);
-    } else if (kind == "F") {
+      return true;
+    }
+    if (kind == "F") {
       cv::Matx33d M, N;
       for (double& v : M.val) ss >> v;
       for (double& v : N.val) ss >> v;
@@ -57,14 +51,8 @@ int main(int argc, char** argv) {
       const cv::Matx33d A = g::flip_average(M, N);
       put("X", X.val, 9);
       put("A", A.val, 9);
-    } else {
-      continue;
+      return true;
     }
-    if (ss.fail()) {
-      std::fprintf(stderr, "bad line: %s\n", line.c_str());
-      return 2;
-    }
-    std::printf("\n");
-  }
-  return 0;
+    return false;
+  });
 }
