@@ -27,7 +27,14 @@ from .camera import DEFAULT_FOV_DEG  # noqa: E402
 from .detector import DET_SIZE  # noqa: E402
 from .errors import EXIT_CODE_HELP, AppError, ExitCode, Interrupted, StdoutClosed  # noqa: E402
 from .ortsession import DEFAULT_OPT_LEVEL  # noqa: E402
-from .roi import ROI_FULL_EVERY, ROI_MIN_SCORE, ROI_SCALE, ROI_SIZE  # noqa: E402
+from .roi import (  # noqa: E402
+    ROI_CROWD_HOLD,
+    ROI_FULL_EVERY,
+    ROI_MAX_TRACKS,
+    ROI_MIN_SCORE,
+    ROI_SCALE,
+    ROI_SIZE,
+)
 from .sinks import TableFormat  # noqa: E402
 
 # click's base exception, from click or from the copy newer typer releases vendor.
@@ -168,9 +175,10 @@ FovOpt = Annotated[float, typer.Option(
                                       "when --focal-px is not given.")]
 RoiOpt = Annotated[bool, typer.Option(
     "--roi-detection/--no-roi-detection",
-    help="Detection on a budget: between full-frame detections, find each tracked face "
-         "again in a small region around it (off by default; new faces are found by the "
-         "full-frame detections only).")]
+    help="Detection on a budget: between full-frame detections, find a tracked face again "
+         "in a small region around it (on by default, for scenes of --roi-max-tracks faces; "
+         "new faces are found by the full-frame detections, at least every "
+         "--roi-full-every frames).")]
 RoiSizeOpt = Annotated[int, typer.Option(
     "--roi-size", min=32, help="Side in pixels of the detector input for one region (a "
                                "multiple of 32).")]
@@ -183,6 +191,13 @@ RoiMinScoreOpt = Annotated[float, typer.Option(
     "--roi-min-score", min=0.0, max=1.0,
     help="With --roi-detection: a face found again with a lower detector score (or not "
          "found) makes that frame a full-frame detection.")]
+RoiMaxTracksOpt = Annotated[int, typer.Option(
+    "--roi-max-tracks", min=1,
+    help="With --roi-detection: regions only while at most N faces are tracked.")]
+RoiCrowdHoldOpt = Annotated[int, typer.Option(
+    "--roi-crowd-hold", min=0,
+    help="With --roi-detection: full-frame detections only, for N frames after one that "
+         "found more than --roi-max-tracks faces.")]
 OptLevelOpt = Annotated[str, typer.Option(
     "--ort-opt-level", help="onnxruntime graph optimisation level: disable, basic, "
                             "extended, layout, all.")]
@@ -223,14 +238,16 @@ def _options(model, det_size=DET_SIZE, threads=0, max_faces=0, smooth=False, eve
                    provider=provider, focal_px=focal_px, fov_deg=fov_deg, **tuning)
 
 
-def _tuning(opt_level: str, spinning: bool, roi: bool = False, roi_size: int = ROI_SIZE,
+def _tuning(opt_level: str, spinning: bool, roi: bool = True, roi_size: int = ROI_SIZE,
             roi_scale: float = ROI_SCALE, roi_full_every: int = ROI_FULL_EVERY,
-            roi_min_score: float = ROI_MIN_SCORE) -> dict[str, Any]:
+            roi_min_score: float = ROI_MIN_SCORE, roi_max_tracks: int = ROI_MAX_TRACKS,
+            roi_crowd_hold: int = ROI_CROWD_HOLD) -> dict[str, Any]:
     """The speed options -> ``runner.Options`` fields. The ROI values are checked even with
     ROI detection off: a bad value is an error, not something silently ignored."""
     from .roi import RoiSettings
 
-    settings = RoiSettings(roi_size, roi_scale, roi_full_every, roi_min_score).check()
+    settings = RoiSettings(roi_size, roi_scale, roi_full_every, roi_min_score, roi_max_tracks,
+                           roi_crowd_hold).check()
     return {"opt_level": opt_level, "spinning": spinning, "roi": settings if roi else None}
 
 
@@ -334,11 +351,13 @@ def video(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
-    roi: RoiOpt = False,
+    roi: RoiOpt = True,
     roi_size: RoiSizeOpt = ROI_SIZE,
     roi_scale: RoiScaleOpt = ROI_SCALE,
     roi_full_every: RoiFullEveryOpt = ROI_FULL_EVERY,
     roi_min_score: RoiMinScoreOpt = ROI_MIN_SCORE,
+    roi_max_tracks: RoiMaxTracksOpt = ROI_MAX_TRACKS,
+    roi_crowd_hold: RoiCrowdHoldOpt = ROI_CROWD_HOLD,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
     progress: ProgressOpt = None,
@@ -352,7 +371,7 @@ def video(
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
                 progress, quiet, flip_average, provider, focal_px, fov,
                 _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
-                        roi_min_score), fmt)
+                        roi_min_score, roi_max_tracks, roi_crowd_hold), fmt)
 
 
 @app.command()
@@ -371,11 +390,13 @@ def webcam(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
-    roi: RoiOpt = False,
+    roi: RoiOpt = True,
     roi_size: RoiSizeOpt = ROI_SIZE,
     roi_scale: RoiScaleOpt = ROI_SCALE,
     roi_full_every: RoiFullEveryOpt = ROI_FULL_EVERY,
     roi_min_score: RoiMinScoreOpt = ROI_MIN_SCORE,
+    roi_max_tracks: RoiMaxTracksOpt = ROI_MAX_TRACKS,
+    roi_crowd_hold: RoiCrowdHoldOpt = ROI_CROWD_HOLD,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
     quiet: QuietOpt = False,
@@ -384,7 +405,7 @@ def webcam(
     _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
                 False, quiet, flip_average, provider, focal_px, fov,
                 _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
-                        roi_min_score))
+                        roi_min_score, roi_max_tracks, roi_crowd_hold))
 
 
 @app.command()
@@ -444,11 +465,13 @@ def batch(
     provider: ProviderOpt = None,
     focal_px: FocalOpt = None,
     fov: FovOpt = DEFAULT_FOV_DEG,
-    roi: RoiOpt = False,
+    roi: RoiOpt = True,
     roi_size: RoiSizeOpt = ROI_SIZE,
     roi_scale: RoiScaleOpt = ROI_SCALE,
     roi_full_every: RoiFullEveryOpt = ROI_FULL_EVERY,
     roi_min_score: RoiMinScoreOpt = ROI_MIN_SCORE,
+    roi_max_tracks: RoiMaxTracksOpt = ROI_MAX_TRACKS,
+    roi_crowd_hold: RoiCrowdHoldOpt = ROI_CROWD_HOLD,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
     progress: ProgressOpt = None,
@@ -482,7 +505,8 @@ def batch(
     planned = batch_mod.prepare(in_dir, out_dir, table_format_of(None, fmt), manifest)
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
                     focal_px, fov, **_tuning(ort_opt_level, spinning, roi, roi_size, roi_scale,
-                                             roi_full_every, roi_min_score))
+                                             roi_full_every, roi_min_score, roi_max_tracks,
+                                             roi_crowd_hold))
 
     with _progress(len(planned.todo), progress, unit="file") as bar:
         def on_file(r: batch_mod.FileResult) -> None:

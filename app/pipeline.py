@@ -77,11 +77,11 @@ class Pipeline:
         self.sinks = list(sinks)
         self.max_faces = int(max_faces)
         self.detect_every = max(1, int(detect_every))
-        #: Run the detector one frame ahead in a thread (overlaps detection with pose).
-        #: Results are identical: detection depends on the frame only.
-        #: Not with ROI detection: its regions come from the tracks of the frame before,
-        #: which a thread one frame ahead does not have yet.
-        self.detect_ahead = detect_ahead and roi is None
+        #: Run detection and tracking one frame ahead in a thread, overlapping them with the
+        #: pose of the frame before. Results are identical: detection (full frame or the
+        #: regions around the tracks) and tracking depend on the frames only, never on a
+        #: pose, so they run in the same order either way.
+        self.detect_ahead = detect_ahead
         self.roi = RoiDetection(detector, roi) if roi is not None else None
         self.keep_images = any(getattr(s, "needs_image", False) for s in self.sinks)
         self.focal_px = focal_px
@@ -90,16 +90,18 @@ class Pipeline:
     def _wants_detection(self, n: int) -> bool:
         return n % self.detect_every == 0
 
-    def process(self, frame, stats: Stats, det=None) -> FrameResult:
-        """One frame through detection, pose, tracking and smoothing.
+    def process(self, frame, stats: Stats) -> FrameResult:
+        """One frame through detection, tracking, pose and smoothing (``stats.frames``: the
+        number of frames before it)."""
+        return self._finish(frame, self._detect_track(frame.image, stats.frames, stats), stats)
 
-        ``det``: the frame's detections when already computed (detect-ahead).
-        """
+    def _detect_track(self, img: np.ndarray, n: int, stats: Stats):
+        """Detection (on detection frames) and tracking of processed frame ``n`` -> the
+        tracker's output. Touches only the detector, the tracker and their counters, so it
+        can run in a thread one frame ahead of :meth:`_finish`."""
         t0 = time.perf_counter()
-        img = frame.image
-        if self._wants_detection(stats.frames):
-            if det is None:
-                det = self._detect(img, stats)
+        if self._wants_detection(n):
+            det = self._detect(img, n, stats)
             boxes, scores = det.boxes, det.scores
             landmarks = getattr(det, "landmarks", None)
             if self.max_faces > 0:
@@ -112,6 +114,14 @@ class Pipeline:
         else:
             t1 = time.perf_counter()
             tr = self.tracker.hold()
+        st = stats.stage_s
+        st["detect"] += t1 - t0
+        st["track"] += time.perf_counter() - t1
+        return tr
+
+    def _finish(self, frame, tr, stats: Stats) -> FrameResult:
+        """Pose, smoothing and position of a frame whose tracks are ``tr``."""
+        img = frame.image
         t2 = time.perf_counter()
         poses = self.estimator(img, tr.boxes)
         t3 = time.perf_counter()
@@ -127,18 +137,16 @@ class Pipeline:
         position = head_position(tr.boxes, w, h, focal)
         t4 = time.perf_counter()
         st = stats.stage_s
-        st["detect"] += t1 - t0
-        st["track"] += t2 - t1
         st["pose"] += t3 - t2
         st["smooth"] += t4 - t3
         return FrameResult(frame.index, frame.time_s, tr.ids, tr.boxes, tr.scores, R, euler,
                            poses.confidence, img if self.keep_images else None,
                            getattr(frame, "origin", ""), tr.landmarks, position)
 
-    def _detect(self, img: np.ndarray, stats: Stats):
+    def _detect(self, img: np.ndarray, n: int, stats: Stats):
         if self.roi is None:
             return self.detector(img)
-        det, full = self.roi.detect(img, stats.frames, self.tracker.predicted_live())
+        det, full = self.roi.detect(img, n, self.tracker.predicted_live())
         if full:
             stats.full_frames += 1
         else:
@@ -149,17 +157,18 @@ class Pipeline:
         """Each frame of ``source`` through the parts, in order, counted in ``stats`` (what the
         consumer does with a result is not timed here). The Python API iterates this; closing
         the iterator closes the source's."""
-        it = self._detected(source, stats) if self.detect_ahead else \
+        it = self._tracked(source, stats) if self.detect_ahead else \
             ((f, None) for f in source)
         try:
             while True:
                 t0 = time.perf_counter()
                 try:
-                    frame, det = next(it)
+                    frame, tr = next(it)
                 except StopIteration:
                     return
                 stats.stage_s["decode"] += time.perf_counter() - t0
-                res = self.process(frame, stats, det)
+                res = self.process(frame, stats) if tr is None else \
+                    self._finish(frame, tr, stats)
                 # Counted before the consumer sees the result: process() reads stats.frames
                 # as the number of frames before this one (detection every N).
                 stats.frames += 1
@@ -185,21 +194,16 @@ class Pipeline:
         stats.wall_s = time.perf_counter() - start
         return stats
 
-    def _detected(self, source: Iterable, stats: Stats) -> Iterator:
-        """``(frame, detections or None)`` with the detector running in a thread ahead.
+    def _tracked(self, source: Iterable, stats: Stats) -> Iterator:
+        """``(frame, tracker output)`` with detection and tracking in a thread ahead.
 
         The queue is bounded (2 frames): memory stays flat. ``decode`` then measures the
-        main thread's wait, ``detect`` the thread's own time.
+        main thread's wait, ``detect`` and ``track`` the thread's own time.
         """
 
         def work() -> Iterator:
             for n, frame in enumerate(source):
-                det = None
-                if self._wants_detection(n):
-                    t0 = time.perf_counter()
-                    det = self.detector(frame.image)
-                    stats.stage_s["detect"] += time.perf_counter() - t0
-                yield frame, det
+                yield frame, self._detect_track(frame.image, n, stats)
 
         return iter_ahead(work(), depth=2, join_s=5.0)
 

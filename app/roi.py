@@ -25,6 +25,18 @@ ROI_SIZE = 160
 ROI_SCALE = 2.0
 ROI_FULL_EVERY = 10
 ROI_MIN_SCORE = 0.7
+#: Regions serve scenes of at most this many faces. In a crowd, faces that the full detector
+#: finds on some frames and not others (small, turned, near its score threshold) are not
+#: tracked between full detections, so regions miss them for up to ``full_every`` frames
+#: (``scripts/check_roi_detection.py``: 10 % and 34 % of the frames of the two crowd
+#: videos), and with many faces the regions save little. One face, a driver's or a webcam's,
+#: is where they pay.
+ROI_MAX_TRACKS = 1
+#: Frames after a full detection that found more than ``max_tracks`` faces during which every
+#: detection frame is a full one (10 s at 30 FPS). Crowds thin out and fill again: on the
+#: crowd clip a scene of one face turned into three within a frame, and low-score faces
+#: flicker in for a frame or two, both of which the regions would miss.
+ROI_CROWD_HOLD = 300
 
 
 @dataclass(frozen=True)
@@ -33,12 +45,17 @@ class RoiSettings:
     ``scale``: region side / the tracked box's long side (room for the face to move);
     ``full_every``: a full-frame detection at least every this many frames;
     ``min_score``: a face found again with a lower score triggers a full-frame detection
-    on the same frame (the region may have cut it, or it is turning away)."""
+    on the same frame (the region may have cut it, or it is turning away);
+    ``max_tracks``: regions only while at most this many faces are tracked
+    (:data:`ROI_MAX_TRACKS`); ``crowd_hold``: and not within this many frames of a full
+    detection that found more (:data:`ROI_CROWD_HOLD`)."""
 
     size: int = ROI_SIZE
     scale: float = ROI_SCALE
     full_every: int = ROI_FULL_EVERY
     min_score: float = ROI_MIN_SCORE
+    max_tracks: int = ROI_MAX_TRACKS
+    crowd_hold: int = ROI_CROWD_HOLD
 
     def check(self) -> RoiSettings:
         """Itself; a bad value is a usage error (exit code 2), one line."""
@@ -52,6 +69,8 @@ class RoiSettings:
         need(self.full_every >= 1, f"roi full-every must be >= 1, not {self.full_every}")
         need(0.0 <= self.min_score <= 1.0, f"roi min-score must be in 0..1, not "
                                            f"{self.min_score}")
+        need(self.max_tracks >= 1, f"roi max-tracks must be >= 1, not {self.max_tracks}")
+        need(self.crowd_hold >= 0, f"roi crowd-hold must be >= 0, not {self.crowd_hold}")
         return self
 
 
@@ -88,6 +107,9 @@ class RoiDetection:
         self.settings = settings.check()
         #: The processed frame of the last full-frame detection (None: none yet).
         self.last_full: int | None = None
+        #: The processed frame of the last full-frame detection that found more than
+        #: ``max_tracks`` faces (None: none yet).
+        self.last_crowd: int | None = None
 
     def detect(self, frame_bgr: np.ndarray, n: int, predicted: np.ndarray
                ) -> tuple[Detections, bool]:
@@ -96,7 +118,9 @@ class RoiDetection:
         on the last detection frame (``IoUTracker.predicted_live``).
 
         A full-frame detection when one is due (the first frame, ``full_every`` frames since
-        the last), when the regions would cost as much as the full frame, or when a region
+        the last), when more than ``max_tracks`` faces are tracked or a full detection found
+        more within ``crowd_hold`` frames, when the regions would cost as much as the full
+        frame, or when a region
         loses its face (no detection with IoU >= ``tracker.IOU_MIN`` with the predicted
         box, or its best has a score below ``min_score``): that frame then has the full
         detector's faces, so a lost face costs one full detection, not a missed frame.
@@ -107,12 +131,17 @@ class RoiDetection:
         """
         s = self.settings
         due = self.last_full is None or n - self.last_full >= s.full_every
-        if not due and self._cheaper(frame_bgr, len(predicted)):
+        crowd = len(predicted) > s.max_tracks or (
+            self.last_crowd is not None and n - self.last_crowd < s.crowd_hold)
+        if not due and not crowd and self._cheaper(frame_bgr, len(predicted)):
             found = self._regions(frame_bgr, predicted)
             if found is not None:
                 return found, False
         self.last_full = n
-        return self.detector(frame_bgr), True
+        det = self.detector(frame_bgr)
+        if len(det) > s.max_tracks:
+            self.last_crowd = n
+        return det, True
 
     def _cheaper(self, frame_bgr: np.ndarray, regions: int) -> bool:
         # Input pixels: the detector's cost is about proportional to them.

@@ -54,8 +54,10 @@ class Options:
     #: Horizontal field of view assumed when ``focal_px`` is None (``asgapp.camera``).
     fov_deg: float = DEFAULT_FOV_DEG
     #: Detection on a budget (``asgapp.roi``): regions around the tracked faces between
-    #: full-frame detections; None: the full frame on every detection frame (the default
-    #: until ``scripts/check_roi_detection.py`` has shown it keeps the faces).
+    #: full-frame detections; None: the full frame on every detection frame. The CLI turns it
+    #: on by default (``--no-roi-detection``: off), since ``scripts/check_roi_detection.py``
+    #: showed it keeps the full detector's faces on every shared video; the API keeps it
+    #: off unless asked for (``roi=True``), so a program's results do not change under it.
     roi: RoiSettings | None = None
     #: onnxruntime threads busy-wait between ops (``session.intra_op.allow_spinning``);
     #: None: ``ortsession.ALLOW_SPINNING`` (off).

@@ -9,8 +9,8 @@ Per video it prints the frames, the reference faces, the missing ones and the fr
 on (the first few listed), the ROI faces the reference lacks, how well matched faces agree
 (box IoU, largest angle difference: median and 95th percentile), the share of detection
 frames ROI detection served, and the FPS of both modes (whole pipeline with pose, no
-sinks; the reference runs its detector one frame ahead in a thread as ``asgapp video`` does,
-which ROI mode cannot). Timings on a shared machine are noisy: compare, do not quote.
+sinks; both modes detect and track one frame ahead in a thread, as ``asgapp video`` does).
+Timings on a shared machine are noisy: compare, do not quote.
 
 Exit status: 0 when every video is within ``--tolerance`` (the share of its frames that have
 a missing face), 1 when one is not, asgapp's exit codes for bad inputs (one line), and 3 when
@@ -19,7 +19,8 @@ no video is found.
 Usage:
     python scripts/check_roi_detection.py [VIDEO_OR_FOLDER ...] [--model M.onnx]
         [--frames N] [--tolerance 0.01] [--iou 0.5] [--roi-size 160] [--roi-scale 2]
-        [--roi-full-every 10] [--roi-min-score 0.7] [--det-size 640] [--every 1]
+        [--roi-full-every 10] [--roi-min-score 0.7] [--roi-max-tracks 1]
+        [--roi-crowd-hold 300] [--det-size 640] [--every 1]
         [--threads 0] [--list 10]
 
 Without inputs: every video under ``$ASGPOSE_SHARED/data/videos`` (default ``../shared``).
@@ -90,9 +91,11 @@ def run_mode(opts, parts, video: Path, frames: int) -> Frames:
     stats = Stats()
     out = Frames()
     t0 = time.perf_counter()
-    results = pipe.frames(source, stats)
+    # The limit is on the source, not the results: detection runs a frame ahead in a thread,
+    # and frames it detected past the limit would count in the stats.
+    results = pipe.frames(_first(source, frames), stats)
     try:
-        for res in islice(results, frames or None):
+        for res in results:
             out.boxes.append(np.asarray(res.boxes, np.float64).reshape(-1, 4))
             # (pitch, yaw, roll) -> (yaw, pitch, roll), the CSV's order.
             out.angles.append(np.asarray(res.euler_deg, np.float64).reshape(-1, 3)[:, [1, 0, 2]])
@@ -102,6 +105,16 @@ def run_mode(opts, parts, video: Path, frames: int) -> Frames:
     out.fps = len(out.boxes) / wall if wall > 0 else 0.0
     out.roi_frames, out.detection_frames = stats.roi_frames, stats.detected_frames
     return out
+
+
+def _first(source, n: int):
+    """The first ``n`` frames of ``source`` (0: all), closing it when done."""
+    try:
+        yield from (islice(source, n) if n else source)
+    finally:
+        close = getattr(source, "close", None)
+        if close is not None:
+            close()
 
 
 def compare(ref: Frames, roi: Frames, iou_min: float) -> Comparison:
@@ -148,7 +161,14 @@ def report(video: Path, ref: Frames, roi: Frames, c: Comparison, listed: int) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    from asgapp.roi import ROI_FULL_EVERY, ROI_MIN_SCORE, ROI_SCALE, ROI_SIZE
+    from asgapp.roi import (
+        ROI_CROWD_HOLD,
+        ROI_FULL_EVERY,
+        ROI_MAX_TRACKS,
+        ROI_MIN_SCORE,
+        ROI_SCALE,
+        ROI_SIZE,
+    )
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("inputs", nargs="*", help="videos or folders (default: the shared videos)")
@@ -161,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--roi-scale", type=float, default=ROI_SCALE)
     ap.add_argument("--roi-full-every", type=int, default=ROI_FULL_EVERY)
     ap.add_argument("--roi-min-score", type=float, default=ROI_MIN_SCORE)
+    ap.add_argument("--roi-max-tracks", type=int, default=ROI_MAX_TRACKS)
+    ap.add_argument("--roi-crowd-hold", type=int, default=ROI_CROWD_HOLD)
     ap.add_argument("--det-size", type=int, default=640)
     ap.add_argument("--every", type=int, default=1, help="detect every Nth frame (both modes)")
     ap.add_argument("--threads", type=int, default=0, help="onnxruntime threads per model")
@@ -178,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         if not videos:
             raise AppError(ExitCode.INPUT_UNREADABLE,
                            f"no video found in {', '.join(a.inputs) or str(SHARED)}")
-        settings = RoiSettings(a.roi_size, a.roi_scale, a.roi_full_every, a.roi_min_score)
+        settings = RoiSettings(a.roi_size, a.roi_scale, a.roi_full_every, a.roi_min_score,
+                               a.roi_max_tracks, a.roi_crowd_hold)
         full = Options(model=resolve_model(a.model), det_size=a.det_size, threads=a.threads,
                        every=a.every)
         roi = replace(full, roi=settings.check())

@@ -29,20 +29,21 @@ def dets(boxes, scores=None) -> D.Detections:
 
 
 class FakeDetector:
-    """One face at x = 10 + frame number; a second from frame 3 on. ``detect_region`` returns
-    the faces whose box lies inside the region; ``lose`` / ``low`` (frame numbers): the region
-    finds nothing / scores 0.65 there."""
+    """One face at x = 10 + frame number; a second from frame 3 on (until frame ``until``).
+    ``detect_region`` returns the faces whose box lies inside the region; ``lose`` / ``low``
+    (frame numbers): the region finds nothing / scores 0.65 there."""
 
-    def __init__(self, lose=(), low=()):
+    def __init__(self, lose=(), low=(), until=None):
         self.full, self.regions = [], []
         self.lose, self.low = set(lose), set(low)
+        self.until = until
         # 160x64 padded frames: a 32-px region costs 1/10 of the full frame.
         self.det_size = 640
 
     def faces(self, img):
         k = int(img[0, 0, 0])
         boxes = [[10 + k, 10, 50 + k, 50]]
-        if k >= 3:
+        if k >= 3 and (self.until is None or k < self.until):
             boxes.append([100, 10, 140, 50])
         return k, np.array(boxes, float)
 
@@ -75,13 +76,27 @@ def frames(n: int):
         yield Frame(k, k / 10, np.full((60, 160, 3), k, np.uint8))
 
 
-def run(det, n=10, **roi):
+def run(det, n=10, ahead=True, **roi):
+    """The fake's frames through ROI detection; two faces are not a crowd unless asked.
+    ``ahead``: detection and tracking one frame ahead in a thread (as ``asgapp video``)."""
     results = []
-    pipe = Pipeline(det, fake_estimator, IoUTracker(), None, [], detect_ahead=True,
-                    roi=RoiSettings(**{"size": 32, "full_every": 4} | roi))
-    assert not pipe.detect_ahead  # ROI regions need the frame before's tracks
+    pipe = Pipeline(det, fake_estimator, IoUTracker(), None, [], detect_ahead=ahead,
+                    roi=RoiSettings(**{"size": 32, "full_every": 4, "max_tracks": 2} | roi))
     stats = pipe.run(frames(n), on_frame=results.append)
     return results, stats
+
+
+@pytest.mark.parametrize("roi", [{}, {"max_tracks": 1}, {"max_tracks": 1, "crowd_hold": 2}])
+def test_detection_ahead_in_a_thread_changes_nothing(roi):
+    # The regions come from the tracks of the frame before: the thread runs the tracker too,
+    # so it has them, in the same order as the loop.
+    got = {}
+    for ahead in (False, True):
+        det = FakeDetector(lose={6}, until=6)
+        results, stats = run(det, n=12, ahead=ahead, **roi)
+        got[ahead] = (det.full, det.regions, stats.roi_frames, stats.full_frames,
+                      [(r.face_ids.tolist(), r.boxes.tolist()) for r in results])
+    assert got[True] == got[False]
 
 
 def test_full_frame_every_n_frames_regions_between():
@@ -109,6 +124,31 @@ def test_a_lost_face_or_a_low_score_is_a_full_detection_on_that_frame():
     assert results[2].boxes[0, 0] == 12 and results[4].det_scores.tolist() == [0.9, 0.9]
 
 
+def test_more_faces_than_max_tracks_hold_the_full_frame():
+    # Frame 4's full detection finds the second face: with one track allowed, every frame
+    # after it is a full one while the hold lasts (here: for good).
+    det = FakeDetector()
+    results, stats = run(det, max_tracks=1)
+    assert det.full == [0, 4, 5, 6, 7, 8, 9]
+    assert sorted({k for k, _ in det.regions}) == [1, 2, 3]
+    assert [len(r) for r in results] == [1, 1, 1, 1, 2, 2, 2, 2, 2, 2]
+
+
+def test_the_crowd_hold_ends_crowd_frames_after_the_last_crowd():
+    # The second face is there on frames 3-5. Frames 4 and 5 are full (a crowd found; two
+    # tracks); 6 is full (two tracks, one lost there); 7 is two frames after the last crowd
+    # (5): regions again until 10 is due.
+    det = FakeDetector(until=6)
+    _, stats = run(det, n=11, max_tracks=1, crowd_hold=2)
+    assert det.full == [0, 4, 5, 6, 10]
+    assert sorted({k for k, _ in det.regions}) == [1, 2, 3, 7, 8, 9]
+    assert (stats.full_frames, stats.roi_frames) == (5, 6)
+    # The default hold (300 frames) keeps the full frame.
+    det = FakeDetector(until=6)
+    run(det, n=11, max_tracks=1)
+    assert det.full == [0, 4, 5, 6, 7, 8, 9, 10]
+
+
 def test_regions_that_cost_the_full_frame_are_not_used():
     # A 160-px region is more input than the 160x64 frame itself.
     det = FakeDetector()
@@ -134,7 +174,7 @@ def test_two_regions_on_one_face_give_one_detection():
         def detect_region(self, img, region, size):
             return dets([[100, 100, 140, 140], [300, 300, 340, 340]], [0.9, 0.8])
 
-    roi = RoiDetection(OneFace(), RoiSettings(size=32))
+    roi = RoiDetection(OneFace(), RoiSettings(size=32, max_tracks=2))
     roi.last_full = 0
     img = np.zeros((480, 640, 3), np.uint8)
     got, full = roi.detect(img, 1, np.array([[100, 100, 140, 140], [102, 101, 141, 141.0]]))
@@ -161,7 +201,8 @@ def test_region_box_is_on_the_grid():
 
 
 @pytest.mark.parametrize("bad", [dict(size=100), dict(size=16), dict(scale=0.5),
-                                 dict(full_every=0), dict(min_score=1.5)])
+                                 dict(full_every=0), dict(min_score=1.5),
+                                 dict(max_tracks=0), dict(crowd_hold=-1)])
 def test_bad_settings_are_usage_errors(bad):
     with pytest.raises(AppError) as e:
         RoiSettings(**bad).check()
@@ -211,7 +252,8 @@ def test_cli_roi_and_session_options(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "ROI detection on" in r.stderr
     for args in (["--roi-size", "100"], ["--roi-size", "16"], ["--ort-opt-level", "fast"],
-                 ["--roi-scale", "0.5"], ["--roi-full-every", "0"]):
+                 ["--roi-scale", "0.5"], ["--roi-full-every", "0"],
+                 ["--roi-max-tracks", "0"], ["--roi-crowd-hold", "-1"]):
         r = run_cli("video", str(clip), "--model", str(model), *args)
         assert r.returncode == ExitCode.USAGE, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
@@ -253,6 +295,11 @@ def test_check_roi_detection_on_a_tiny_input(tmp_path, capsys):
     clip = committed_path("samples", "synth_clip.mp4")
     common = [str(clip), "--model", str(model), "--frames", "12", "--threads", "1",
               "--roi-full-every", "5"]
+    # The clip shows two faces: a crowd to the default settings, so every frame is full.
+    assert script.main(common) == 0
+    assert "24 faces; missing 0 faces on 0 frames" in (out := capsys.readouterr().out)
+    assert "ROI on 0 of 12 detection frames" in out
+    common += ["--roi-max-tracks", "2"]
     assert script.main(common) == 0
     out = capsys.readouterr().out
     assert "synth_clip.mp4: 12 frames, 24 faces; missing 0 faces on 0 frames" in out

@@ -234,6 +234,8 @@ def test_constants_match_python(cpp_build: Path) -> None:
     assert float(cfg["roi.ROI_SCALE"]) == roi.ROI_SCALE
     assert int(cfg["roi.ROI_FULL_EVERY"]) == roi.ROI_FULL_EVERY
     assert float(cfg["roi.ROI_MIN_SCORE"]) == roi.ROI_MIN_SCORE
+    assert int(cfg["roi.ROI_MAX_TRACKS"]) == roi.ROI_MAX_TRACKS
+    assert int(cfg["roi.ROI_CROWD_HOLD"]) == roi.ROI_CROWD_HOLD
 
 
 def test_csv_header_matches_python(cpp_build: Path, standin_model: Path, tmp_path: Path) -> None:

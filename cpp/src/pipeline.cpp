@@ -26,6 +26,7 @@ struct Pipeline::Impl {
   StageTimes times;
   long frames = 0;
   long last_full = -1;  // frame of the last full-frame detection (ROI detection); -1: none
+  long last_crowd = -1;  // ... of the last one that found more than roi.max_tracks faces
   // reused between frames
   std::vector<Detection> dets, region_dets;
   std::vector<cv::Vec4d> predicted;
@@ -69,12 +70,16 @@ struct Pipeline::Impl {
   // Detections of this frame into `dets`; returns whether they came from the regions.
   // app/roi.py RoiDetection.detect: a full frame when due (first frame, full_every frames
   // since the last), when the regions cost as many input pixels as the full frame, or when
-  // a region loses its face; otherwise one detection per tracked face, through NMS.
+  // a region loses its face; also while more than max_tracks faces are tracked or within
+  // crowd_hold frames of a full detection that found more; otherwise one detection per
+  // tracked face, through NMS.
   bool detect(const cv::Mat& frame) {
     const RoiOptions& r = opt.roi;
     if (r.enabled) {
       const bool due = last_full < 0 || frames - last_full >= r.full_every;
       tracker.predicted_live(predicted);
+      const bool crowd = static_cast<long>(predicted.size()) > r.max_tracks ||
+                         (last_crowd >= 0 && frames - last_crowd < r.crowd_hold);
       // The full frame's padded input (Detector::detect's letterbox): the detector's cost
       // is about proportional to its input pixels.
       const double scale = std::min(
@@ -84,10 +89,11 @@ struct Pipeline::Impl {
       };
       const bool cheaper = static_cast<long>(predicted.size()) * r.size * r.size <
                            padded(frame.cols) * padded(frame.rows);
-      if (!due && cheaper && detect_regions(frame)) return true;
+      if (!due && !crowd && cheaper && detect_regions(frame)) return true;
       last_full = frames;
     }
     detector.detect(frame, dets);
+    if (r.enabled && static_cast<long>(dets.size()) > r.max_tracks) last_crowd = frames;
     return false;
   }
 
@@ -158,6 +164,12 @@ void check_roi_options(const RoiOptions& r) {
                 "roi full-every must be >= 1, not " + std::to_string(r.full_every));
   if (!(r.min_score >= 0.0 && r.min_score <= 1.0))
     throw Error(ExitCode::kUsage, "roi min-score must be in 0..1, not " + num(r.min_score));
+  if (r.max_tracks < 1)
+    throw Error(ExitCode::kUsage,
+                "roi max-tracks must be >= 1, not " + std::to_string(r.max_tracks));
+  if (r.crowd_hold < 0)
+    throw Error(ExitCode::kUsage,
+                "roi crowd-hold must be >= 0, not " + std::to_string(r.crowd_hold));
 }
 
 Pipeline::Pipeline(const PipelineOptions& opt) : impl_(std::make_unique<Impl>(opt)) {}
@@ -171,6 +183,7 @@ void Pipeline::reset() {
   impl_->smoother.reset();
   impl_->frames = 0;
   impl_->last_full = -1;
+  impl_->last_crowd = -1;
 }
 
 void Pipeline::process(const cv::Mat& frame, std::vector<FacePose>& out) {
@@ -178,8 +191,12 @@ void Pipeline::process(const cv::Mat& frame, std::vector<FacePose>& out) {
 }
 
 void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose>& out) {
+  detect_track(frame, impl_->tracked, impl_->times);
+  estimate(frame, impl_->tracked, time_s, out, impl_->times);
+}
+
+void Pipeline::detect_track(const cv::Mat& frame, Tracked& tr, StageTimes& st) {
   Impl& d = *impl_;
-  StageTimes& st = d.times;
   auto t0 = Clock::now();
   st.detected = d.frames % d.opt.detect_every == 0;
   st.roi = false;
@@ -197,15 +214,19 @@ void Pipeline::process(const cv::Mat& frame, double time_s, std::vector<FacePose
     }
     st.detect_ms = ms_since(t0);
     t0 = Clock::now();
-    d.tracker.update(d.boxes, d.scores, d.landmarks, d.tracked);
+    d.tracker.update(d.boxes, d.scores, d.landmarks, tr);
   } else {
     st.detect_ms = 0;
-    d.tracker.hold(d.tracked);
+    d.tracker.hold(tr);
   }
   st.track_ms = ms_since(t0);
   ++d.frames;
+}
 
-  const Tracked& tr = d.tracked;
+void Pipeline::estimate(const cv::Mat& frame, const Tracked& tr, double time_s,
+                        std::vector<FacePose>& out, StageTimes& st) {
+  Impl& d = *impl_;
+  auto t0 = Clock::now();
   const size_t k = tr.ids.size();
   out.resize(k);
   st.crop_ms = st.pose_ms = 0;

@@ -4,7 +4,8 @@
 //                        [--max-faces K] [--smooth] [--every N] [--det-size N] [--threads N]
 //                        [--[no-]flip-average] [--focal-px F] [--fov DEG] [--times FILE]
 //                        [--[no-]roi-detection] [--roi-size PX] [--roi-scale X]
-//                        [--roi-full-every N] [--roi-min-score S]
+//                        [--roi-full-every N] [--roi-min-score S] [--roi-max-tracks N]
+//                        [--roi-crowd-hold N]
 #include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -27,6 +28,7 @@
 #include <condition_variable>
 #include <cstring>
 #include <exception>
+#include <functional>
 #include <iostream>
 #include <memory>
 #include <mutex>
@@ -115,7 +117,13 @@ struct Args {
   double focal_px = 0, fov = asgpose::camera::kDefaultFovDeg;
   bool smooth = false, quiet = false;
   int flip_average = -1;  // -1: the model's default (EstimatorOptions::flip_average)
-  asgpose::RoiOptions roi;  // --roi-*: detection on a budget (off by default)
+  asgpose::RoiOptions roi = cli_roi();  // --roi-*: detection on a budget (on, as asgapp)
+
+  static asgpose::RoiOptions cli_roi() {
+    asgpose::RoiOptions r;
+    r.enabled = true;
+    return r;
+  }
 };
 
 [[noreturn]] void usage_error(const std::string& msg) { throw Error(ExitCode::kUsage, msg); }
@@ -125,7 +133,8 @@ const char* kUsage =
     "                    [--detector PATH] [--max-faces K] [--smooth] [--every N]\n"
     "                    [--det-size N] [--threads N] [--[no-]flip-average] [--times FILE]\n"
     "                    [--focal-px F] [--fov DEG] [--[no-]roi-detection] [--roi-size PX]\n"
-    "                    [--roi-scale X] [--roi-full-every N] [--roi-min-score S] [--quiet]\n";
+    "                    [--roi-scale X] [--roi-full-every N] [--roi-min-score S]\n"
+    "                    [--roi-max-tracks N] [--roi-crowd-hold N] [--quiet]\n";
 
 int to_int(const std::string& opt, const std::string& v, int lo) {
   char* end = nullptr;
@@ -178,6 +187,8 @@ Args parse(int argc, char** argv) {
     else if (s == "--roi-scale") a.roi.scale = to_double(s, value(), 1.0, 16.0);
     else if (s == "--roi-full-every") a.roi.full_every = to_int(s, value(), 1);
     else if (s == "--roi-min-score") a.roi.min_score = to_double(s, value(), 0.0, 1.0);
+    else if (s == "--roi-max-tracks") a.roi.max_tracks = to_int(s, value(), 1);
+    else if (s == "--roi-crowd-hold") a.roi.crowd_hold = to_int(s, value(), 0);
     else if (s == "--quiet" || s == "-q") a.quiet = true;
     else if (s == "--help" || s == "-h") {
       std::cout << kUsage;
@@ -441,6 +452,12 @@ void open_source(const std::string& spec, Source& src) {
   src.fps = src.file_fps;
 }
 
+// Grey and BGRA frames to BGR (docs/PIPELINE.md §1), in place.
+void to_bgr(cv::Mat& frame) {
+  if (frame.channels() == 1) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
+  else if (frame.channels() == 4) cv::cvtColor(frame, frame, cv::COLOR_BGRA2BGR);
+}
+
 // app/sources.py open_source: which sources decode ahead (Prefetch). Video files, folders and
 // HTTP video files; a live source is read in the loop (its time is the capture time, and
 // asgapp's LiveCapture has a thread of its own), a still image is one frame.
@@ -454,12 +471,16 @@ bool prefetched(const Source& src) { return !src.live && !src.image; }
 // most depth + 2: the queue, the one being decoded, the caller's): no allocation per frame
 // in steady state. Stopping (the destructor: the run ended, failed or was interrupted) makes
 // the thread stop before its next frame and joins it; the caller's Source outlives this.
+// With a `stage`, the thread also runs it on each frame after decoding it (here: detection
+// and tracking, app/pipeline.py Pipeline._tracked), and read() hands its outputs over with
+// the frame; an exception it throws is the source's, at that frame.
 class Prefetch {
  public:
   static constexpr int kDepth = 4;  // app/sources.py Prefetch(depth=4)
+  using Stage = std::function<void(cv::Mat& frame, asgpose::Tracked&, asgpose::StageTimes&)>;
 
-  explicit Prefetch(Source& src, int depth = kDepth)
-      : src_(src), ring_(static_cast<size_t>(std::max(1, depth))) {
+  explicit Prefetch(Source& src, Stage stage = nullptr, int depth = kDepth)
+      : src_(src), stage_(std::move(stage)), ring_(static_cast<size_t>(std::max(1, depth))) {
     spare_.reserve(ring_.size() + 2);
     worker_ = std::thread([this] { work(); });
   }
@@ -477,7 +498,8 @@ class Prefetch {
   // Source::read's contract: the next frame into `frame`, false at the end of the source;
   // throws what the source threw. The buffer `frame` held goes back to the thread, which
   // decodes into it again: keep no other cv::Mat on it.
-  bool read(cv::Mat& frame, int& index, double& t) {
+  bool read(cv::Mat& frame, int& index, double& t, asgpose::Tracked* tracked = nullptr,
+            asgpose::StageTimes* times = nullptr) {
     std::unique_lock<std::mutex> lock(mutex_);
     if (!frame.empty()) spare_.push_back(std::move(frame));
     frame.release();
@@ -491,6 +513,8 @@ class Prefetch {
     frame = std::move(item.image);
     index = item.index;
     t = item.t;
+    if (tracked) std::swap(*tracked, item.tracked);
+    if (times) *times = item.times;
     head_ = (head_ + 1) % ring_.size();
     --count_;
     lock.unlock();
@@ -503,6 +527,8 @@ class Prefetch {
     cv::Mat image;
     int index = 0;
     double t = 0;
+    asgpose::Tracked tracked;  // the stage's outputs
+    asgpose::StageTimes times;
   };
 
   void work() {
@@ -526,6 +552,7 @@ class Prefetch {
         Item item;
         item.image = std::move(image);
         const bool ok = src_.read(item.image, item.index, item.t, 0.0);
+        if (ok && stage_) stage_(item.image, item.tracked, item.times);
         {
           std::lock_guard<std::mutex> lock(mutex_);
           if (ok) {
@@ -549,6 +576,7 @@ class Prefetch {
   }
 
   Source& src_;
+  Stage stage_;
   std::vector<Item> ring_;     // the queue: count_ frames from head_
   size_t head_ = 0, count_ = 0;
   std::vector<cv::Mat> spare_;  // buffers handed back by the caller, reused by the decoder
@@ -863,7 +891,9 @@ int print_config() {
   std::printf("sources.FALLBACK_FPS=30\n");
   const asgpose::RoiOptions roi;
   std::printf("roi.ROI_SIZE=%d\nroi.ROI_SCALE=%.17g\nroi.ROI_FULL_EVERY=%d\n"
-              "roi.ROI_MIN_SCORE=%.17g\n", roi.size, roi.scale, roi.full_every, roi.min_score);
+              "roi.ROI_MIN_SCORE=%.17g\nroi.ROI_MAX_TRACKS=%d\nroi.ROI_CROWD_HOLD=%d\n",
+              roi.size, roi.scale, roi.full_every, roi.min_score, roi.max_tracks,
+              roi.crowd_hold);
   std::printf("camera.FACE_HEIGHT_M=%.17g\ncamera.DEFAULT_FOV_DEG=%.17g\n",
               asgpose::camera::kFaceHeightM, asgpose::camera::kDefaultFovDeg);
   return 0;
@@ -935,22 +965,36 @@ int run(const Args& a) {
   double total_ms = 0;
   // Declared after the outputs: an error that ends the run stops and joins the decoding
   // thread before the outputs are discarded. decode_ms (--times) is then this loop's wait
-  // for the next frame, as asgapp's "decode" stage.
+  // for the next frame, as asgapp's "decode" stage. The thread also detects and tracks each
+  // frame (Pipeline::detect_track), one frame ahead of the pose in this loop, as asgapp's
+  // detect_ahead; the outputs are those of process() in the loop.
   std::unique_ptr<Prefetch> ahead;
-  if (prefetched(src)) ahead = std::make_unique<Prefetch>(src);
+  if (prefetched(src))
+    ahead = std::make_unique<Prefetch>(
+        src, [&pipe](cv::Mat& image, asgpose::Tracked& tr, asgpose::StageTimes& st) {
+          to_bgr(image);
+          pipe.detect_track(image, tr, st);
+        });
+  asgpose::Tracked tracked;
+  asgpose::StageTimes st;
   const auto start = Clock::now();
   int stopped_by = 0;  // the signal that ended the loop (SIGPIPE: stdout's reader left)
   while (!(stopped_by = g_signal.load())) {
     auto t0 = Clock::now();
     int index = 0;
     double t = 0;
-    if (!(ahead ? ahead->read(frame, index, t) : src.read(frame, index, t, ms(start) / 1000.0)))
+    if (!(ahead ? ahead->read(frame, index, t, &tracked, &st)
+                : src.read(frame, index, t, ms(start) / 1000.0)))
       break;
-    if (frame.channels() == 1) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
-    else if (frame.channels() == 4) cv::cvtColor(frame, frame, cv::COLOR_BGRA2BGR);
+    if (!ahead) to_bgr(frame);
     const double decode_ms = ms(t0);
     ++n;
-    pipe.process(frame, t, poses);
+    if (ahead) {
+      pipe.estimate(frame, tracked, t, poses, st);
+    } else {
+      pipe.process(frame, t, poses);
+      st = pipe.last_times();
+    }
     t0 = Clock::now();
     rows.clear();
     if (poses.empty()) {
@@ -975,7 +1019,6 @@ int run(const Args& a) {
     }
     const double write_ms = ms(t0);
     if (times) {
-      const auto& st = pipe.last_times();
       char buf[200];
       std::snprintf(buf, sizeof(buf), "%d,%.3f,%.3f,%.3f,%.3f,%.3f,%.3f,%.3f,%zu\n", index,
                     decode_ms, st.detect_ms, st.track_ms, st.crop_ms, st.pose_ms, st.smooth_ms,

@@ -337,13 +337,15 @@ struct FacePose {
 
 // Detection on a budget (docs/PIPELINE.md §2; app/roi.py RoiSettings): between full-frame
 // detections, each tracked face is found again by the detector on a size x size region
-// around it. Off by default.
+// around it. Off by default in the library (as app/api.py); asgpose-cli turns it on (as asgapp).
 struct RoiOptions {
   bool enabled = false;
   int size = 160;          // detector input side for one region, a multiple of 32
   double scale = 2.0;      // region side / the tracked box's long side
   int full_every = 10;     // a full-frame detection at least every this many frames
   double min_score = 0.7;  // a face found again below this (or lost): a full-frame detection
+  int max_tracks = 1;      // regions only while at most this many faces are tracked
+  int crowd_hold = 300;    // and not within this many frames of a full detection that found more
 };
 
 // The region around a track's predicted box (app/roi.py region_box): side scale x the box's
@@ -353,7 +355,8 @@ struct RoiOptions {
 cv::Vec4d roi_region(const cv::Vec4d& predicted, double scale, int size);
 
 // Throws Error(kUsage) for a value out of range: size a multiple of 32 in 32..2048, scale in
-// 1..16, full_every >= 1, min_score in 0..1 (app/roi.py RoiSettings.check).
+// 1..16, full_every >= 1, min_score in 0..1, max_tracks >= 1, crowd_hold >= 0 (app/roi.py
+// RoiSettings.check).
 void check_roi_options(const RoiOptions& roi);
 
 struct PipelineOptions {
@@ -393,6 +396,14 @@ class Pipeline {
   void process(const cv::Mat& frame_bgr, std::vector<FacePose>& out);
   // The same with the frame's time in seconds (used by the smoother).
   void process(const cv::Mat& frame_bgr, double time_s, std::vector<FacePose>& out);
+  // process() in two halves (app/pipeline.py _detect_track / _finish), so that detection
+  // and tracking can run one frame ahead in another thread: detect_track uses only the
+  // detector and the tracker (and sets times' detect_ms, track_ms, detected, roi), estimate
+  // only the estimator and the smoother (times' crop_ms, pose_ms, smooth_ms). Call both for
+  // every frame, each in frame order; process() is detect_track then estimate.
+  void detect_track(const cv::Mat& frame_bgr, Tracked& out, StageTimes& times);
+  void estimate(const cv::Mat& frame_bgr, const Tracked& tracked, double time_s,
+                std::vector<FacePose>& out, StageTimes& times);
   const StageTimes& last_times() const;
   const Preprocessing& preprocessing() const;
   void reset();  // forget tracks (a new video)
