@@ -161,14 +161,9 @@ def report(video: Path, ref: Frames, roi: Frames, c: Comparison, listed: int) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    from asgapp.roi import (
-        ROI_CROWD_HOLD,
-        ROI_FULL_EVERY,
-        ROI_MAX_TRACKS,
-        ROI_MIN_SCORE,
-        ROI_SCALE,
-        ROI_SIZE,
-    )
+    from asgapp.roi import RoiSettings
+
+    d = RoiSettings()  # the runtime's defaults
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("inputs", nargs="*", help="videos or folders (default: the shared videos)")
@@ -177,12 +172,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tolerance", type=float, default=0.01,
                     help="largest share of a video's frames with a missing face")
     ap.add_argument("--iou", type=float, default=0.5, help="IoU that matches two faces")
-    ap.add_argument("--roi-size", type=int, default=ROI_SIZE)
-    ap.add_argument("--roi-scale", type=float, default=ROI_SCALE)
-    ap.add_argument("--roi-full-every", type=int, default=ROI_FULL_EVERY)
-    ap.add_argument("--roi-min-score", type=float, default=ROI_MIN_SCORE)
-    ap.add_argument("--roi-max-tracks", type=int, default=ROI_MAX_TRACKS)
-    ap.add_argument("--roi-crowd-hold", type=int, default=ROI_CROWD_HOLD)
+    ap.add_argument("--roi-size", type=int, default=d.size)
+    ap.add_argument("--roi-scale", type=float, default=d.scale)
+    ap.add_argument("--roi-full-every", type=int, default=d.full_every)
+    ap.add_argument("--roi-min-score", type=float, default=d.min_score)
+    ap.add_argument("--roi-max-tracks", type=int, default=d.max_tracks)
+    ap.add_argument("--roi-crowd-hold", type=int, default=d.crowd_hold)
     ap.add_argument("--det-size", type=int, default=640)
     ap.add_argument("--every", type=int, default=1, help="detect every Nth frame (both modes)")
     ap.add_argument("--threads", type=int, default=0, help="onnxruntime threads per model")
@@ -192,7 +187,6 @@ def main(argv: list[str] | None = None) -> int:
     from dataclasses import replace
 
     from asgapp.errors import AppError, ExitCode
-    from asgapp.roi import RoiSettings
     from asgapp.runner import Options, build_parts, resolve_model
 
     try:
