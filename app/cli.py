@@ -155,7 +155,8 @@ FlipOpt = Annotated[bool | None, typer.Option(
          "little more accurate. Default: the model's asgpose.flip_average metadata (on for "
          "the shipped model).", show_default=False)]
 ThreadsOpt = Annotated[int, typer.Option(
-    "--threads", min=0, help="onnxruntime threads per model (0: onnxruntime's default).")]
+    "--threads", min=0, help="onnxruntime threads per model (0: half the usable cores each, "
+                             "at least 1: detection and pose run at once).")]
 ProgressOpt = Annotated[bool | None, typer.Option(
     "--progress/--no-progress", help="Progress bar (default: when stderr is a terminal).")]
 AnnotateOpt = Annotated[Path | None, typer.Option(
@@ -214,6 +215,20 @@ FormatOpt = Annotated[TableFormat | None, typer.Option(
                      "an output ending in .parquet, else csv.", show_default=False)]
 
 
+class Precision(StrEnum):
+    """Which shipped pose model runs when ``--model`` is not given (``runner.resolve_model``)."""
+
+    auto = "auto"
+    fp32 = "fp32"
+    int8 = "int8"
+
+
+PrecisionOpt = Annotated[Precision, typer.Option(
+    "--precision", help="The shipped pose model to run: int8 (onnxruntime on the CPU), fp32, "
+                        "or auto: int8 on CPUs with an int8 dot product (VNNI, AMX), else "
+                        "fp32. Not with --model.")]
+
+
 class Engine(StrEnum):
     """Where ``asgapp batch`` runs its files."""
 
@@ -233,22 +248,26 @@ def _options(model, det_size=DET_SIZE, threads=0, max_faces=0, smooth=False, eve
     # opening anything.
     resolve_providers(provider)
     opt_level(tuning.get("opt_level"))
-    return Options(model=resolve_model(model), det_size=det_size, threads=threads,
+    precision = str(tuning.pop("precision", Precision.auto))
+    return Options(model=resolve_model(model, precision, provider), det_size=det_size,
+                   threads=threads,
                    max_faces=max_faces, smooth=smooth, every=every, flip_average=flip_average,
                    provider=provider, focal_px=focal_px, fov_deg=fov_deg, **tuning)
 
 
-def _tuning(opt_level: str, spinning: bool, roi: bool = True, roi_size: int = ROI_SIZE,
+def _tuning(opt_level: str, spinning: bool, roi: bool = False, roi_size: int = ROI_SIZE,
             roi_scale: float = ROI_SCALE, roi_full_every: int = ROI_FULL_EVERY,
             roi_min_score: float = ROI_MIN_SCORE, roi_max_tracks: int = ROI_MAX_TRACKS,
-            roi_crowd_hold: int = ROI_CROWD_HOLD) -> dict[str, Any]:
+            roi_crowd_hold: int = ROI_CROWD_HOLD, precision: Precision = Precision.auto
+            ) -> dict[str, Any]:
     """The speed options -> ``runner.Options`` fields. The ROI values are checked even with
     ROI detection off: a bad value is an error, not something silently ignored."""
     from .roi import RoiSettings
 
     settings = RoiSettings(roi_size, roi_scale, roi_full_every, roi_min_score, roi_max_tracks,
                            roi_crowd_hold).check()
-    return {"opt_level": opt_level, "spinning": spinning, "roi": settings if roi else None}
+    return {"opt_level": opt_level, "spinning": spinning, "roi": settings if roi else None,
+            "precision": precision}
 
 
 class _Progress:
@@ -360,6 +379,7 @@ def video(
     roi_crowd_hold: RoiCrowdHoldOpt = ROI_CROWD_HOLD,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
+    precision: PrecisionOpt = Precision.auto,
     progress: ProgressOpt = None,
     quiet: QuietOpt = False,
     fmt: FormatOpt = None,
@@ -371,7 +391,7 @@ def video(
     _run_stream(source, out, annotate, model, max_faces, smooth, every, det_size, threads,
                 progress, quiet, flip_average, provider, focal_px, fov,
                 _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
-                        roi_min_score, roi_max_tracks, roi_crowd_hold), fmt)
+                        roi_min_score, roi_max_tracks, roi_crowd_hold, precision), fmt)
 
 
 @app.command()
@@ -399,13 +419,14 @@ def webcam(
     roi_crowd_hold: RoiCrowdHoldOpt = ROI_CROWD_HOLD,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
+    precision: PrecisionOpt = Precision.auto,
     quiet: QuietOpt = False,
 ) -> None:
     """Live poses from a camera (stale frames are dropped); stop with Ctrl-C."""
     _run_stream(device, out, annotate, model, max_faces, smooth, every, det_size, threads,
                 False, quiet, flip_average, provider, focal_px, fov,
                 _tuning(ort_opt_level, spinning, roi, roi_size, roi_scale, roi_full_every,
-                        roi_min_score, roi_max_tracks, roi_crowd_hold))
+                        roi_min_score, roi_max_tracks, roi_crowd_hold, precision))
 
 
 @app.command()
@@ -423,6 +444,7 @@ def image(
     fov: FovOpt = DEFAULT_FOV_DEG,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
+    precision: PrecisionOpt = Precision.auto,
 ) -> None:
     """Poses of the faces in still images: the video command's CSV with a leading 'image'
     column."""
@@ -432,7 +454,7 @@ def image(
 
     opts = _options(model, det_size, threads, max_faces, flip_average=flip_average,
                     provider=provider, focal_px=focal_px, fov_deg=fov,
-                    **_tuning(ort_opt_level, spinning))
+                    **_tuning(ort_opt_level, spinning, precision=precision))
     source = ImageFiles(list(images))
     check_outputs(source.input_files, [out])
     parts = runner.build_parts(opts)
@@ -474,6 +496,7 @@ def batch(
     roi_crowd_hold: RoiCrowdHoldOpt = ROI_CROWD_HOLD,
     ort_opt_level: OptLevelOpt = DEFAULT_OPT_LEVEL,
     spinning: SpinningOpt = False,
+    precision: PrecisionOpt = Precision.auto,
     progress: ProgressOpt = None,
     fmt: FormatOpt = None,
     engine: Annotated[Engine, typer.Option(
@@ -506,7 +529,7 @@ def batch(
     opts = _options(model, det_size, threads, max_faces, smooth, every, flip_average, provider,
                     focal_px, fov, **_tuning(ort_opt_level, spinning, roi, roi_size, roi_scale,
                                              roi_full_every, roi_min_score, roi_max_tracks,
-                                             roi_crowd_hold))
+                                             roi_crowd_hold, precision))
 
     with _progress(len(planned.todo), progress, unit="file") as bar:
         def on_file(r: batch_mod.FileResult) -> None:

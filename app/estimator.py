@@ -26,11 +26,15 @@ from .onnxproto import op_types
 from .ortsession import check_providers, resolve_providers, session_options
 
 DEFAULT_MODEL_FILE = "asgpose_default.onnx"
+#: The shipped model's int8 copy (``asgexport.quantize``: static QDQ for onnxruntime).
+DEFAULT_INT8_FILE = "asgpose_default_int8.onnx"
 
 
-def default_model_path() -> Path:
-    """Where the shipped model lives (package data ``asgapp/models/``); may not exist."""
-    return Path(str(resources.files("asgapp") / "models" / DEFAULT_MODEL_FILE))
+def default_model_path(int8: bool = False) -> Path:
+    """Where the shipped model (``int8``: its int8 copy) lives (package data
+    ``asgapp/models/``); may not exist."""
+    name = DEFAULT_INT8_FILE if int8 else DEFAULT_MODEL_FILE
+    return Path(str(resources.files("asgapp") / "models" / name))
 
 
 @dataclass

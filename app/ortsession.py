@@ -21,6 +21,29 @@ OPT_LEVELS = {
 }
 DEFAULT_OPT_LEVEL = "all"
 
+#: CPU flags (``/proc/cpuinfo``) of an int8 dot-product instruction: VNNI (AVX-512 or AVX) or
+#: AMX. Without one, onnxruntime's u8 x s8 kernels multiply in 16 bits, which can saturate,
+#: and the int8 file's accuracy was never measured there.
+INT8_DOT_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
+
+
+def cpu_flags(cpuinfo: str = "/proc/cpuinfo") -> frozenset[str]:
+    """The first processor's flags; empty where the file is absent (not Linux)."""
+    try:
+        with open(cpuinfo, encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return frozenset()
+
+
+def cpu_has_int8_dot(flags: frozenset[str] | None = None) -> bool:
+    """Whether this CPU has an int8 dot product (:data:`INT8_DOT_FLAGS`)."""
+    have = cpu_flags() if flags is None else flags
+    return any(f in have for f in INT8_DOT_FLAGS)
+
 
 def opt_level(name: str | None):
     """``--ort-opt-level`` -> ``onnxruntime.GraphOptimizationLevel``; None: ``all``. An unknown

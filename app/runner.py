@@ -66,21 +66,72 @@ class Options:
     opt_level: str = DEFAULT_OPT_LEVEL
 
 
-def resolve_model(model: str | Path | None) -> Path:
-    """The ``--model`` path, else the shipped default; NO_MODEL when neither exists."""
-    from .estimator import default_model_path
+#: ``--precision`` values: which of the shipped files runs when ``--model`` is not given.
+PRECISIONS = ("auto", "fp32", "int8")
 
+
+def resolve_model(model: str | Path | None, precision: str = "auto",
+                  provider: str | None = None) -> Path:
+    """The ``--model`` path, else the shipped default; NO_MODEL when neither exists.
+
+    ``precision`` picks the shipped file: ``fp32``; ``int8`` (its int8 copy, onnxruntime on
+    the CPU; within 0.01° of fp32 yaw MAE on aflw-yaw-val, 0.25° median per face on video,
+    pose 4.5 against 5.7 ms per frame: docs/EXPERIMENTS.md "Session 12"); ``auto`` (the
+    default): int8 when it is shipped, the provider is the CPU and the CPU has an int8 dot
+    product (``ortsession.cpu_has_int8_dot``), else fp32. With ``--model`` the file given
+    runs as it is, and a precision other than ``auto`` is a usage error.
+    """
+    from .estimator import default_model_path
+    from .ortsession import cpu_has_int8_dot, resolve_providers
+
+    if precision not in PRECISIONS:
+        raise AppError(ExitCode.USAGE, f"precision must be one of {', '.join(PRECISIONS)}, "
+                                       f"not {precision!r}")
     if model is not None:
+        if precision != "auto":
+            raise AppError(ExitCode.USAGE, "--precision chooses between the shipped files; "
+                                           "with --model the file given runs as it is")
         p = Path(model)
         if not p.exists():
             raise AppError(ExitCode.MODEL_INVALID, f"model not found: {p}")
         if not p.is_file() or not os.access(p, os.R_OK):
             raise AppError(ExitCode.MODEL_INVALID, f"model not readable: {p}")
         return p
+    int8 = default_model_path(int8=True)
+    if precision == "int8":
+        if not int8.is_file():
+            raise AppError(ExitCode.NO_MODEL, "the int8 model is missing from this "
+                                              "installation; use --precision fp32")
+        return int8
+    if precision == "auto" and int8.is_file() and cpu_has_int8_dot() and \
+            resolve_providers(provider) == ["CPUExecutionProvider"]:
+        return int8
     p = default_model_path()
     if not p.is_file():
         raise AppError(ExitCode.NO_MODEL, NO_MODEL_MESSAGE)
     return p
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity, which containers narrow), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def session_threads(threads: int, detect_ahead: bool) -> int:
+    """Intra-op threads of each onnxruntime session for ``--threads``: as given when > 0.
+
+    0 with detection ahead (the CLI's default): half the usable cores each, at least 1.
+    Detection and pose then run at once, and two sessions that each take every core contend
+    for them: on 2 cores, 1 thread each ran the Pexels clip at 167 FPS against 155-158 with
+    onnxruntime's default (``asgapp video``'s summary, AMD EPYC; docs/EXPERIMENTS.md
+    "Session 12"). 0 otherwise: onnxruntime's default (every physical core).
+    """
+    if threads > 0 or not detect_ahead:
+        return threads
+    return max(1, usable_cpus() // 2)
 
 
 def build_parts(opts: Options) -> Parts:
@@ -88,10 +139,11 @@ def build_parts(opts: Options) -> Parts:
     from .detector import YuNet
     from .estimator import PoseEstimator
 
-    estimator = PoseEstimator(opts.model, threads=opts.threads, flip_average=opts.flip_average,
+    threads = session_threads(opts.threads, opts.detect_ahead)
+    estimator = PoseEstimator(opts.model, threads=threads, flip_average=opts.flip_average,
                               providers=opts.provider, spinning=opts.spinning,
                               optimization=opts.opt_level)
-    detector = YuNet(det_size=opts.det_size, threads=opts.threads, min_face=opts.min_face,
+    detector = YuNet(det_size=opts.det_size, threads=threads, min_face=opts.min_face,
                      score_threshold=opts.score_threshold, providers=opts.provider,
                      spinning=opts.spinning, optimization=opts.opt_level)
     return detector, estimator

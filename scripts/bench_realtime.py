@@ -5,8 +5,9 @@
         [--python PATH] [--max-faces 1] [--tools asgapp,cpp,mediapipe]
         [--asgapp-args "--det-size 320"] [--cpp-args "--det-size 320"] [--mediapipe-args "..."]
 
-Runs, as separate processes, once per round and interleaved (the first tool rotates from
-round to round, so a change in the machine's load hits each alike):
+Runs, as separate processes, once untimed (a warm-up: bytecode caches, page cache) and then
+once per round, interleaved (the first tool rotates from round to round, so a change in the
+machine's load hits each alike), with Python's bytecode cache allowed (``tool_env``):
 
 - ``asgapp``: ``PYTHON -m asgapp.cli video VIDEO --out TMP.csv --max-faces K`` (the Python
   runtime, default model);
@@ -228,11 +229,21 @@ class Runs:
         return statistics.median(self.fps)
 
 
+def tool_env() -> dict[str, str]:
+    """The tools' environment: this one, with Python's bytecode cache allowed. A user's
+    Python writes ``.pyc`` files on the first run and reads them afterwards; an environment
+    that forbids them (``PYTHONDONTWRITEBYTECODE``, as some sandboxes set) would make every
+    Python tool compile its modules on every start, which is not what users see."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def run_once(tool: str, cmd: list[str], out_csv: Path) -> tuple[int, float]:
     """Run one process; -> (frames, wall seconds). Exits with its message when it fails."""
     out_csv.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=tool_env())
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-8:])
@@ -277,6 +288,11 @@ def main(argv: list[str] | None = None) -> int:
         for t in tools:
             print(f"  {t}: {shlex.join(cmds[t])}")
         runs = {t: Runs() for t in tools}
+        # One untimed run each first: bytecode caches written, the video and the models in
+        # the page cache, as on any run after a user's first.
+        for t in tools:
+            run_once(t, cmds[t], out_csv)
+        print("  warm-up: one untimed run of each tool", flush=True)
         for k in range(args.rounds):
             for t in round_order(tools, k):
                 frames, wall = run_once(t, cmds[t], out_csv)

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 from asgapp.detector import SCORE_THRESHOLD
-from asgapp.errors import ExitCode
+from asgapp.errors import AppError, ExitCode
 from asgapp.sinks import COLUMNS
 
 from tests.app_support import make_standin_model, run_cli, write_video
@@ -65,12 +65,46 @@ def test_a_missing_default_model_is_one_line(noise_video, tmp_path):
 
     pkg = tmp_path / "site" / "asgapp"
     shutil.copytree(Path(asgapp.__file__).parent, pkg,
-                    ignore=shutil.ignore_patterns("asgpose_default.onnx", "__pycache__"))
+                    ignore=shutil.ignore_patterns("asgpose_default*.onnx", "__pycache__"))
     env = {"PYTHONPATH": f"{tmp_path / 'site'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     p = run_cli("video", str(noise_video), "--out", str(tmp_path / "p.csv"), env=env)
     assert_one_line_error(p, ExitCode.NO_MODEL)
     assert "the default model is missing from this installation; pass --model PATH" in p.stderr
     assert not (tmp_path / "p.csv").exists()
+
+
+def test_precision_picks_the_shipped_file(monkeypatch, tmp_path):
+    from asgapp import ortsession, runner
+    from asgapp.estimator import default_model_path
+
+    fp32, int8 = default_model_path(), default_model_path(int8=True)
+    if not (fp32.is_file() and int8.is_file()):
+        pytest.fail(f"the shipped models are missing: {fp32}, {int8}")
+    for has_dot, auto in ((True, int8), (False, fp32)):
+        monkeypatch.setattr(ortsession, "cpu_has_int8_dot", lambda f=None, v=has_dot: v)
+        assert runner.resolve_model(None) == auto
+        assert runner.resolve_model(None, "fp32") == fp32
+        assert runner.resolve_model(None, "int8") == int8
+    given = tmp_path / "m.onnx"
+    given.write_bytes(b"x")
+    assert runner.resolve_model(given) == given
+    for bad in ((given, "int8"), (None, "fp16")):
+        with pytest.raises(AppError) as e:
+            runner.resolve_model(*bad)
+        assert e.value.code == ExitCode.USAGE and "\n" not in e.value.message
+
+
+def test_cpu_flags_for_int8(tmp_path):
+    from asgapp.ortsession import cpu_flags, cpu_has_int8_dot
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_vnni\n"
+                    "processor\t: 1\nflags\t\t: fpu\n")
+    assert cpu_flags(str(info)) == {"fpu", "avx2", "avx512f", "avx512_vnni"}
+    assert cpu_has_int8_dot(cpu_flags(str(info)))
+    assert not cpu_has_int8_dot(frozenset({"avx2", "fma"}))  # Zen 3: no VNNI
+    assert cpu_has_int8_dot(frozenset({"amx_int8"})) and cpu_has_int8_dot(frozenset({"avx_vnni"}))
+    assert cpu_flags(str(tmp_path / "absent")) == frozenset()
 
 
 def test_the_shipped_model_is_the_default(noise_video, tmp_path):

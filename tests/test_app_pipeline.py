@@ -159,3 +159,16 @@ def test_csv_sink_as_a_context_manager(tmp_path):
     with pytest.raises(Interrupted), CsvSink(tmp_path / "cut.csv", partial=True):
         raise Interrupted(15)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.csv", "ok.csv"]
+
+
+def test_session_threads_split_the_cores_between_detection_and_pose(monkeypatch):
+    from asgapp import runner
+
+    monkeypatch.setattr(runner, "usable_cpus", lambda: 2)
+    assert runner.session_threads(0, detect_ahead=True) == 1
+    assert runner.session_threads(0, detect_ahead=False) == 0  # onnxruntime's default
+    assert runner.session_threads(3, detect_ahead=True) == 3  # as given
+    monkeypatch.setattr(runner, "usable_cpus", lambda: 1)
+    assert runner.session_threads(0, detect_ahead=True) == 1
+    monkeypatch.setattr(runner, "usable_cpus", lambda: 16)
+    assert runner.session_threads(0, detect_ahead=True) == 8
