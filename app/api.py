@@ -263,7 +263,9 @@ class HeadPose:
     one that this onnxruntime lacks raises AppError, code 2). ``focal_px``: the camera's focal
     length in pixels, for ``Face.position`` (None: from ``fov_deg``, the horizontal field of
     view). ``opt_level`` (``--ort-opt-level``) and ``spinning`` (``--spinning``): the
-    onnxruntime session options of both models. The rest are the command's options of the
+    onnxruntime session options of both models. ``precision`` (``--precision``): which shipped
+    file runs without ``model`` (``runner.resolve_model``: ``auto`` takes the int8 copy on CPUs
+    with an int8 dot product, as ``asgapp`` does). The rest are the command's options of the
     same names.
     """
 
@@ -272,13 +274,14 @@ class HeadPose:
                  flip_average: bool | None = None, focal_px: float | None = None,
                  fov_deg: float = DEFAULT_FOV_DEG, score_threshold: float = SCORE_THRESHOLD,
                  min_face: float = MIN_FACE, opt_level: str = DEFAULT_OPT_LEVEL,
-                 spinning: bool | None = None) -> None:
+                 spinning: bool | None = None, precision: str = "auto") -> None:
         _usage(det_size >= 32, f"det_size must be >= 32, not {det_size}")
         _usage(max_faces >= 0, f"max_faces must be >= 0, not {max_faces}")
         _usage(threads >= 0, f"threads must be >= 0, not {threads}")
         _usage(focal_px is None or focal_px > 0, f"focal_px must be > 0, not {focal_px}")
         _usage(0 < fov_deg < 180, f"fov_deg must be in (0, 180), not {fov_deg}")
-        self.options = Options(model=resolve_model(model), det_size=det_size, threads=threads,
+        self.options = Options(model=resolve_model(model, precision, provider),
+                               det_size=det_size, threads=threads,
                                max_faces=max_faces, flip_average=flip_average,
                                min_face=min_face, score_threshold=score_threshold,
                                provider=provider, focal_px=focal_px, fov_deg=fov_deg,
