@@ -449,11 +449,13 @@ def test_video_parity_folder_and_image(cpp_build: Path, standin_model: Path,
 
 def test_both_clients_default_to_the_shipped_model(cpp_build: Path, tmp_path: Path) -> None:
     """No --model: both find the packaged default model, and track the committed sample clip
-    with the same faces, ids and angles (a trained model, not random weights)."""
+    with the same faces, ids and angles (a trained model, not random weights). asgapp runs
+    the fp32 file with ``--precision fp32``; its default on a VNNI CPU is the int8 copy, which
+    the C++ client cannot load (docs/PIPELINE.md §4)."""
     committed_path("app", "models", "asgpose_default.onnx")
     video = committed_path("samples", "synth_clip.mp4")
     py_csv, cpp_csv = tmp_path / "py.csv", tmp_path / "cpp.csv"
-    rp = run_py("video", str(video), "--out", str(py_csv))
+    rp = run_py("video", str(video), "--out", str(py_csv), "--precision", "fp32")
     assert rp.returncode == 0, rp.stderr
     rc = run_cpp(cpp_build, "video", str(video), "--out", str(cpp_csv))
     assert rc.returncode == 0, rc.stderr
