@@ -3,13 +3,26 @@ files the repository commits (models, the sample clip) are not."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("ASGPOSE_SHARED", REPO.parent / "shared"))
+
+
+def load_script(path: Path) -> ModuleType:
+    """Import a tool that is a file, not a package module (``scripts/``, ``cpp/tests/``)."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    # Registered first: dataclasses look their module up while the file executes.
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def shared_path(*parts: str) -> Path:

@@ -4,8 +4,6 @@ measurement script on a tiny input."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from types import SimpleNamespace
 
 import cv2
@@ -19,7 +17,7 @@ from asgapp.sources import Frame
 from asgapp.tracker import IoUTracker
 
 from tests.app_support import REPO, make_standin_model, run_cli, write_video
-from tests.conftest import committed_path
+from tests.conftest import committed_path, load_script
 
 
 def dets(boxes, scores=None) -> D.Detections:
@@ -278,13 +276,7 @@ def test_api_roi_argument(tmp_path):
 
 
 def _check_script():
-    spec = importlib.util.spec_from_file_location(
-        "check_roi_detection", REPO / "scripts" / "check_roi_detection.py")
-    mod = importlib.util.module_from_spec(spec)
-    # Registered first: its dataclasses look their module up while the file executes.
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(REPO / "scripts" / "check_roi_detection.py")
 
 
 def test_check_roi_detection_on_a_tiny_input(tmp_path, capsys):

@@ -14,19 +14,10 @@ import numpy as np
 import pytest
 
 from asgpose import geometry
-from tests.conftest import REPO, shared_path
+from tests.conftest import REPO, load_script, shared_path
 
-
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-bench = _load("bench_realtime")
-peer = _load("peer_mediapipe_video")
+bench = load_script(REPO / "scripts" / "bench_realtime.py")
+peer = load_script(REPO / "scripts" / "peer_mediapipe_video.py")
 
 POSES_DEG = [(0.0, 0.0, 0.0), (10.0, -35.0, 5.0), (-20.0, 60.0, -15.0), (30.0, 10.0, 40.0),
              (-5.0, -80.0, 2.0)]

@@ -10,7 +10,6 @@ ResNet-18 ASG model exported by ``asgexport``.
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import shutil
@@ -23,7 +22,7 @@ import pytest
 
 from asgpose import geometry
 from tests import test_app_reliability as reliability
-from tests.conftest import REPO, committed_path, shared_path
+from tests.conftest import REPO, committed_path, load_script, shared_path
 
 CPP = REPO / "cpp"
 HEADERS = (Path("/usr/include/opencv4/opencv2/dnn.hpp"), Path("/usr/include/eigen3/Eigen/Dense"))
@@ -62,11 +61,7 @@ def cpp_build() -> Path:
 
 
 def _load_standin():
-    spec = importlib.util.spec_from_file_location(
-        "make_standin_model", CPP / "tests" / "make_standin_model.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(CPP / "tests" / "make_standin_model.py")
 
 
 @pytest.fixture(scope="session")

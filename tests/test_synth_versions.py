@@ -1,29 +1,40 @@
-"""Engine versions: VERSIONS 4 and 5 still render byte for byte; VERSION 5 changes only the
-heads, VERSION 6 (the default) the heads and the body under them.
+"""Engine versions: VERSIONS 4 and 5 still render as they did; VERSION 5 changes only the
+heads, VERSION 6 the heads and the body under them, VERSION 7 (the default) the crop.
 
-The hashes were computed from the code before VERSION 5 existed (commit 5c03147, engine
-VERSION "4" then the default), with numpy 2 / numba / OpenCV 5.1 of this project's venv: a
-different toolchain may round differently, and then the hashes must be recomputed from that
-commit, not from the current code.
+Stills are held to fingerprints (``tests/data/synth_stills.json``: the label and the 8x8 block
+means of the image), not to bytes, because the same code rounds a few pixels differently on
+another CPU: on the AMD EPYC of 2026-12-21, ``train/0/0/64`` came out with other bytes in all
+four versions, from today's code and from commit 5c03147 alike, while the other 12 stills kept
+the byte hashes of their introducing commits. ``scripts/pin_synth_stills.py`` wrote the
+fingerprints from that code. Heads, labels and clips keep exact hashes: every machine so far
+reproduced them bit for bit. Those were computed from the code before VERSION 5 existed (commit
+5c03147, engine VERSION "4" then the default), with numpy 2 / numba / OpenCV 5.1 of this
+project's venv.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from asgpose.synth import engine
 from asgpose.synth.engine import DatasetSpec, HeadSource, render_sample, write_dataset
+from tests.conftest import REPO, load_script
 
-#: (split, seed, index, size) -> sha256 of the image bytes + the label (float64, little end.).
-V4_STILLS = {
-    ("train", 0, 0, 64): "70bff033417420cefbe09291e1ef27340949d3960b4ce77b1bf8c61be415579d",
-    ("train", 0, 5, 64): "5076d069c66850f08a7ce87d448b3bbd099dbed682bf50ccc39e09473c396643",
-    ("train", 0, 40, 64): "b38ded1f73577b99f927404977d5d9c4c3dc8b136d9ae2dd1c86980525a78642",
-    ("val", 3, 7, 96): "6400c9503aeb9da45542a448a6e535a2d64a9d84bf29051fb3cc0d912ea8b396",
-}
+_pin = load_script(REPO / "scripts" / "pin_synth_stills.py")
+STILLS, parse_thumbnail, still_key, thumbnail, thumbnail_hex = (
+    _pin.STILLS, _pin.parse_thumbnail, _pin.still_key, _pin.thumbnail, _pin.thumbnail_hex)
+
+#: version -> "split/seed/index/size" -> {"thumbnail": hex, "R": 9 floats}.
+FINGERPRINTS = json.loads((Path(__file__).parent / "data" / "synth_stills.json").read_text())
+#: A real engine change moves block means by more: VERSION 5's new heads moved those of
+#: val/3/7/96 by up to 5 levels, 0.54 on average. Rounding on another CPU flips a few pixels.
+THUMB_MAX, THUMB_MEAN = 3.0, 0.2
+
 #: sha256 of vertices + normals + face point ids + landmarks of VERSION 4 heads.
 V4_HEADS = {
     "sample_rng11": "3474a893ea09a36cbe9f430213cda62286208effd93a23cbf12bff4618d61f4a",
@@ -53,11 +64,50 @@ def _head_hash(inst) -> str:
                 str(sorted(inst.landmarks.items())).encode())
 
 
-def test_version4_stills_are_byte_identical(makehuman_dir):
-    heads = HeadSource(str(makehuman_dir), version="4")
-    for (split, seed, index, size), want in V4_STILLS.items():
+def _assert_stills(heads: HeadSource, version: str) -> dict:
+    """Render the pinned stills with ``heads`` and hold them to ``version``'s fingerprints."""
+    got = {}
+    for split, seed, index, size in STILLS:
+        key = still_key(split, seed, index, size)
         s = render_sample(index, seed, size, split, heads=heads)
-        assert _sha(s.image.tobytes(), s.R.astype("<f8").tobytes()) == want, (split, index)
+        want = FINGERPRINTS[version][key]
+        np.testing.assert_allclose(s.R.ravel(), want["R"], atol=1e-9, err_msg=key)
+        # Both sides rounded alike, so that the same bytes give a difference of 0.
+        diff = np.abs(parse_thumbnail(thumbnail_hex(s.image)) - parse_thumbnail(want["thumbnail"]))
+        assert diff.max() <= THUMB_MAX and diff.mean() <= THUMB_MEAN, (
+            f"{key}: block means moved by up to {diff.max():.1f} (mean {diff.mean():.2f})")
+        got[(split, seed, index, size)] = s
+    return got
+
+
+def test_fingerprints_cover_every_version_and_catch_a_change():
+    assert set(FINGERPRINTS) == set(engine.ENGINE_VERSIONS)
+    assert all(set(v) == {still_key(*k) for k in STILLS} for v in FINGERPRINTS.values())
+    # The tolerance tells versions apart: each neighbour pair differs beyond it on some still.
+    for a, b in zip(engine.ENGINE_VERSIONS[:-1], engine.ENGINE_VERSIONS[1:], strict=True):
+        worst = max(np.abs(parse_thumbnail(FINGERPRINTS[a][k]["thumbnail"])
+                           - parse_thumbnail(FINGERPRINTS[b][k]["thumbnail"])).mean()
+                    for k in FINGERPRINTS[a])
+        assert worst > 5 * THUMB_MEAN, (a, b, worst)
+
+
+def test_thumbnail_is_the_block_mean():
+    img = np.zeros((16, 8, 3), np.uint8)
+    img[:2, :1] = 255  # one block of 2x1 pixels at the top left
+    t = thumbnail(img)
+    assert t.shape == (8, 8, 3) and t[0, 0, 0] == 255 and t.sum() == 255 * 3
+    with pytest.raises(ValueError, match="multiple"):
+        thumbnail(np.zeros((10, 8, 3), np.uint8))
+
+
+def test_version4_stills_render_as_pinned_and_deterministically(makehuman_dir):
+    heads = HeadSource(str(makehuman_dir), version="4")
+    got = _assert_stills(heads, "4")
+    # On one machine a still is a pure function of its key, byte for byte.
+    split, seed, index, size = STILLS[0]
+    again = render_sample(index, seed, size, split, heads=HeadSource(str(makehuman_dir),
+                                                                       version="4"))
+    assert np.array_equal(again.image, got[STILLS[0]].image)
 
 
 def test_version4_heads_dataset_and_video_labels_are_identical(makehuman_dir, tmp_path):
@@ -109,15 +159,9 @@ def test_version5_manifest_refuses_the_old_version5_folders(tmp_path):
         write_dataset(tmp_path, spec)
 
 
-#: VERSION 5, the same stills, heads, dataset and clip as the V4_* hashes above,
+#: VERSION 5, the same heads, dataset and clip as the V4_* hashes above,
 #: computed from commit ffee6cd (before issue 19 split makehuman.py and gave raster.py's passes
 #: 1 and 3 one scan), with the same toolchain.
-V5_STILLS = dict(zip(V4_STILLS, (
-    "c0ce964764ccd8ef73b044540873b87f81b6c9f3c5602c92cd350df7ddf7155e",
-    "6c742a2ea07431a288e13ce25b9dcd1ec1e2514ff8abe8560f7d37a70ee28087",
-    "5ed47327c5ea6f4b06ca46c7d608144781b4b46eb359c4c200c18c7c84fbcbcf",
-    "4dd460245319110d94642755290ce9ae834f5e820c35657da9ed15b956cd5a0a",
-), strict=True))
 V5_HEADS = dict(zip(V4_HEADS, (
     "ac11e1a23479b2b6f7d0cc9b5d96f7440240bbcbface4dc99a6b19fa5578a587",
     "7a6a0fc786c86ca0d478edd0f060f222f527a960bc67474331d18296ed100735",
@@ -135,10 +179,7 @@ def test_version5_stills_heads_dataset_and_video_are_identical(makehuman_dir, tm
     # VERSION 5 by name, not as the default: the hashes still hold once a later one is default.
     assets, recipe = str(makehuman_dir), RECIPES["5"]
     heads = HeadSource(assets, version="5")
-    samples = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads)
-               for key in V5_STILLS}
-    assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
-            for key, s in samples.items()} == V5_STILLS
+    _assert_stills(heads, "5")
     mh = load_assets(assets)
     bare = dict(skin=mh.skins[0], hair="short02", eyebrows=mh.eyebrows[0],
                 eye_color="brown_eye", neck="fade")
@@ -155,18 +196,12 @@ def test_version5_stills_heads_dataset_and_video_are_identical(makehuman_dir, tm
     assert _sha(clip_gt.read_bytes()) == V5_VIDEO_GT
 
 
-#: VERSION 6 (the default: upper body, clothing, facial variety), the same stills as above and
-#: a head of ``sample(default_rng(11))`` with its painted skin map, with the same toolchain.
+#: VERSION 6 (upper body, clothing, facial variety): a head of ``sample(default_rng(11))`` and
+#: its painted skin map, with the same toolchain.
 #: Recomputed after issue 22's speed-up and strand facial hair (no shipped model used VERSION 6
 #: yet): the skin is painted at 256 px with other noise draws, beards are strands on a matt
 #: material, and the neck's turn is one numba pass (float rounding). The head's geometry
 #: (V6_HEAD) is the introducing commit's, b99d5bc.
-V6_STILLS = dict(zip(V4_STILLS, (
-    "78da5575ad6854cf01abedc6dd0bfadcf8a288a22febca62f312d7612adbfa2a",
-    "4d36eda63e6c86c284fba73fb00f05b534cf723f1ec571e556f3a4b718c43646",
-    "a5527c31a364da44c3b90cfc1365b151520249126d62667e06bb33959b2e0d22",
-    "03c0f30d336f7fb47770dc5cf7d2168535624c2eb2c1babf89f57980aa394d65",
-), strict=True))
 V6_HEAD = "5ac34204a292b9ca036d4ade77f593d795b27e1522c7b5a70f8676dd2529f0d7"
 V6_SKIN = "09cdeaf514a55d6d7158782b10e329ff0c9aa383dd2e9f514df3a3525631c881"
 
@@ -175,9 +210,7 @@ def test_version6_renders_identically(makehuman_dir, tmp_path):
     from asgpose.synth.makehuman import RECIPES, load_assets
 
     heads = HeadSource(str(makehuman_dir), version="6")
-    got = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads) for key in V6_STILLS}
-    assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
-            for key, s in got.items()} == V6_STILLS
+    _assert_stills(heads, "6")
     inst = load_assets(str(makehuman_dir)).sample(np.random.default_rng(11), recipe=RECIPES["6"])
     assert (_head_hash(inst), _sha(inst.materials[0].texture.tobytes())) == (V6_HEAD, V6_SKIN)
     # Labels hold the drawn poses, which every version draws alike.
@@ -187,22 +220,11 @@ def test_version6_renders_identically(makehuman_dir, tmp_path):
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
 
 
-#: sha256 of image + label of VERSION 7 stills (the same keys as V4_STILLS).
-V7_STILLS = dict(zip(V4_STILLS, (
-    "57d98a225eaaa3c5e669eddf38a28c539934bd155aed52299726a398c1ab9b83",
-    "bb542bc73704dee74a064271daffddbe38985cbb190968baa61ff0662a6af6dd",
-    "5b8a390f09171ef310b78180ac7d92760258f2203f40497451c67f326d6c7a44",
-    "7488ee32ab67085ee06cd930b2c708ee67090030b462a2cf15b912ffae666948",
-), strict=True))
-
-
 def test_version7_is_the_default_and_renders_identically(makehuman_dir, tmp_path):
     assert engine.VERSION == "7" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7")
     heads = HeadSource(str(makehuman_dir))
     assert heads.version == "7"
-    got = {key: render_sample(key[2], key[1], key[3], key[0], heads=heads) for key in V7_STILLS}
-    assert {key: _sha(s.image.tobytes(), s.R.astype("<f8").tobytes())
-            for key, s in got.items()} == V7_STILLS
+    got = _assert_stills(heads, "7")
     # VERSION 6's labels: only the crop changed.
     six = HeadSource(str(makehuman_dir), version="6")
     for key, s in got.items():
