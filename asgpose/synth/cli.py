@@ -19,7 +19,9 @@ ASSETS_HELP = f"MakeHuman assets folder (default ${ASSETS_ENV})"
 PROCEDURAL_HELP = "procedural test head instead of MakeHuman (smoke tests only, not for training)"
 ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = MakeHuman's head "
                "axes as the label frame, before the canonical face frame of 5; 5 = heads "
-               "without the upper body, clothing and facial variety of 6)")
+               "without the upper body, clothing and facial variety of 6; 6 = crops framed "
+               "by every face point, before 7 framed them by the points facing the camera; "
+               "7 = without the headwear and background-matched light of 8)")
 
 
 def check_engine_version(version: str | None) -> str:

@@ -47,17 +47,22 @@ from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 #: (``appearance``).
 #: 7: VERSION 6 with VERSION 3's framing: the crop box from the face points facing the camera
 #: (``render.facing_points_2d``), not from those the occlusion test marks.
-VERSION = "7"
+#: 8: VERSION 7 with headwear on some identities (beanies, caps, headphones: ``headwear``) and
+#: light matched to the background on most samples (``scene.match_background``), both from
+#: draws of their own.
+VERSION = "8"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
 #: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
 #: poses and scenes as VERSION 5's.
-ENGINE_VERSIONS = ("4", "5", "6", "7")
+ENGINE_VERSIONS = ("4", "5", "6", "7", "8")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
 BODY_TAG = 0xB0D7
+#: Spawn key of a sample's VERSION 8 light-matching stream.
+LIGHT_TAG = 0x11C8
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
 #: render ~10 ms. 100k images still show 3k different heads (each at 32 random poses, lights...).
 SAMPLES_PER_IDENTITY = 32
@@ -95,6 +100,13 @@ def body_rng(seed: int, index: int, split: str = "train") -> np.random.Generator
     """The generator of sample ``index``'s torso turn (VERSION 6): a child of its sample seed,
     so that the sample's own draws (pose, camera, ...) are those of every version."""
     ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)], spawn_key=(BODY_TAG,))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def light_rng(seed: int, index: int, split: str = "train") -> np.random.Generator:
+    """The generator of sample ``index``'s background-matched light (VERSION 8), a child of its
+    sample seed like :func:`body_rng`."""
+    ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)], spawn_key=(LIGHT_TAG,))
     return np.random.Generator(np.random.PCG64(ss))
 
 
@@ -169,7 +181,9 @@ MAX_ASPECT = 1.8
 #: Engine versions whose crops are framed by the face points facing the camera
 #: (:func:`asgpose.synth.render.facing_points_2d`, VERSION 3's rule) rather than by those the
 #: occlusion test marks; VERSION 7 is VERSION 6 with this framing.
-FACING_FRAMING = ("7",)
+FACING_FRAMING = ("7", "8")
+#: Engine versions that match the light to the background (:func:`scene.match_background`).
+BACKGROUND_LIGHT = ("8",)
 
 
 def _framing_points(pts: np.ndarray, inst, cam, t: np.ndarray) -> np.ndarray:
@@ -249,8 +263,11 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     framer = facing_points_2d(inst, Q, t, cam) if heads.version in FACING_FRAMING else marked
     box, framing, _ = scene.sample_crop_box(_framing_points(framer, inst, cam, t), rng,
                                             detector_p=detector_p)
-    lighting = scene.sample_lighting(rng).to_lighting()
+    light = scene.sample_lighting(rng)
     bg = backgrounds.random_background(rng, size, size)
+    if heads.version in BACKGROUND_LIGHT:
+        light = scene.match_background(light, bg, light_rng(seed, index, split))
+    lighting = light.to_lighting()
     res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
                       pose_frame="apparent", face_points=marked, body=torso)
     img = _black_outside_frame(res.image, box, cam)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from asgpose import geometry
-from asgpose.synth import appearance, body, head_frame, uvmap
+from asgpose.synth import appearance, body, head_frame, headwear, uvmap
 from asgpose.synth.landmarks import find_landmarks
 from asgpose.synth.mesh import (
     AFLW21_NAMES,
@@ -84,6 +84,9 @@ class HeadRecipe:
     #: VERSION 6: an :class:`~asgpose.synth.appearance.Look` per identity (clothing, facial
     #: hair, skin tone, freckles, make-up, hair colour), drawn after VERSION 5's draws.
     looks: bool = False
+    #: VERSION 8: a :class:`~asgpose.synth.headwear.Headwear` (beanie, cap, headphones) for
+    #: some identities, drawn after every earlier draw.
+    headwear: bool = False
 
 
 #: VERSION 5's shape-target offsets: the sampled identities' mid-face is long for the
@@ -104,6 +107,8 @@ RECIPES: dict[str, HeadRecipe] = {
     "6": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True),
     # VERSION 7 changes the engine's framing only (engine.FACING_FRAMING).
     "7": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True),
+    # VERSION 8 adds headwear here and light matched to the background in the engine.
+    "8": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
 }
 #: The recipe :meth:`MakeHumanAssets.sample` and :meth:`~MakeHumanAssets.build` use when given
 #: none: VERSION 5's head (and neck), which the head-only tools and tests measure. The engine
@@ -382,6 +387,8 @@ class MakeHumanAssets:
                     skin_shininess=float(rng.uniform(8.0, 30.0)))
         if recipe.looks:  # after every earlier draw: the same person, restyled
             meta["look"] = appearance.sample_look(rng, meta["gender"], meta["age"])
+        if recipe.headwear:  # after every earlier draw, like the look
+            meta["headwear"] = headwear.sample_headwear(rng)
         return self.build(weights, meta, collar_color, recipe)
 
     def build(self, weights: dict[str, float], meta: dict,
@@ -458,17 +465,30 @@ class MakeHumanAssets:
         offset = n_skin
         hair_rgb = None if look is None else look.hair_color
 
-        def add_proxy(px: _Proxy, tex: np.ndarray, mat: Material, lift: float = 0.0):
+        hw = meta.get("headwear") if recipe.headwear else None
+        hw_at = None
+        if hw is not None:
+            nr = self.n_render_verts
+            hw_at = headwear.anchors(c_used[:nr], {k: full[v] for k, v in lm["named"].items()},
+                                     full[lm["ear_l"]].mean(axis=0),
+                                     full[lm["ear_r"]].mean(axis=0))
+
+        def add_proxy(px: _Proxy, tex: np.ndarray, mat: Material, lift: float = 0.0,
+                      under_hat: bool = False):
             nonlocal offset
             p = fit_proxy(px.clo, full)
             if lift:
                 n = vertex_normals(p, px.faces).astype(np.float64)
                 p = p + lift * n
+            f, uv = px.faces, px.uvs
+            if under_hat and hw is not None:  # hair inside the crown would poke through it
+                keep = ~headwear.inside_crown(p, hw, hw_at)[f].any(axis=1)
+                f, uv = f[keep], uv[keep]
             parts_v.append(p)
-            parts_f.append(px.faces + offset)
-            parts_uv.append(px.uvs)
+            parts_f.append(f + offset)
+            parts_uv.append(uv)
             materials.append(mat)
-            mat_ids.append(np.full(len(px.faces), len(materials) - 1, np.int64))
+            mat_ids.append(np.full(len(f), len(materials) - 1, np.int64))
             offset += len(p)
             return p
 
@@ -492,8 +512,26 @@ class MakeHumanAssets:
                 tex = appearance.recolor_hair(tex, hair_rgb)
             # Culled: the cards' back sides face the scalp; drawing them cost 20 % of the
             # render time and changed no pixel we could see (front, profile, back, up, down).
-            add_proxy(px, tex, Material(tex, specular=0.12, shininess=12.0, alpha_test=0.5,
-                                        blend=True, cull=True, kind="hair"))
+            hair_v = add_proxy(px, tex, Material(tex, specular=0.12, shininess=12.0,
+                                                 alpha_test=0.5, blend=True, cull=True,
+                                                 kind="hair"), under_hat=True)
+        else:
+            hair_v = np.zeros((0, 3))
+        if hw is not None:
+            nr = self.n_render_verts
+            head_faces = self.faces[(self.face_kind == 0) & (self.faces < nr).all(axis=1)]
+            skin_n = vertex_normals(c_used[:nr], self.faces[(self.faces < nr).all(axis=1)])
+            seed = int(1e6 * sum(hw.color)) % (2 ** 31)
+            for part in headwear.build_parts(c_used[:nr], skin_n.astype(np.float64),
+                                             head_faces, hair_v, hw, hw_at, seed):
+                parts_v.append(part.vertices)
+                parts_f.append(part.faces + offset)
+                parts_uv.append(part.uvs)
+                materials.append(Material(part.texture, specular=part.specular,
+                                          shininess=part.shininess, cull=False,
+                                          back_color=part.back_color, kind="cloth"))
+                mat_ids.append(np.full(len(part.faces), len(materials) - 1, np.int64))
+                offset += len(part.vertices)
         # Neck cap: a fan over the cut, so that from below the neck does not open onto the
         # background; it fades with the neck (its rim is on the cut, alpha 0).
         cap_rim = np.zeros(0, np.int64)

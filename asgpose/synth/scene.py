@@ -85,6 +85,51 @@ def sample_lighting(rng: np.random.Generator) -> LightingParams:
                           specular=float(rng.uniform(0.2, 1.6)))
 
 
+#: Share of VERSION 8 samples whose light is matched to their background (the rest keep the
+#: studio lights above: real photos have both).
+BACKGROUND_LIGHT_P = 0.7
+
+
+def match_background(params: LightingParams, background: np.ndarray,
+                     rng: np.random.Generator) -> LightingParams:
+    """Light that agrees with the ``background`` (H, W, 3) uint8 BGR behind the head
+    (issue 22 item 4): the room that lights a face is the one seen behind it.
+
+    A first-order spherical-harmonic reading of the background: its mean colour tints the
+    ambient (the zeroth band), and its luminance-weighted centroid places a light from behind
+    the head on the bright side, in the colour of that side (the first band; a rim light, as
+    windows and lamps behind a subject give). Always the same draws from ``rng``.
+    """
+    u = rng.random(4)
+    if u[0] >= BACKGROUND_LIGHT_P:
+        return params
+    import cv2
+
+    small = cv2.resize(background, (8, 8), interpolation=cv2.INTER_AREA).astype(np.float64)
+    small /= 255.0  # (8, 8, 3) block means
+    mean = small.reshape(-1, 3).mean(axis=0)
+    lum = small @ np.array([0.114, 0.587, 0.299])  # BGR weights
+    # The ambient becomes partly the room's colour, at the room's brightness.
+    w = 0.25 + 0.5 * u[1]
+    level = float(np.sum(params.ambient)) / 3.0
+    room = mean / max(float(mean.max()), 1e-3)
+    ambient = (1 - w) * params.ambient + w * level * room * (0.6 + 0.8 * float(lum.mean()))
+    g = np.linspace(-1.0, 1.0, 8)
+    total = max(float(lum.sum()), 1e-6)
+    cx, cy = float((lum.sum(axis=0) * g).sum() / total), float((lum.sum(axis=1) * g).sum() / total)
+    side = np.abs(np.array([cx, cy])).max()
+    dirs, cols = params.directions, params.colors
+    if side > 0.05:  # a bright side: a rim light from behind the head, toward it
+        d = _unit(np.array([4.0 * cx, 4.0 * cy, 0.6]))
+        weights = np.clip(lum * (g[None, :] * cx + g[:, None] * cy), 0, None)[..., None]
+        tint = (small * weights).sum(axis=(0, 1)) / max(float(weights.sum()), 1e-6)
+        col = (0.2 + 0.6 * u[2]) * tint / max(float(tint.max()), 1e-3) * min(1.0, 3 * side)
+        dirs = np.concatenate([dirs, d[None]])
+        cols = np.concatenate([cols, col[None]])
+    return LightingParams(ambient=ambient, directions=dirs, colors=cols,
+                          specular=params.specular)
+
+
 #: Camera-to-head distance range (m), sampled log-uniform. The yaw error depends on it: the v3
 #: model turned renders seen from 0.4 m 4.0 deg too far at |yaw| 30-60 and from 3 m 2.3 deg too
 #: little (experiments/bias_by_distance.py). Training on 0.5-4 m instead (engine VERSION 5, session
