@@ -158,21 +158,30 @@ class PackedBatches:
 
     name = "batch"
 
-    def __init__(self, pack, size: int, aug, seed: int, batch: int, rank: int = 0):
+    def __init__(self, pack, size: int, aug, seed: int, batch: int, rank: int = 0,
+                 points: bool = False):
         self.pack, self.size, self.aug = pack, int(size), aug
         self.seed, self.batch, self.rank = int(seed), int(batch), int(rank)
+        #: Also yield the face points (a landmark head's targets): ``(x, R, points)``.
+        self.points = bool(points)
 
     def __len__(self) -> int:
         return len(self.pack)
 
     def make(self, epoch: int, step: int, indices: Sequence[int]
-             ) -> tuple[torch.Tensor, torch.Tensor]:
+             ) -> tuple[torch.Tensor, ...]:
         """Batch ``step`` of ``epoch``: a pure function of its indices and its place."""
         from asgpose.datasets.batch_augment import augment_batch, batch_seed
+        from asgpose.face_points import AFLW21_FLIP
 
         imgs, R = self.pack.gather(indices)
         g = torch.Generator().manual_seed(batch_seed(self.seed, epoch, self.rank, step))
-        return augment_batch(torch.from_numpy(imgs), torch.from_numpy(R), self.size, self.aug, g)
+        if not self.points:
+            return augment_batch(torch.from_numpy(imgs), torch.from_numpy(R), self.size,
+                                 self.aug, g)
+        pts = torch.from_numpy(self.pack.gather_points(indices))
+        return augment_batch(torch.from_numpy(imgs), torch.from_numpy(R), self.size, self.aug,
+                             g, points=pts, flip_perm=AFLW21_FLIP)
 
     def epoch(self, epoch: int, indices: SkipSampler, first_step: int
               ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
@@ -199,10 +208,27 @@ def build_batches(cfg: Config, rank: int = 0, world: int = 1, pin: bool = False,
     """The batch source that ``data.pipeline`` asks for ("auto": packed when the records can
     be packed). Rank 0 packs; the other ranks wait, then open the pack."""
     from asgpose.datasets import packed
+    from asgpose.face_points import AFLW21_NAMES
 
     mode = cfg.data.pipeline
     records = train_records(cfg)
     batch = int(cfg.train.batch_size)
+    n_points = int(cfg.model.get("landmarks", 0) or 0)
+    if n_points:
+        # The flip re-orders the points by AFLW21_FLIP, so only the renders' 21 points fit.
+        if n_points != len(AFLW21_NAMES):
+            raise ConfigError(f"model.landmarks: {n_points}; the renders' face points are "
+                              f"{len(AFLW21_NAMES)}")
+        missing = sum(r.points is None for r in records)
+        if missing:
+            raise ConfigError(f"model.landmarks needs face points, and {missing} of "
+                              f"{len(records)} training images have none (renders from "
+                              "before points.npy: render them again)")
+        if any(r.points.shape[0] != n_points for r in records):
+            raise ConfigError(f"model.landmarks: the face points are not {n_points} per image")
+        if mode == "sample":
+            raise ConfigError("model.landmarks needs data.pipeline batch or auto (the "
+                              "per-sample pipeline does not carry face points)")
     if mode in ("auto", "batch"):
         try:
             packed.check_packable(records)
@@ -211,6 +237,8 @@ def build_batches(cfg: Config, rank: int = 0, world: int = 1, pin: bool = False,
                 raise ConfigError(f"data.pipeline batch: {e}") from e
             mode = "sample"
     if mode == "sample":
+        if n_points:
+            raise ConfigError("model.landmarks needs packable renders (data.pipeline batch)")
         return SampleBatches(build_train_dataset(cfg, records), int(cfg.seed), batch,
                              int(cfg.data.num_workers), pin)
     folder = pack_folder(cfg)
@@ -235,7 +263,7 @@ def build_batches(cfg: Config, rank: int = 0, world: int = 1, pin: bool = False,
     if rank != 0:
         pack = packed.open_pack(folder)
     return PackedBatches(pack, int(cfg.model["input_size"]), augment_config(cfg.data.aug),
-                         int(cfg.seed), batch, rank)
+                         int(cfg.seed), batch, rank, points=bool(n_points))
 
 
 # ----------------------------------------------------------------------------- one step
@@ -254,7 +282,8 @@ class TrainStep:
         self.model, self.net, self.optimizer = model, net, optimizer
         self.device, self.precision, self.ema, self.scheduler = device, prec, ema, scheduler
 
-    def __call__(self, x: torch.Tensor, R: torch.Tensor) -> dict[str, torch.Tensor]:
+    def __call__(self, x: torch.Tensor, R: torch.Tensor, points: torch.Tensor | None = None
+                 ) -> dict[str, torch.Tensor]:
         x = x.to(self.device, non_blocking=True)
         if self.precision.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
@@ -264,7 +293,10 @@ class TrainStep:
             outputs = self.net(x)
         # The loss (softmax, KL, normalisations) runs in float32.
         outputs = {k: v.float() for k, v in outputs.items()}
-        losses = self.model.loss(outputs, R)
+        if points is None:
+            losses = self.model.loss(outputs, R)
+        else:
+            losses = self.model.loss(outputs, R, points.to(self.device, non_blocking=True))
         self.optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         self.optimizer.step()
@@ -512,8 +544,8 @@ def train(cfg: dict[str, Any] | Config, out_dir: str | Path, resume: bool = Fals
                 bar = tqdm(total=steps_per_epoch, initial=first_step, unit="step",
                            desc=f"epoch {epoch + 1}/{t.epochs}", dynamic_ncols=True)
             t_epoch = time.perf_counter()
-            for x, R in batches.epoch(epoch, sampler, first_step):
-                losses = step_fn(x, R)
+            for batch_data in batches.epoch(epoch, sampler, first_step):
+                losses = step_fn(*batch_data)
                 # Summed on the device: no host sync per step.
                 for k, v in losses.items():
                     run_sum[k] = run_sum[k] + v.detach() if k in run_sum else v.detach().clone()

@@ -174,6 +174,9 @@ def model_metadata(model: nn.Module, names: tuple[str, ...], data_license: str =
     from asgpose import preprocess
 
     cfg = dict(model.config)
+    # The file holds no landmark head (the export drops it): its config must not ask for one.
+    cfg.pop("landmarks", None)
+    cfg.pop("landmark_weight", None)
     meta = preprocess.metadata(int(cfg["input_size"]))
     name = str(cfg.get("name", "unknown"))
     if cfg.get("backbone"):

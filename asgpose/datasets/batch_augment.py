@@ -17,6 +17,8 @@ Every random draw comes from the ``torch.Generator`` passed in; seed it from
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 
@@ -87,15 +89,45 @@ def gaussian_blur(x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
     return torch.matmul(torch.matmul(kv, x), kh.transpose(-1, -2))
 
 
+def points_to_output(points: torch.Tensor, theta: torch.Tensor, in_hw: tuple[int, int]
+                     ) -> torch.Tensor:
+    """Input-image pixels ``(B, K, 2)`` -> where the warp by ``theta`` ``(B, 2, 3)`` puts
+    them, in the output's normalised coordinates ``(B, K, 2)``: ``-1`` and ``1`` are the
+    output's outer pixel edges (``align_corners=False``), whatever its size.
+
+    ``affine_grid`` maps an output point ``u`` to the input point ``A u + c`` (normalised);
+    the inverse takes a point the other way. Pixel ``j``'s centre is at ``(2 j + 1) / W - 1``.
+    """
+    h, w = in_hw
+    scale = torch.tensor([2.0 / w, 2.0 / h], dtype=points.dtype)
+    u_in = (points + 0.5) * scale - 1.0
+    A, c = theta[:, :, :2].to(points.dtype), theta[:, :, 2].to(points.dtype)
+    return torch.linalg.solve(A, (u_in - c[:, None, :]).transpose(1, 2)).transpose(1, 2)
+
+
+def normalised_to_pixels(u: torch.Tensor, size: int) -> torch.Tensor:
+    """Normalised output coordinates ``(..., 2)`` -> pixels of a ``size`` square image
+    (centre of pixel ``j`` at ``j``), the inverse of :func:`points_to_output`'s convention."""
+    return (u + 1.0) * (0.5 * size) - 0.5
+
+
 def augment_batch(images: torch.Tensor, R: torch.Tensor, size: int,
-                  cfg: AugmentConfig | None, generator: torch.Generator
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
+                  cfg: AugmentConfig | None, generator: torch.Generator,
+                  points: torch.Tensor | None = None, flip_perm: Sequence[int] | None = None,
+                  ) -> tuple[torch.Tensor, ...]:
     """Augmented network input of a batch of whole-image crops.
 
     ``images``: ``(B, H, W, 3)`` uint8 BGR; ``R``: ``(B, 3, 3)``. Returns ``x`` ``(B, 3, size,
     size)`` float32, normalised as :func:`asgpose.preprocess.to_input` (RGB, ImageNet
     statistics), and the labels of the augmented images. ``cfg`` None: no augmentation (a
     resize to ``size`` when needed).
+
+    ``points``: ``(B, K, 3)`` face points ``(x, y, visible)`` in input pixels; when given, a
+    third output ``(B, K, 3)`` holds them in the augmented image's normalised coordinates
+    (:func:`points_to_output`), with the visible flag kept. A mirrored image swaps the face's
+    sides, so its points are re-ordered by ``flip_perm`` (required with ``cfg.flip``: the
+    index of each point's mirror twin, e.g. :data:`asgpose.synth.mesh.AFLW21_FLIP`). The
+    points take no random draw: the images and labels are those of the call without them.
 
     Every draw is made for the whole batch, in a fixed order, whether or not an op applies,
     so the draws of one image do not depend on the others'; the ops then run on the images
@@ -106,19 +138,28 @@ def augment_batch(images: torch.Tensor, R: torch.Tensor, size: int,
     x = images.permute(0, 3, 1, 2).index_select(1, _BGR_TO_RGB).float()
     R = R.float()
     if cfg is None:
+        theta = crop_theta(torch.ones(b), torch.zeros(b), torch.zeros(b),
+                           torch.zeros(b, dtype=torch.bool), (h, w), size)
         if (h, w) != (size, size):
-            theta = crop_theta(torch.ones(b), torch.zeros(b), torch.zeros(b),
-                               torch.zeros(b, dtype=torch.bool), (h, w), size)
             x = _quantise(_warp(x, theta, size))
-        return _normalise_(x), R
+        out = (_normalise_(x), R)
+        return out if points is None else (*out, _moved_points(points, theta, (h, w)))
+    if points is not None and cfg.flip and flip_perm is None:
+        raise ValueError("flipped face points need flip_perm (each point's mirror twin)")
     g = generator
     zoom = _uniform(b, *cfg.zoom, g)
     dx = _uniform(b, -cfg.shift, cfg.shift, g)
     dy = _uniform(b, -cfg.shift, cfg.shift, g)
     flip = (torch.rand(b, generator=g) < 0.5) if cfg.flip else torch.zeros(b, dtype=torch.bool)
-    x = _quantise(_warp(x, crop_theta(zoom, dx, dy, flip, (h, w), size), size))
+    theta = crop_theta(zoom, dx, dy, flip, (h, w), size)
+    x = _quantise(_warp(x, theta, size))
     if cfg.flip:
         R = torch.where(flip[:, None, None], _FLIP @ R @ _FLIP, R)
+    if points is not None:
+        points = _moved_points(points, theta, (h, w))
+        if cfg.flip:
+            perm = torch.as_tensor(list(flip_perm), dtype=torch.long)
+            points = torch.where(flip[:, None, None], points[:, perm], points)
 
     # Colour jitter: per-channel gain, saturation, contrast, brightness (augment.color_jitter).
     on = torch.rand(b, generator=g) < cfg.jitter_p
@@ -150,7 +191,15 @@ def augment_batch(images: torch.Tensor, R: torch.Tensor, size: int,
     if len(i):
         noise = torch.randn((len(i), *x.shape[1:]), generator=g)
         x[i] = _quantise(noise.mul_(std[i, None, None, None]).add_(x[i]))
-    return _normalise_(x), R
+    return (_normalise_(x), R) if points is None else (_normalise_(x), R, points)
+
+
+def _moved_points(points: torch.Tensor, theta: torch.Tensor, in_hw: tuple[int, int]
+                  ) -> torch.Tensor:
+    """``(B, K, 3)`` pixels + visible -> normalised output coordinates + visible."""
+    p = points.double()
+    xy = points_to_output(p[..., :2], theta.double(), in_hw)
+    return torch.cat([xy, p[..., 2:3]], dim=-1).float()
 
 
 def _warp(x: torch.Tensor, theta: torch.Tensor, size: int) -> torch.Tensor:
@@ -175,4 +224,5 @@ def batch_seed(seed: int, epoch: int, rank: int, step: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, rank, step, 0xBA7C]).generate_state(1)[0])
 
 
-__all__ = ["augment_batch", "batch_seed", "crop_theta", "gaussian_blur"]
+__all__ = ["augment_batch", "batch_seed", "crop_theta", "gaussian_blur", "normalised_to_pixels",
+           "points_to_output"]

@@ -3,6 +3,8 @@
 Columns: ``image`` (path relative to the CSV) and either ``pitch,yaw,roll`` (degrees, project
 convention) or ``r00,r01,...,r22`` (the pose matrix row by row); optional ``x0,y0,x1,y1`` crop
 box in image pixels (all four or none; empty cells: no box). Extra columns are ignored.
+An optional ``points.npy`` beside a CSV holds its rows' face points, ``(n, K, 3)`` float32
+``(x, y, visible)`` in image pixels, in row order (``asgpose synth`` writes one per shard).
 
 ``root`` may be a CSV file, a folder with ``labels.csv``, or a folder of shard sub-folders each
 holding a ``labels.csv`` (read in sorted order).
@@ -11,6 +13,7 @@ holding a ``labels.csv`` (read in sorted order).
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +25,7 @@ LABELS_NAME = "labels.csv"
 EULER_COLUMNS = ("pitch", "yaw", "roll")
 MATRIX_COLUMNS = tuple(f"r{i}{j}" for i in range(3) for j in range(3))
 BOX_COLUMNS = ("x0", "y0", "x1", "y1")
+POINTS_NAME = "points.npy"
 
 
 def find_label_files(root: Path) -> list[Path]:
@@ -80,7 +84,22 @@ def read_csv_file(
                 PoseRecord(path.parent / rel, R, yaw, box, name_prefix + Path(rel).as_posix())
             )
             angles.append(ang)
-    return recs, angles
+    return _with_points(recs, path.parent / POINTS_NAME), angles
+
+
+def _with_points(recs: list[PoseRecord], path: Path) -> list[PoseRecord]:
+    """``recs`` with the rows of ``path`` (:data:`POINTS_NAME`) as their ``points``, when the
+    file exists."""
+    if not path.is_file():
+        return recs
+    try:
+        pts = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: unreadable face points ({e})") from None
+    if pts.ndim != 3 or pts.shape[0] != len(recs) or pts.shape[2] != 3:
+        raise ValueError(f"{path}: face points of shape {pts.shape}, expected "
+                         f"({len(recs)}, K, 3) for the CSV's rows")
+    return [replace(r, points=p) for r, p in zip(recs, pts.astype(np.float32), strict=True)]
 
 
 def read_csv_dataset(root: Path | str, max_abs_deg: float | None = None) -> list[PoseRecord]:

@@ -11,6 +11,7 @@ A pack folder::
 
     PACK/images.u8      the crops, in record order
     PACK/labels.npy     (N, 3, 3) float32 rotations
+    PACK/points.npy     (N, K, 3) float32 face points (x, y, visible), when every record has them
     PACK/meta.json      n, height, width, version and the records' fingerprint; written last
 
 A pack whose fingerprint differs from the records it is asked for is rebuilt; an interrupted
@@ -33,7 +34,7 @@ from asgpose.atomic import atomic_path, write_text_atomic
 from asgpose.datasets.records import PoseRecord, load_image
 
 PACK_VERSION = 1
-IMAGES, LABELS, META = "images.u8", "labels.npy", "meta.json"
+IMAGES, LABELS, POINTS, META = "images.u8", "labels.npy", "points.npy", "meta.json"
 
 
 class NotPackable(ValueError):
@@ -51,6 +52,8 @@ def fingerprint(records: Sequence[PoseRecord]) -> str:
             size = -1
         h.update(f"{Path(r.image).as_posix()}\0{r.index}\0{size}\n".encode())
         h.update(np.asarray(r.R, np.float32).tobytes() if r.R is not None else b"none")
+        if r.points is not None:  # absent points hash as before: old packs stay current
+            h.update(np.asarray(r.points, np.float32).tobytes())
     return h.hexdigest()
 
 
@@ -70,11 +73,12 @@ def check_packable(records: Sequence[PoseRecord]) -> tuple[int, int]:
 @dataclass(frozen=True)
 class PackedImages:
     """An opened pack. ``images``: read-only ``(N, H, W, 3)`` uint8 memmap; ``labels``:
-    ``(N, 3, 3)`` float32."""
+    ``(N, 3, 3)`` float32; ``points``: ``(N, K, 3)`` float32 face points, or None."""
 
     root: Path
     images: np.ndarray
     labels: np.ndarray
+    points: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.images.shape[0])
@@ -88,6 +92,12 @@ class PackedImages:
         out[order] = self.images[idx[order]]
         return out, self.labels[idx]
 
+    def gather_points(self, indices: Sequence[int]) -> np.ndarray:
+        """``(B, K, 3)`` face points of ``indices``; ValueError when the pack has none."""
+        if self.points is None:
+            raise ValueError(f"the pack {self.root} holds no face points (its records had none)")
+        return self.points[np.asarray(indices, dtype=np.int64)]
+
 
 def open_pack(root: str | Path) -> PackedImages:
     root = Path(root)
@@ -95,7 +105,8 @@ def open_pack(root: str | Path) -> PackedImages:
     shape = (int(meta["n"]), int(meta["height"]), int(meta["width"]), 3)
     images = np.memmap(root / IMAGES, dtype=np.uint8, mode="r", shape=shape)
     labels = np.load(root / LABELS)
-    return PackedImages(root, images, labels)
+    points = np.load(root / POINTS) if meta.get("points") else None
+    return PackedImages(root, images, labels, points)
 
 
 def pack_is_current(root: str | Path, fp: str) -> bool:
@@ -144,7 +155,17 @@ def pack_records(records: Sequence[PoseRecord], root: str | Path, threads: int =
     with atomic_path(root / LABELS) as tmp:
         with open(tmp, "wb") as f:
             np.save(f, labels)
+    has_points = all(r.points is not None for r in records)
+    (root / POINTS).unlink(missing_ok=True)
+    if has_points:
+        try:
+            points = np.stack([np.asarray(r.points, np.float32) for r in records])
+        except ValueError:
+            raise NotPackable("records with different numbers of face points") from None
+        with atomic_path(root / POINTS) as tmp, open(tmp, "wb") as f:
+            np.save(f, points)
     # meta.json last: a pack with it is complete.
     write_text_atomic(root / META, json.dumps({
-        "version": PACK_VERSION, "n": n, "height": h, "width": w, "fingerprint": fp}) + "\n")
+        "version": PACK_VERSION, "n": n, "height": h, "width": w, "fingerprint": fp,
+        "points": has_points}) + "\n")
     return open_pack(root)

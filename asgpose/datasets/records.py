@@ -30,6 +30,8 @@ class PoseRecord:
     pixels, None when the whole image is the crop. ``name``: a stable id, unique in a dataset.
     ``peer_deg``: a peer model's ``(pitch, yaw, roll)`` estimate where the source ships one
     (aflw-yaw-val's ``peer_mediapipe_pose.csv``): not a label, for bias checks only.
+    ``points``: ``(K, 3)`` face points ``(x, y, visible)`` in image pixels where the source has
+    them (renders: the 21 AFLW-like points, :data:`asgpose.synth.mesh.AFLW21_NAMES`).
     """
 
     image: Path
@@ -39,6 +41,7 @@ class PoseRecord:
     name: str
     index: int | None = None
     peer_deg: np.ndarray | None = None
+    points: np.ndarray | None = None
 
     @property
     def euler_deg(self) -> np.ndarray | None:

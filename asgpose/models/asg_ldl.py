@@ -58,13 +58,20 @@ class ASGLDL(PoseModel):
         temperature: target ``p ~ G^(1/T)``; 1 is the paper's ``G / sum G``.
         alpha: weight of the MSE term.
         prior_weight: weight of the log-normal prior on ``lam, eta`` (adaptive only).
+        landmarks: ``K`` > 0 adds an auxiliary head, ``Linear(C, 2 K)``, that regresses the
+            face points' normalised image coordinates (``points`` ``(B, K, 2)``; see
+            :func:`asgpose.datasets.batch_augment.points_to_output`). It shapes the features
+            through its loss only: the export drops it and the pose does not read it.
+        landmark_weight: weight of its loss, a smooth-L1 on the coordinates (``beta`` 0.02,
+            about 1.3 px at 128 px), averaged over the points.
     """
 
     def __init__(self, backbone: str = "resnet18", input_size: int = 224,
                  pretrained: str | None = None, lattice_size: int = DEFAULT_SIZE,
                  target: str = "asg", adaptive: bool = True, lam: float = 10.0,
                  eta: float = 10.0, lambda_min: float = 1.0, temperature: float = 1.0,
-                 alpha: float = 0.2, prior_weight: float = 0.01):
+                 alpha: float = 0.2, prior_weight: float = 0.01, landmarks: int = 0,
+                 landmark_weight: float = 1.0):
         super().__init__()
         if target not in asgf.TARGET_KINDS:
             raise ValueError(f"unknown target {target!r}; expected one of {asgf.TARGET_KINDS}")
@@ -82,12 +89,23 @@ class ASGLDL(PoseModel):
             "temperature": float(temperature), "alpha": float(alpha),
             "prior_weight": float(prior_weight),
         }
+        if landmarks:
+            # Only when used: configs of files without the head stay as they were.
+            self.config.update(landmarks=int(landmarks), landmark_weight=float(landmark_weight))
         self.m = int(lattice_size)
         self.target = target
         self.adaptive = bool(adaptive)
         self.lambda_min = float(lambda_min)
         self.backbone = build_backbone(backbone, pretrained)
         self.head = nn.Linear(self.backbone.out_features, 3 * (self.m + 2))
+        self.n_points = int(landmarks)
+        self.landmark_head = (nn.Linear(self.backbone.out_features, 2 * self.n_points)
+                              if self.n_points else None)
+        if self.landmark_head is not None:
+            # Zero weights: no gradient reaches a warm-started backbone until the head has
+            # learnt something, so the first steps do not shake the pose features.
+            nn.init.zeros_(self.landmark_head.weight)
+            nn.init.zeros_(self.landmark_head.bias)
         self.register_buffer("lattice", asgf.fibonacci_lattice(self.m), persistent=False)
         self.register_buffer("fixed_params", torch.tensor([[lam, eta]], dtype=torch.float32),
                              persistent=False)
@@ -118,7 +136,10 @@ class ASGLDL(PoseModel):
         # The head, softmax and expectation stay float32 under bf16 autocast: the expected
         # vector is an average of 600 lattice points, which bf16 rounds to ~0.3 degrees.
         with torch.autocast(device_type=x.device.type, enabled=False):
-            return self._heads(feat.float())
+            out = self._heads(feat.float())
+            if self.landmark_head is not None:
+                out["points"] = self.landmark_head(feat.float()).view(-1, self.n_points, 2)
+            return out
 
     def _heads(self, feat: torch.Tensor) -> dict[str, torch.Tensor]:
         out = self.head(feat)
@@ -139,9 +160,11 @@ class ASGLDL(PoseModel):
             "probs": torch.stack(probs, dim=1),
         }
 
-    def loss(self, outputs: dict[str, torch.Tensor],
-             R_true: torch.Tensor) -> dict[str, torch.Tensor]:
-        """-> ``total``, ``kl``, ``mse`` (and ``prior`` when it is active)."""
+    def loss(self, outputs: dict[str, torch.Tensor], R_true: torch.Tensor,
+             points: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """-> ``total``, ``kl``, ``mse`` (and ``prior`` when it is active, ``points`` when the
+        landmark head is). ``points``: ``(B, K, 3)`` true normalised coordinates + visible
+        flag (the flag is not used: hidden points have exact positions too)."""
         cfg = self.config
         R_true = R_true.to(outputs["matrix"].dtype)
         params = outputs["asg"]
@@ -156,4 +179,11 @@ class ASGLDL(PoseModel):
             prior = asgf.log_normal_prior(params, self.fixed_params[0])
             total = total + cfg["prior_weight"] * prior
             parts["prior"] = prior
+        if self.landmark_head is not None:
+            if points is None:
+                raise ValueError("the landmark head needs the face points of the batch")
+            lm = F.smooth_l1_loss(outputs["points"], points[..., :2].to(outputs["points"].dtype),
+                                  beta=0.02)
+            total = total + cfg["landmark_weight"] * lm
+            parts["points"] = lm
         return {"total": total, **parts}

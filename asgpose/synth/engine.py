@@ -11,6 +11,7 @@ Dataset on disk (``write_dataset``)::
 
     OUT/manifest.json                  n, seed, split, size, version, assets hash, shards
     OUT/shard_00000/000000000.jpg ...  n_per_shard crops (S x S JPEG)
+    OUT/shard_00000/points.npy         (n_per_shard, 21, 3) face points x, y, visible
     OUT/shard_00000/labels.csv         the generic CSV of docs/ARCHITECTURE.md plus extras
 
 A shard is complete when its ``labels.csv`` exists: the folder is built as ``shard_XXXXX.tmp``,
@@ -34,7 +35,8 @@ import cv2
 import numpy as np
 
 from asgpose import crop, geometry
-from asgpose.atomic import csv_text, write_text_atomic
+from asgpose.atomic import atomic_path, csv_text, write_text_atomic
+from asgpose.datasets.csvfolder import POINTS_NAME
 from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
@@ -169,6 +171,9 @@ class Sample:
     R: np.ndarray  #: (3, 3) label, project convention
     angles: np.ndarray  #: (3,) pitch, yaw, roll degrees; euler_deg_to_matrix(angles) == R
     meta: dict = field(default_factory=dict)
+    #: (21, 3) float32 AFLW21-like face points in ``image`` pixels: x, y (exact projections,
+    #: hidden or not) and 1 where an annotator would see the point, else 0. None: not known.
+    points: np.ndarray | None = None
 
 
 #: The framing box is never smaller than this fraction of the frontal face-point box: at extreme
@@ -282,7 +287,15 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     meta = {"index": int(index), "seed": int(seed), "split": split, "identity": identity,
             "framing": framing, "occluder": occ, "look": info.get("look", "color"),
             "head": getattr(inst, "name", "")}
-    return Sample(image=np.ascontiguousarray(img), R=res.R, angles=np.asarray(angles), meta=meta)
+    return Sample(image=np.ascontiguousarray(img), R=res.R, angles=np.asarray(angles), meta=meta,
+                  points=face_point_labels(res.face_points_all_2d, res.face_points_2d))
+
+
+def face_point_labels(all_2d: np.ndarray, marked_2d: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` float32 rows ``(x, y, visible)``: the exact projections ``all_2d`` ``(K, 2)``
+    and 1 where the annotator's points ``marked_2d`` ``(K, 2)`` (NaN when hidden) have one."""
+    vis = np.isfinite(marked_2d).all(axis=1)
+    return np.concatenate([all_2d, vis[:, None]], axis=1).astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------
@@ -342,6 +355,12 @@ def _init_worker(assets: str | None, threads: int = 1, version: str = VERSION) -
         load_assets(str(assets))
 
 
+#: The shard file of the rows' face points (:class:`Sample`'s ``points``), ``(n, 21, 3)``
+#: float32 in row order; a sidecar, so labels.csv stays the generic CSV.
+POINTS_FILE = POINTS_NAME
+POINTS_KEY = "_points"
+
+
 def _render_chunk(task: tuple) -> list[dict]:
     """Render indices [start, stop) into the shard's temporary folder. -> CSV rows."""
     start, stop, seed, split, size, tmp_dir, quality = task
@@ -353,7 +372,8 @@ def _render_chunk(task: tuple) -> list[dict]:
         if not ok:
             raise RuntimeError(f"could not encode sample {i}")
         (Path(tmp_dir) / image_name(i)).write_bytes(buf.tobytes())
-        rows.append(label_row(s))
+        # The face points travel with the row to the shard's points.npy, not into the CSV.
+        rows.append({**label_row(s), POINTS_KEY: s.points})
     return rows
 
 
@@ -434,6 +454,9 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
         if pending[k] == 0:
             tmp = out / (shard_name(k) + ".tmp")
             shard_rows = sorted(rows.pop(k), key=lambda x: int(x["index"]))
+            points = np.stack([r.pop(POINTS_KEY) for r in shard_rows])
+            with atomic_path(tmp / POINTS_FILE) as part, open(part, "wb") as f:
+                np.save(f, points)
             # labels.csv appears last, after the folder got its final name: a shard folder
             # with labels.csv is complete, whatever moment a crash happened at.
             write_text_atomic(tmp / "labels.csv.part", csv_text(shard_rows, CSV_FIELDS))

@@ -11,21 +11,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from asgpose.face_points import AFLW21_FLIP, AFLW21_NAMES  # noqa: F401 - re-exported for synth
+
 #: Named landmarks every head labels (right/left are the subject's).
 LANDMARK_NAMES = (
     "head_center", "nose_tip", "right_eye_outer", "right_eye_inner", "left_eye_inner",
     "left_eye_outer", "mouth_right", "mouth_left", "chin",
 )
 
-#: AFLW-like 21 face points (the subject's right/left), the set whose visible box frames a crop.
-AFLW21_NAMES = (
-    "right_brow_outer", "right_brow_center", "right_brow_inner",
-    "left_brow_inner", "left_brow_center", "left_brow_outer",
-    "right_eye_outer", "right_eye_center", "right_eye_inner",
-    "left_eye_inner", "left_eye_center", "left_eye_outer",
-    "right_ear", "nose_right", "nose_tip", "nose_left", "left_ear",
-    "mouth_right", "mouth_center", "mouth_left", "chin",
-)
 
 
 @dataclass

@@ -50,6 +50,9 @@ class RenderResult:
     Q: np.ndarray  #: (3, 3) rendered orientation in the camera frame
     t: np.ndarray  #: (3,) head centre in the camera frame
     camera: Camera  #: camera of ``image``
+    #: (21, 2) the same points projected whether visible or not: the exact vertex projections
+    #: that a landmark head learns (a hidden point still has a place under the skin or hair).
+    face_points_all_2d: np.ndarray | None = None
 
     @property
     def mask(self) -> np.ndarray:
@@ -323,6 +326,7 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
         color = cv2.resize(color, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         alpha = cv2.resize(alpha, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
     image = _composite(color, alpha, background)
+    all_pts = cam.project(verts[instance.face_points].astype(np.float64))
 
     names = list(instance.landmarks)
     ids = [instance.landmarks[k] for k in names]
@@ -334,7 +338,8 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     box = np.r_[pts[vis].min(axis=0), pts[vis].max(axis=0)] if vis.any() else np.full(4, np.nan)
     return RenderResult(image=image, alpha=alpha, landmarks_2d=lm, face_points_2d=pts,
                         head_center_2d=cam.project(t), face_box=box,
-                        R=apparent_pose(Q, t, cam.ortho), Q=Q, t=t, camera=cam)
+                        R=apparent_pose(Q, t, cam.ortho), Q=Q, t=t, camera=cam,
+                        face_points_all_2d=all_pts)
 
 
 def _lit_params(params: np.ndarray, lighting: Lighting) -> np.ndarray:

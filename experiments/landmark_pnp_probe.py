@@ -1,0 +1,153 @@
+"""How good a second, geometric pose from a landmark head would be (issue 23, item 3).
+
+A checkpoint trained with ``model.landmarks: 21`` predicts the renders' 21 face points. This
+probe fits them to a 3-D template of those points (weak perspective: a scaled rotation plus a
+shift, the orthographic Procrustes / PnP of a crop) and compares, on real validation only:
+
+- the ASG-LDL pose (the network's expected vectors, T = 1, no flip);
+- the landmark pose (the fit);
+- their fusion (the nearest rotation of the two matrices' weighted sum).
+
+The template comes from renders only: the mean shape that best explains the synthetic val
+crops' exact point projections under their true rotations (alternating least squares). No
+real image fits anything; the real figures compare the three poses.
+
+    python experiments/landmark_pnp_probe.py RUN/best.pt --synth-val WORK/synth/val_v8p_128 \
+        --real ../shared/data/aflw-yaw-val [--limit N] [--weights 0.25,0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+#: Image points follow ``s (F R^T F X)[:2] + c`` for a label ``R`` (the project's convention,
+#: docs/CONVENTIONS.md: ``X = s R^T X_model + t`` with the model's y up and the image's down).
+_F = np.diag([1.0, -1.0, 1.0])
+
+
+def label_to_view(R: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` label -> the rotation that turns template points into the image's
+    frame, ``F R^T F``; its own inverse."""
+    return _F @ np.swapaxes(R, -1, -2) @ _F
+
+
+def weak_perspective_fit(u: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """Points ``u`` ``(K, 2)`` seen as ``s A X + c`` -> ``R`` ``(3, 3)`` (rows: ``A``'s two and
+    their cross product), ``s`` and the residual ``(K, 2)``. ``X`` ``(K, 3)``."""
+    uc, Xc = u - u.mean(0), X - X.mean(0)
+    M = np.linalg.lstsq(Xc, uc, rcond=None)[0].T  # (2, 3): uc ~ Xc M^T
+    U, S, Vt = np.linalg.svd(M, full_matrices=False)
+    A = U @ Vt
+    s = float(S.mean())
+    R = np.vstack([A, np.cross(A[0], A[1])])
+    return R, s, uc - s * Xc @ A.T
+
+
+def fit_template(u: np.ndarray, R: np.ndarray, iters: int = 30) -> tuple[np.ndarray, float]:
+    """The shape ``X`` ``(K, 3)`` with ``u_n ~ s_n R_n[:2] X + c_n`` over samples ``u``
+    ``(N, K, 2)``, rotations ``R`` ``(N, 3, 3)``; -> ``X`` and the RMS residual."""
+    n, k, _ = u.shape
+    A = R[:, :2, :]  # (N, 2, 3)
+    uc = u - u.mean(1, keepdims=True)
+    s = np.full(n, float(np.sqrt((uc ** 2).sum((1, 2)).mean() / k)))
+    X = np.zeros((k, 3))
+    for _ in range(iters):
+        # X given s: stack s_n A_n X_c = uc_n for all n (one 3x3 normal system per point).
+        G = np.einsum("n,nij,n,nil->jl", s, A, s, A)
+        B = np.einsum("n,nij,nki->kj", s, A, uc)
+        X = np.linalg.solve(G, B.T).T
+        X -= X.mean(0)
+        proj = np.einsum("nij,kj->nki", A, X)  # (N, K, 2)
+        s = (proj * uc).sum((1, 2)) / np.maximum((proj ** 2).sum((1, 2)), 1e-12)
+    res = uc - s[:, None, None] * np.einsum("nij,kj->nki", A, X)
+    return X, float(np.sqrt((res ** 2).sum(-1).mean()))
+
+
+class PointsPredictor:
+    """A torch model with the landmark head: ``predict`` returns the matrices and keeps the
+    points of each batch in ``points``."""
+
+    def __init__(self, model):
+        self.model, self.points = model.eval(), []
+        self.input_size = int(model.config["input_size"])
+
+    def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
+        from asgpose import preprocess
+
+        return preprocess.to_input(crops_bgr)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            out = self.model(torch.from_numpy(np.ascontiguousarray(x, np.float32)))
+        self.points.append(out["points"].float().numpy())
+        return out["matrix"].float().numpy()
+
+
+def fused(Ma: np.ndarray, Rl: np.ndarray, w: float) -> np.ndarray:
+    from asgpose import geometry
+
+    Ra = geometry.nearest_rotation(Ma)
+    return geometry.nearest_rotation((1 - w) * Ra + w * Rl)
+
+
+def main() -> None:
+    from asgpose import evaluate
+    from asgpose.datasets import read_dataset
+    from asgpose.models import load_checkpoint
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("--synth-val", required=True)
+    ap.add_argument("--real", required=True)
+    ap.add_argument("--limit", type=int, default=0)
+    ap.add_argument("--weights", default="0.25,0.5")
+    ap.add_argument("--json", default="")
+    a = ap.parse_args()
+
+    model, _ = load_checkpoint(a.checkpoint)
+    if "points" not in model(__import__("torch").zeros(1, 3, 128, 128)):
+        raise SystemExit("error: the checkpoint has no landmark head (model.landmarks)")
+    size = int(model.config["input_size"])
+    synth = read_dataset(a.synth_val, "csv")
+    u_true = np.stack([(2 * r.points[:, :2] + 1) / size - 1 for r in synth])
+    R_true = np.stack([r.R for r in synth])
+    X, rms = fit_template(u_true, label_to_view(R_true))
+    out: dict = {"template_rms_px": rms * size / 2}
+
+    pred = PointsPredictor(model)
+    M, found = evaluate.predict_records(pred, synth, size, progress=False)
+    up = np.concatenate(pred.points)
+    out["synth_point_error_px"] = float(np.linalg.norm(up - u_true, axis=-1).mean() * size / 2)
+    Rl = label_to_view(np.stack([weak_perspective_fit(p, X)[0] for p in up]))
+    out["synth_maev"] = {"asg": evaluate.summarize(synth, M, found)[0]["maev"],
+                         "landmarks": evaluate.summarize(synth, Rl, found)[0]["maev"]}
+
+    real = evaluate.read_dataset("aflw-yaw", a.real)
+    if a.limit:
+        real = real[:a.limit]
+    pred.points = []
+    Mr, fr = evaluate.predict_records(pred, real, size, progress=True)
+    upr = np.concatenate(pred.points)
+    Rlr = label_to_view(np.stack([weak_perspective_fit(p, X)[0] for p in upr]))
+    rows = {"asg": Mr, "landmarks": Rlr}
+    for w in (float(v) for v in a.weights.split(",") if v):
+        rows[f"fused_{w:g}"] = fused(Mr, Rlr, w)
+    for name, mats in rows.items():
+        s = evaluate.summarize(real, mats, fr)[0]
+        out[name] = {"yaw": s["yaw"], "bins": {b: v["yaw"] for b, v in s["bins"].items()},
+                     "peer": {k: s["peer"][k] for k in ("pitch_median", "pitch_mae",
+                                                         "roll_mae")} if s.get("peer") else None}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if a.json:
+        Path(a.json).write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
