@@ -102,6 +102,10 @@ class TrainConfig:
     #: its initializers, asgpose.models.onnx_weights) or of a ``.pt`` checkpoint, for the
     #: same architecture as ``model``. None: from scratch (or ``model.pretrained``).
     init_from: str | None = None
+    #: With an ``.onnx`` ``init_from``: rebuild its folded BatchNorms from a batch of training
+    #: images (asgpose.models.onnx_weights.calibrate_batchnorm), so that training starts from
+    #: the file's function instead of renormalising it. False: as recipes up to v12 ran.
+    init_bn_calibration: bool = False
 
 
 @dataclass(frozen=True)
@@ -276,6 +280,9 @@ def _check_train(t: TrainConfig) -> None:
             raise ConfigError(f"train.{k} must be true, false or auto, got {v!r}")
     if t.threads is not None and not _positive_int(t.threads):
         raise ConfigError(f"train.threads must be null or a positive integer, got {t.threads!r}")
+    if not isinstance(t.init_bn_calibration, bool):
+        raise ConfigError("train.init_bn_calibration must be true or false, got "
+                          f"{t.init_bn_calibration!r}")
     if t.init_from is not None and not isinstance(t.init_from, str):
         raise ConfigError(f"train.init_from must be a path or null, got {t.init_from!r}")
     every = t.checkpoint_every_steps

@@ -30,6 +30,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -58,6 +59,9 @@ from asgpose.config import (
 )
 from asgpose.ema import WeightEma
 from asgpose.sampling import EpochSeeded, SkipSampler, sample_seed
+
+#: Training images whose statistics rebuild a warm start's BatchNorms (init_bn_calibration).
+CALIBRATION_IMAGES = 256
 
 
 def cosine_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
@@ -140,6 +144,13 @@ class SampleBatches:
     def __len__(self) -> int:
         return len(self.dataset)
 
+    def calibration_input(self, n: int, seed: int) -> torch.Tensor:
+        """``(n, 3, S, S)`` augmented inputs of ``n`` images drawn with ``seed``."""
+        from torch.utils.data import default_collate
+
+        idx = np.random.default_rng(seed).choice(len(self), min(n, len(self)), replace=False)
+        return _split_batch(default_collate([self.dataset[int(i)] for i in idx]))[0]
+
     def epoch(self, epoch: int, indices: SkipSampler, first_step: int
               ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         self.dataset.set_epoch(epoch)
@@ -167,6 +178,11 @@ class PackedBatches:
 
     def __len__(self) -> int:
         return len(self.pack)
+
+    def calibration_input(self, n: int, seed: int) -> torch.Tensor:
+        """``(n, 3, S, S)`` augmented inputs of ``n`` images drawn with ``seed``."""
+        idx = np.random.default_rng(seed).choice(len(self), min(n, len(self)), replace=False)
+        return self.make(0, 0, sorted(int(i) for i in idx))[0]
 
     def make(self, epoch: int, step: int, indices: Sequence[int]
              ) -> tuple[torch.Tensor, ...]:
@@ -454,12 +470,25 @@ def train(cfg: dict[str, Any] | Config, out_dir: str | Path, resume: bool = Fals
         # The log is rebuilt from the checkpoint: lines of epochs after it are redone.
         write_text_atomic(log_path, "".join(json.dumps(h) + "\n" for h in state["history"]))
 
+    batches = build_batches(c, rank, world, pin=on_cuda, progress=progress and _is_main())
+    if (ckpt is None and t.init_from and t.init_bn_calibration
+            and Path(t.init_from).suffix.lower() == ".onnx"):
+        from asgpose.models.onnx_weights import calibrate_batchnorm
+
+        x_cal = batches.calibration_input(CALIBRATION_IMAGES, seed)
+        n_bn = calibrate_batchnorm(model, x_cal.to(device).float())
+        if ema is not None:  # the average starts from the calibrated weights
+            ema = WeightEma(model, float(t.ema_decay))
+        if _is_main():
+            print(f"warm start: {n_bn} BatchNorms calibrated on {len(x_cal)} training images",
+                  flush=True)
+
+    # After the calibration: DDP makes every rank start from rank 0's weights and buffers.
     net: nn.Module = model
     if world > 1:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if on_cuda else None)
 
-    batches = build_batches(c, rank, world, pin=on_cuda, progress=progress and _is_main())
     batch = int(t.batch_size)
     base_sampler = DistributedSampler(range(len(batches)), num_replicas=world, rank=rank,
                                       shuffle=True, seed=seed, drop_last=True)

@@ -239,3 +239,68 @@ def test_warm_start_from_onnx_and_a_mismatch_is_a_config_error(tmp_path):
     bad = cfgs.apply_overrides(cfg, ["model.backbone=resnet18"])
     with pytest.raises(cfgs.ConfigError, match="train.init_from: .*does not match"):
         tr.train(bad, tmp_path / "run2", progress=False, stop_at_step=1)
+
+
+def _trained_like(backbone: str, seed: int = 1):
+    """A model with non-trivial BatchNorm statistics and scales, as after training."""
+    model = _model(backbone, 32)
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.running_mean.copy_(torch.randn(mod.num_features, generator=g) * 0.2)
+                mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+                mod.weight.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+                mod.bias.copy_(torch.randn(mod.num_features, generator=g) * 0.1)
+    return model
+
+
+def test_calibrated_batchnorms_keep_the_files_function_in_train_mode_too(tmp_path):
+    """As read back, eval mode computes the file and train mode (batch statistics) does not;
+    calibrated on a batch, eval mode still computes the file and train mode on a batch like
+    it computes the file too."""
+    from asgpose.models.onnx_weights import calibrate_batchnorm, model_from_onnx
+
+    path = export_onnx(_trained_like("resnet18_half"), tmp_path / "m.onnx")
+    g = torch.Generator().manual_seed(2)
+    x_cal = torch.randn(64, 3, 32, 32, generator=g)
+    x = x_cal[:16]
+    back = model_from_onnx(path)
+    with torch.no_grad():
+        want = back.eval()(x)["matrix"]
+        raw_train = back.train()(x)["matrix"]
+    assert (raw_train - want).abs().max() > 0.05  # renormalised: another function
+    back = model_from_onnx(path)
+    n = calibrate_batchnorm(back, x_cal)
+    assert n == sum(isinstance(m, torch.nn.BatchNorm2d) for m in back.modules()) > 10
+    with torch.no_grad():
+        assert torch.allclose(back.eval()(x)["matrix"], want, atol=1e-4)
+        assert (back.train()(x_cal)["matrix"][:16] - want).abs().max() < 1e-3
+    # Not folded identities any more: a second calibration changes nothing.
+    before = {k: v.clone() for k, v in back.state_dict().items()}
+    assert calibrate_batchnorm(back, x_cal) == 0
+    assert all(torch.equal(before[k], v) for k, v in back.state_dict().items())
+
+
+def test_warm_start_with_calibration_starts_the_run_on_the_files_function(tmp_path):
+    from asgpose import config as cfgs
+    from asgpose import train as tr
+
+    path = export_onnx(_trained_like("resnet18_half"), tmp_path / "m.onnx")
+    write_csv_dataset(tmp_path / "d", n=8, size=32)
+    cfg = cfgs.apply_overrides(cfgs.DEFAULTS, [
+        f"data.train=[{{format: csv, root: {tmp_path / 'd'}}}]", "model.backbone=resnet18_half",
+        "model.input_size=32", "model.lattice_size=60", "batch_size=4", "epochs=1",
+        "amp=false", f"init_from={path}", "data.num_workers=0", "lr=0.000000000001",
+        "warmup_steps=0", "ema_decay=0"])
+    scales = {}
+    for on in (False, True):
+        run = tmp_path / f"run_{on}"
+        tr.train(cfgs.apply_overrides(cfg, [f"init_bn_calibration={str(on).lower()}"]), run,
+                 progress=False)  # 2 steps at lr ~0: the BatchNorm scales stay as they started
+        sd = torch.load(run / "last.pt", weights_only=True)["state_dict"]
+        scales[on] = torch.cat([v for k, v in sd.items() if k.endswith("bn1.weight")])
+    assert torch.allclose(scales[False], torch.ones_like(scales[False]), atol=1e-6)
+    assert (scales[True] - 1).abs().max() > 0.05  # sqrt(v + eps) of the images' statistics
+    with pytest.raises(cfgs.ConfigError, match="init_bn_calibration must be true or false"):
+        cfgs.parse(cfgs.apply_overrides(cfg, ["init_bn_calibration=3"]))

@@ -8,9 +8,15 @@ the convolution before it, so the file holds ``W' = W * g / sqrt(v + eps)`` and
 ``1 - eps``, scale 1): in eval mode the model computes what the file computes. The other
 initializers (the heads' linear layer) keep their parameter names.
 
-What cannot be recovered: the BatchNorm statistics and scales themselves. Training resumes
-with batch statistics, so the first steps move away from the file's function; a warm start,
-not a resume.
+What cannot be recovered: the BatchNorm statistics and scales themselves. Training normalises
+with batch statistics, so as loaded the first training step computes another function than
+the file's: recipe v12's fine-tune started 2-3 degrees of synthetic MAEV worse than its
+file and spent epochs recovering (docs/EXPERIMENTS.md, "Session 14").
+:func:`calibrate_batchnorm` rebuilds BatchNorms that a training step keeps on the file's
+function: each gets its input's statistics on a batch of training images as its running
+statistics and scale (``g = sqrt(v + eps)``, ``beta = m + b'``), which normalise and then
+undo the normalisation, so eval mode still computes ``W' x + b'`` exactly and train mode
+computes it up to the batch's own statistics.
 """
 
 from __future__ import annotations
@@ -89,6 +95,52 @@ def load_onnx_weights(model: nn.Module, path: str | Path) -> nn.Module:
                                            f"{tuple(sd[key].shape)}")
                 sd[key].copy_(torch.from_numpy(arr.copy()))
     return model
+
+
+def _is_folded_identity(bn: nn.BatchNorm2d) -> bool:
+    """A BatchNorm as :func:`load_onnx_weights` leaves it: scale 1, running mean 0, running
+    variance ``1 - eps`` (the affine map ``x + b'``)."""
+    return bool(torch.all(bn.weight == 1) and torch.all(bn.running_mean == 0)
+                and torch.allclose(bn.running_var, torch.full_like(bn.running_var, 1 - bn.eps)))
+
+
+@torch.no_grad()
+def calibrate_batchnorm(model: nn.Module, x: torch.Tensor) -> int:
+    """Give every folded-identity BatchNorm of ``model`` (see :func:`load_onnx_weights`) the
+    statistics of its input on the batch ``x`` ``(B, 3, S, S)``, keeping what it computes.
+
+    For an input ``y`` with per-channel mean ``m`` and variance ``v`` on the batch, and the
+    folded bias ``b'``: running mean ``m``, running variance ``v``, scale ``sqrt(v + eps)``,
+    bias ``m + b'``. Eval mode then computes ``(y - m) / sqrt(v + eps) * sqrt(v + eps) + m
+    + b' = y + b'`` as before; train mode normalises by the batch at hand, which is the same
+    on a batch like ``x``. One forward pass in eval mode, BatchNorms set in the order the
+    pass reaches them, so each sees the inputs of the model as the file computes it.
+    Returns how many BatchNorms were set; the model is left in eval mode.
+    """
+    done = []
+
+    def pre_hook(bn: nn.BatchNorm2d, args: tuple) -> None:
+        if not _is_folded_identity(bn):
+            return
+        y = args[0].float()
+        m = y.mean(dim=(0, 2, 3))
+        v = y.var(dim=(0, 2, 3), unbiased=False)
+        b = bn.bias.detach().clone()
+        bn.running_mean.copy_(m)
+        bn.running_var.copy_(v)
+        bn.weight.copy_(torch.sqrt(v + bn.eps))
+        bn.bias.copy_(m + b)
+        done.append(bn)
+
+    hooks = [m.register_forward_pre_hook(pre_hook) for m in model.modules()
+             if isinstance(m, nn.BatchNorm2d)]
+    try:
+        model.eval()
+        model(x)
+    finally:
+        for h in hooks:
+            h.remove()
+    return len(done)
 
 
 def model_config_from_onnx(path: str | Path) -> dict:
