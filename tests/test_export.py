@@ -194,14 +194,10 @@ def test_decode_temperature_and_flip_default_are_exported(tmp_path):
         export_onnx(q, tmp_path / "q.onnx", temperature=0.5)
 
 
-@pytest.mark.parametrize("backbone", ["resnet18_half", "resnet18"])
-def test_weights_read_back_from_onnx_compute_what_the_file_computes(backbone, tmp_path):
-    """BatchNorm is folded into the convolutions by the exporter; read back, the model in eval
-    mode matches the original (with non-trivial BatchNorm statistics) and the file."""
-    from asgpose.models.onnx_weights import model_from_onnx
-
+def _trained_like(backbone: str, seed: int = 1):
+    """A model with non-trivial BatchNorm statistics and scales, as after training."""
     model = _model(backbone, 32)
-    g = torch.Generator().manual_seed(1)
+    g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for mod in model.modules():
             if isinstance(mod, torch.nn.BatchNorm2d):
@@ -209,6 +205,17 @@ def test_weights_read_back_from_onnx_compute_what_the_file_computes(backbone, tm
                 mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
                 mod.weight.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
                 mod.bias.copy_(torch.randn(mod.num_features, generator=g) * 0.1)
+    return model
+
+
+@pytest.mark.parametrize("backbone", ["resnet18_half", "resnet18"])
+def test_weights_read_back_from_onnx_compute_what_the_file_computes(backbone, tmp_path):
+    """BatchNorm is folded into the convolutions by the exporter; read back, the model in eval
+    mode matches the original (with non-trivial BatchNorm statistics) and the file."""
+    from asgpose.models.onnx_weights import model_from_onnx
+
+    model = _trained_like(backbone)
+    g = torch.Generator().manual_seed(1)
     path = export_onnx(model, tmp_path / "m.onnx", data_license="CC0-1.0")
     back = model_from_onnx(path)
     assert back.config["backbone"] == backbone
@@ -239,20 +246,6 @@ def test_warm_start_from_onnx_and_a_mismatch_is_a_config_error(tmp_path):
     bad = cfgs.apply_overrides(cfg, ["model.backbone=resnet18"])
     with pytest.raises(cfgs.ConfigError, match="train.init_from: .*does not match"):
         tr.train(bad, tmp_path / "run2", progress=False, stop_at_step=1)
-
-
-def _trained_like(backbone: str, seed: int = 1):
-    """A model with non-trivial BatchNorm statistics and scales, as after training."""
-    model = _model(backbone, 32)
-    g = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for mod in model.modules():
-            if isinstance(mod, torch.nn.BatchNorm2d):
-                mod.running_mean.copy_(torch.randn(mod.num_features, generator=g) * 0.2)
-                mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
-                mod.weight.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
-                mod.bias.copy_(torch.randn(mod.num_features, generator=g) * 0.1)
-    return model
 
 
 def test_calibrated_batchnorms_keep_the_files_function_in_train_mode_too(tmp_path):
