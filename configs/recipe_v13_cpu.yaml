@@ -2,17 +2,19 @@
 # engine VERSION 8 renders (seed 0), with two changes:
 # - train.init_bn_calibration: the ONNX file's folded BatchNorms are rebuilt from 256
 #   training images (asgpose.models.onnx_weights.calibrate_batchnorm), so the fine-tune
-#   starts on the file's function instead of renormalising it (recipe v12 lost ~1.7 degrees
-#   of synthetic MAEV to that in its first epoch);
+#   starts on the file's function instead of renormalising it (without it, this fine-tune
+#   of recipe v12's file went from synthetic MAEV 5.93 to 7.65 in its first epoch; with it,
+#   to 6.23);
 # - model.landmarks: an auxiliary head regresses the renders' 21 face points (their
 #   points.npy) and is dropped at export.
+# NOT SHIPPED: as shipped (T 0.1, flip) real yaw 7.73 against recipe v12's 7.72 (the gate);
+# docs/EXPERIMENTS.md, "Session 14".
 # Run (session 14) as `experiments/landmark_head_ab.sh WORK 1 cal`, arm lmab_lm_1_cal, whose
 # data roots were synth/train_v8p_128 and synth/val_v8p_128: the renders of train_v8_128 and
 # val_v8_128 again (the same bytes), with the points.npy that the engine now writes. With the
-# shipped file as recipe v12's, from the repo alone:
-#   git show <this recipe's ship commit>~1:app/models/asgpose_default.onnx > $ASGPOSE_WORK/v12.onnx
+# shipped file being recipe v12's (sha256 4cb19fc1...), from the repo alone:
 #   CONFIG=configs/recipe_v13_cpu.yaml RUN_NAME=recipe_v13 DATA_TAG=v8 N_TRAIN=100000 \
-#     TRAIN_SET="train.init_from=$ASGPOSE_WORK/v12.onnx" scripts/train_default.sh start
+#     TRAIN_SET="train.init_from=$PWD/app/models/asgpose_default.onnx" scripts/train_default.sh start
 seed: 0
 model:
   name: asg

@@ -24,15 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-#: Image points follow ``s (F R^T F X)[:2] + c`` for a label ``R`` (the project's convention,
-#: docs/CONVENTIONS.md: ``X = s R^T X_model + t`` with the model's y up and the image's down).
-_F = np.diag([1.0, -1.0, 1.0])
-
 
 def label_to_view(R: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` label -> the rotation that turns template points into the image's
-    frame, ``F R^T F``; its own inverse."""
-    return _F @ np.swapaxes(R, -1, -2) @ _F
+    """``(..., 3, 3)`` label -> the head's orientation in the camera frame (``D R^T D``,
+    :func:`asgpose.geometry.to_camera_orientation`), which turns template points into the
+    image's frame; its own inverse."""
+    from asgpose import geometry
+
+    return geometry.to_camera_orientation(R)
 
 
 def weak_perspective_fit(u: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:

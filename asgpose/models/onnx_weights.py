@@ -10,8 +10,8 @@ initializers (the heads' linear layer) keep their parameter names.
 
 What cannot be recovered: the BatchNorm statistics and scales themselves. Training normalises
 with batch statistics, so as loaded the first training step computes another function than
-the file's: recipe v12's fine-tune started 2-3 degrees of synthetic MAEV worse than its
-file and spent epochs recovering (docs/EXPERIMENTS.md, "Session 14").
+the file's: a fine-tune of recipe v12's file went from synthetic MAEV 5.93 to 7.65 in its
+first epoch and spent the next recovering (docs/EXPERIMENTS.md, "Session 14").
 :func:`calibrate_batchnorm` rebuilds BatchNorms that a training step keeps on the file's
 function: each gets its input's statistics on a batch of training images as its running
 statistics and scale (``g = sqrt(v + eps)``, ``beta = m + b'``), which normalise and then
