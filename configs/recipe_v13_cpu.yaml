@@ -1,16 +1,19 @@
 # Recipe v13 (issue 23, session 14): recipe v12's file fine-tuned again on the same 100,000
-# engine VERSION 8 renders (seed 0), with two changes:
+# engine VERSION 8 renders (seed 0), with three changes:
 # - train.init_bn_calibration: the ONNX file's folded BatchNorms are rebuilt from 256
 #   training images (asgpose.models.onnx_weights.calibrate_batchnorm), so the fine-tune
 #   starts on the file's function instead of renormalising it (without it, this fine-tune
 #   of recipe v12's file went from synthetic MAEV 5.93 to 7.65 in its first epoch; with it,
 #   to 6.23);
 # - model.landmarks: an auxiliary head regresses the renders' 21 face points (their
-#   points.npy) and is dropped at export.
-# NOT SHIPPED: as shipped (T 0.1, flip) real yaw 7.73 against recipe v12's 7.72 (the gate);
-# docs/EXPERIMENTS.md, "Session 14".
-# Run (session 14) as `experiments/landmark_head_ab.sh WORK 1 cal`, arm lmab_lm_1_cal, whose
-# data roots were synth/train_v8p_128 and synth/val_v8p_128: the renders of train_v8_128 and
+#   points.npy) and is dropped at export;
+# - lr 5e-5 instead of 2e-4: a calibrated warm start starts on the file's function, and
+#   2e-4 still took it 0.3 degrees of synthetic MAEV away from it in the first epoch.
+# Shipped: real yaw 7.67 against recipe v12's 7.72 (MODEL_CARD.md; docs/EXPERIMENTS.md,
+# "Session 14"; at lr 2e-4 the same recipe read 7.73 and was not shipped).
+# Run (session 14) as `experiments/finetune_arm.sh WORK ftab_lm_cal_lr5e-5
+# train.init_bn_calibration=true model.landmarks=21 model.landmark_weight=1.0 train.lr=0.00005`,
+# whose data roots were synth/train_v8p_128 and synth/val_v8p_128: the renders of train_v8_128 and
 # val_v8_128 again (the same bytes), with the points.npy that the engine now writes. With the
 # shipped file being recipe v12's (sha256 4cb19fc1...), from the repo alone:
 #   CONFIG=configs/recipe_v13_cpu.yaml RUN_NAME=recipe_v13 DATA_TAG=v8 N_TRAIN=100000 \
@@ -42,7 +45,7 @@ train:
   epoch_samples: 100000
   batch_size: 64
   optimizer: adamw
-  lr: 2.0e-4
+  lr: 5.0e-5
   weight_decay: 0.05
   schedule: cosine
   warmup_steps: 100
