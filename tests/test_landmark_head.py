@@ -162,8 +162,8 @@ def test_model_head_outputs_points_and_the_loss_needs_them():
     far[..., :2] += 1.0
     parts_far = m.loss(out, R, far)
     # smooth L1 at |d| = 1 > beta: 1 - beta / 2, weighted by 2 in the total.
-    assert float(parts_far["points"]) == pytest.approx(0.99, abs=1e-6)
-    assert float(parts_far["total"] - parts["total"]) == pytest.approx(2 * 0.99, abs=1e-5)
+    assert float(parts_far["points"].detach()) == pytest.approx(0.99, abs=1e-6)
+    assert float((parts_far["total"] - parts["total"]).detach()) == pytest.approx(2 * 0.99, abs=1e-5)
     with pytest.raises(ValueError, match="face points"):
         m.loss(out, R)
     plain = create_model("asg", backbone="tiny", input_size=32, lattice_size=60)
