@@ -163,7 +163,8 @@ def test_model_head_outputs_points_and_the_loss_needs_them():
     parts_far = m.loss(out, R, far)
     # smooth L1 at |d| = 1 > beta: 1 - beta / 2, weighted by 2 in the total.
     assert float(parts_far["points"].detach()) == pytest.approx(0.99, abs=1e-6)
-    assert float((parts_far["total"] - parts["total"]).detach()) == pytest.approx(2 * 0.99, abs=1e-5)
+    gap = float((parts_far["total"] - parts["total"]).detach())
+    assert gap == pytest.approx(2 * 0.99, abs=1e-5)
     with pytest.raises(ValueError, match="face points"):
         m.loss(out, R)
     plain = create_model("asg", backbone="tiny", input_size=32, lattice_size=60)
