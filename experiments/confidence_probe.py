@@ -69,6 +69,7 @@ def main() -> None:
         if scored.confidence_quantiles is None:
             raise SystemExit(f"{args.conf_model} has no asgpose.confidence_quantiles")
     errs, flip, spread, norm, ayaw, runtime = [], [], [], [], [], []
+    col_norm = []
     for lo in range(0, len(recs), 64):
         batch = recs[lo:lo + 64]
         crops = np.stack([load_image(r) for r in batch])
@@ -88,6 +89,7 @@ def main() -> None:
         flip.append(geometry.geodesic_deg(geometry.nearest_rotation(M),
                                           geometry.nearest_rotation(Mb)))
         norm.append(1 - np.linalg.norm(Mf, axis=-2).mean(-1))
+        col_norm.append(1 - np.linalg.norm(Mf, axis=-2))
         with torch.no_grad():
             out = model(torch.from_numpy(x))
         spread.append(1 - np.linalg.norm(out["matrix"].numpy(), axis=-2).mean(-1))
@@ -110,6 +112,14 @@ def main() -> None:
     scores["flip+norm_file"] = ranks["flip"] + ranks["norm_file"]
     scores["flip+spread_T1"] = ranks["flip"] + ranks["spread_T1"]
     scores["abs_yaw+norm_file"] = ranks["abs_yaw"] + ranks["norm_file"]
+    scores["abs_yaw+norm_file+flip"] = ranks["abs_yaw"] + ranks["norm_file"] + ranks["flip"]
+    # Each column's own spread: yaw turns the x and z columns, not y (the up axis).
+    cols = np.concatenate(col_norm)
+    for j, axis in enumerate("xyz"):
+        scores[f"norm_{axis}"] = cols[:, j]
+    scores["norm_xz"] = cols[:, [0, 2]].mean(-1)
+    r_xz = np.argsort(np.argsort(scores["norm_xz"])) / (len(err) - 1)
+    scores["abs_yaw+norm_xz"] = ranks["abs_yaw"] + r_xz
     for name, s in scores.items():
         q1, q3 = np.quantile(s, [0.25, 0.75])
         print(f"| {name} | {spearman(s, err):.3f} | {err[s <= q1].mean():.2f} | "

@@ -95,6 +95,45 @@ def fused(Ma: np.ndarray, Rl: np.ndarray, w: float) -> np.ndarray:
     return geometry.nearest_rotation((1 - w) * Ra + w * Rl)
 
 
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra = np.argsort(np.argsort(a)).astype(np.float64)
+    rb = np.argsort(np.argsort(b)).astype(np.float64)
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def confidence_table(real, Ma: np.ndarray, Rl: np.ndarray, fits) -> dict:
+    """Candidate unsureness scores from the landmarks, beside the runtime's own two (the
+    column norm and the predicted |yaw|), each as Spearman with the ASG-LDL pose's absolute
+    yaw error and the yaw MAE of the most / least sure quarter. Rank sums take their ranks
+    on the set itself, so they are an upper bound for ranks from renders."""
+    from asgpose import geometry
+
+    Ra = geometry.nearest_rotation(Ma)
+    yaw = geometry.matrix_to_euler_deg(Ra)[:, 1]
+    err = np.abs(yaw - np.array([r.yaw_deg for r in real]))
+    scores = {
+        "norm": 1 - np.linalg.norm(Ma, axis=-2).mean(-1),
+        "abs_yaw": np.abs(yaw),
+        # How far the points are from any view of the rigid template (scale-free).
+        "fit_residual": np.array([np.sqrt((r ** 2).sum(-1).mean()) / max(s, 1e-9)
+                                  for _, s, r in fits]),
+        # How far the geometric pose is from the distribution's pose.
+        "pose_gap": geometry.geodesic_deg(Ra, Rl),
+        "yaw_gap": np.abs(yaw - geometry.matrix_to_euler_deg(Rl)[:, 1]),
+    }
+    rank = {k: np.argsort(np.argsort(v)) / (len(v) - 1) for k, v in scores.items()}
+    for combo in (("abs_yaw", "norm"), ("abs_yaw", "norm", "pose_gap"),
+                  ("abs_yaw", "norm", "yaw_gap"), ("abs_yaw", "norm", "fit_residual"),
+                  ("abs_yaw", "pose_gap"), ("abs_yaw", "yaw_gap")):
+        scores["+".join(combo)] = sum(rank[k] for k in combo)
+    table = {}
+    for name, sc in scores.items():
+        q1, q3 = np.quantile(sc, [0.25, 0.75])
+        table[name] = {"spearman": spearman(sc, err), "sure_q": float(err[sc <= q1].mean()),
+                       "unsure_q": float(err[sc >= q3].mean())}
+    return table
+
+
 def main() -> None:
     from asgpose import evaluate
     from asgpose.datasets import read_dataset
@@ -107,6 +146,9 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--weights", default="0.25,0.5")
     ap.add_argument("--json", default="")
+    ap.add_argument("--confidence", action="store_true",
+                    help="also score each face by how well its points agree with a rigid face "
+                         "and with the ASG-LDL pose (Spearman with the ASG-LDL yaw error)")
     a = ap.parse_args()
 
     model, _ = load_checkpoint(a.checkpoint)
@@ -133,7 +175,12 @@ def main() -> None:
     pred.points = []
     Mr, fr = evaluate.predict_records(pred, real, size, progress=True)
     upr = np.concatenate(pred.points)
-    Rlr = label_to_view(np.stack([weak_perspective_fit(p, X)[0] for p in upr]))
+    fits = [weak_perspective_fit(p, X) for p in upr]
+    Rlr = label_to_view(np.stack([f[0] for f in fits]))
+    if a.confidence:
+        keep = np.flatnonzero(fr)
+        out["confidence"] = confidence_table([real[i] for i in keep], Mr[keep], Rlr[keep],
+                                             [fits[i] for i in keep])
     rows = {"asg": Mr, "landmarks": Rlr}
     for w in (float(v) for v in a.weights.split(",") if v):
         rows[f"fused_{w:g}"] = fused(Mr, Rlr, w)

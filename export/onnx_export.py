@@ -177,6 +177,7 @@ def model_metadata(model: nn.Module, names: tuple[str, ...], data_license: str =
     # The file holds no landmark head (the export drops it): its config must not ask for one.
     cfg.pop("landmarks", None)
     cfg.pop("landmark_weight", None)
+    cfg.pop("landmark_head", None)
     meta = preprocess.metadata(int(cfg["input_size"]))
     name = str(cfg.get("name", "unknown"))
     if cfg.get("backbone"):

@@ -226,3 +226,49 @@ def test_the_head_needs_points_and_the_export_drops_it(point_renders, tmp_path):
     x = torch.randn(1, 3, 32, 32)
     with torch.no_grad():
         assert torch.allclose(m2.eval()(x)["matrix"], m(x)["matrix"], atol=1e-5)
+
+
+@pytest.mark.parametrize("cell", [(1, 6), (3, 5), (6, 2)])
+def test_soft_argmax_reads_a_peaked_map_at_its_cell_centre(cell):
+    from asgpose.models.asg_ldl import SoftArgmaxPoints
+
+    head = SoftArgmaxPoints(channels=1, points=1)
+    # Make the convolutions pass the map through: the test is of the read-out.
+    head.conv = torch.nn.Identity()
+    fmap = torch.zeros(1, 1, 8, 8)
+    i, j = cell
+    fmap[0, 0, i, j] = 60.0
+    x, y = head(fmap)[0, 0].tolist()
+    # The 2 x upsampling splits the peak over 2 x 2 cells whose centres average to the
+    # original cell's, (2 j + 1) / 8 - 1: the same convention as the points' targets. (Not
+    # at the border, where the upsampling clamps and a point leans outward.)
+    assert x == pytest.approx((2 * j + 1) / 8 - 1, abs=1e-4)
+    assert y == pytest.approx((2 * i + 1) / 8 - 1, abs=1e-4)
+    flat = head(torch.zeros(1, 1, 8, 8))[0, 0]
+    assert torch.allclose(flat, torch.zeros(2), atol=1e-6)  # a flat map: the centre
+
+
+def test_the_spatial_head_warm_starts_from_a_file_without_it(tmp_path):
+    pytest.importorskip("onnxruntime")
+    from asgpose.models.onnx_weights import load_onnx_weights, model_config_from_onnx
+    from export.onnx_export import export_onnx
+
+    kw = dict(backbone="resnet18_half", input_size=64, lattice_size=60)
+    torch.manual_seed(0)
+    m = create_model("asg", **kw).eval()
+    path = export_onnx(m, tmp_path / "m.onnx")
+    m2 = create_model("asg", **kw, landmarks=21, landmark_head="spatial")
+    load_onnx_weights(m2, path)  # the head's convolutions are not the file's
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        out = m2.eval()(x)
+        assert torch.allclose(out["matrix"], m(x)["matrix"], atol=1e-5)
+    assert out["points"].shape == (2, 21, 2) and out["points"].abs().max() < 1
+    # Its own export drops the head and says nothing of it.
+    cfg_file = model_config_from_onnx(export_onnx(m2.eval(), tmp_path / "m2.onnx"))
+    assert not {"landmarks", "landmark_weight", "landmark_head"} & set(cfg_file)
+    with pytest.raises(ValueError, match="ResNet backbone"):
+        create_model("asg", backbone="tiny", input_size=32, lattice_size=60, landmarks=21,
+                     landmark_head="spatial")
+    with pytest.raises(ValueError, match="unknown landmark_head"):
+        create_model("asg", **kw, landmarks=21, landmark_head="heatmap")

@@ -40,6 +40,31 @@ from asgpose.models.backbones import build_backbone
 from asgpose.models.base import PoseModel
 from asgpose.models.rotations import columns_to_matrix
 
+#: Kinds of auxiliary landmark head (``landmark_head``).
+LANDMARK_HEADS = ("linear", "spatial")
+
+
+class SoftArgmaxPoints(nn.Module):
+    """Integral regression of ``K`` points from a feature map: a 3 x 3 and a 1 x 1 convolution
+    give one heatmap per point, upsampled 2 x (bilinear), and each point is the expected cell
+    centre under its heatmap's softmax. ``(B, C, H, W)`` -> ``(B, K, 2)`` normalised ``x, y``
+    (``-1`` and ``1`` are the image's outer edges; a cell ``j`` of ``W`` sits at
+    ``(2 j + 1) / W - 1``), so the points share the linear head's targets and loss.
+    """
+
+    def __init__(self, channels: int, points: int, width: int = 64):
+        super().__init__()
+        self.conv = nn.Sequential(nn.Conv2d(channels, width, 3, padding=1), nn.ReLU(inplace=True),
+                                  nn.Conv2d(width, points, 1))
+
+    def forward(self, fmap: torch.Tensor) -> torch.Tensor:
+        h = F.interpolate(self.conv(fmap), scale_factor=2, mode="bilinear", align_corners=False)
+        b, k, hh, ww = h.shape
+        p = F.softmax(h.reshape(b, k, hh * ww), dim=-1).reshape(b, k, hh, ww)
+        xs = (2 * torch.arange(ww, dtype=h.dtype, device=h.device) + 1) / ww - 1
+        ys = (2 * torch.arange(hh, dtype=h.dtype, device=h.device) + 1) / hh - 1
+        return torch.stack([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], dim=-1)
+
 
 class ASGLDL(PoseModel):
     """The paper's model. See the module docstring for the loss and its guards.
@@ -64,6 +89,9 @@ class ASGLDL(PoseModel):
             through its loss only: the export drops it and the pose does not read it.
         landmark_weight: weight of its loss, a smooth-L1 on the coordinates (``beta`` 0.02,
             about 1.3 px at 128 px), averaged over the points.
+        landmark_head: ``linear`` (the pooled features, as above) or ``spatial``
+            (:class:`SoftArgmaxPoints` on ``layer3``'s map; ResNet backbones only): a point
+            is read where the features see it rather than from their average.
     """
 
     def __init__(self, backbone: str = "resnet18", input_size: int = 224,
@@ -71,7 +99,7 @@ class ASGLDL(PoseModel):
                  target: str = "asg", adaptive: bool = True, lam: float = 10.0,
                  eta: float = 10.0, lambda_min: float = 1.0, temperature: float = 1.0,
                  alpha: float = 0.2, prior_weight: float = 0.01, landmarks: int = 0,
-                 landmark_weight: float = 1.0):
+                 landmark_weight: float = 1.0, landmark_head: str = "linear"):
         super().__init__()
         if target not in asgf.TARGET_KINDS:
             raise ValueError(f"unknown target {target!r}; expected one of {asgf.TARGET_KINDS}")
@@ -92,6 +120,11 @@ class ASGLDL(PoseModel):
         if landmarks:
             # Only when used: configs of files without the head stay as they were.
             self.config.update(landmarks=int(landmarks), landmark_weight=float(landmark_weight))
+            if landmark_head != "linear":
+                self.config["landmark_head"] = str(landmark_head)
+        if landmark_head not in LANDMARK_HEADS:
+            raise ValueError(f"unknown landmark_head {landmark_head!r}; expected one of "
+                             f"{LANDMARK_HEADS}")
         self.m = int(lattice_size)
         self.target = target
         self.adaptive = bool(adaptive)
@@ -99,9 +132,15 @@ class ASGLDL(PoseModel):
         self.backbone = build_backbone(backbone, pretrained)
         self.head = nn.Linear(self.backbone.out_features, 3 * (self.m + 2))
         self.n_points = int(landmarks)
-        self.landmark_head = (nn.Linear(self.backbone.out_features, 2 * self.n_points)
-                              if self.n_points else None)
-        if self.landmark_head is not None:
+        self.spatial_points = bool(self.n_points) and landmark_head == "spatial"
+        if self.spatial_points:
+            if not hasattr(self.backbone, "forward_with_map"):
+                raise ValueError(f"landmark_head spatial needs a ResNet backbone, not {backbone}")
+            self.landmark_head = SoftArgmaxPoints(self.backbone.map_channels, self.n_points)
+        else:
+            self.landmark_head = (nn.Linear(self.backbone.out_features, 2 * self.n_points)
+                                  if self.n_points else None)
+        if isinstance(self.landmark_head, nn.Linear):
             # Zero weights: no gradient reaches a warm-started backbone until the head has
             # learnt something, so the first steps do not shake the pose features.
             nn.init.zeros_(self.landmark_head.weight)
@@ -132,12 +171,17 @@ class ASGLDL(PoseModel):
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """``(B, 3, S, S)`` -> ``matrix`` ``(B, 3, 3)`` (raw expected vectors as columns),
         ``asg`` ``(B, 3, 2)``, ``logits`` and ``probs`` ``(B, 3, M)``."""
-        feat = self.backbone(x)
+        if self.spatial_points:
+            feat, fmap = self.backbone.forward_with_map(x)
+        else:
+            feat, fmap = self.backbone(x), None
         # The head, softmax and expectation stay float32 under bf16 autocast: the expected
         # vector is an average of 600 lattice points, which bf16 rounds to ~0.3 degrees.
         with torch.autocast(device_type=x.device.type, enabled=False):
             out = self._heads(feat.float())
-            if self.landmark_head is not None:
+            if fmap is not None:
+                out["points"] = self.landmark_head(fmap.float())
+            elif self.landmark_head is not None:
                 out["points"] = self.landmark_head(feat.float()).view(-1, self.n_points, 2)
             return out
 

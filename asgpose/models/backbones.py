@@ -121,6 +121,20 @@ class _ResNetFeatures(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
 
+    @property
+    def map_channels(self) -> int:
+        """Channels of :meth:`forward_with_map`'s map (``layer3``'s output)."""
+        return int(self.net.layer4[0].conv1.in_channels)
+
+    def forward_with_map(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 3, S, S)`` -> the pooled features ``(B, C)``, as :meth:`forward`, and
+        ``layer3``'s map ``(B, C3, S / 16, S / 16)`` (8 x 8 at 128 px: the finest map that
+        still sees the whole face)."""
+        n = self.net
+        y = n.maxpool(n.relu(n.bn1(n.conv1(x))))
+        fmap = n.layer3(n.layer2(n.layer1(y)))
+        return torch.flatten(n.avgpool(n.layer4(fmap)), 1), fmap
+
 
 def _load_user_weights(net: nn.Module, path: str | Path) -> None:
     """Load a torchvision state dict saved by the user (``torch.save(model.state_dict())``)."""

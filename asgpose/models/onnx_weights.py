@@ -40,7 +40,10 @@ class OnnxWeightsError(UserError):
 
 def _conv_bn_pairs(model: nn.Module) -> list[tuple[nn.Conv2d, nn.BatchNorm2d | None]]:
     """Each convolution in forward (registration) order with the BatchNorm right after it."""
-    mods = [m for _, m in model.named_modules() if isinstance(m, nn.Conv2d | nn.BatchNorm2d)]
+    # An auxiliary landmark head is never exported, so its convolutions have no match.
+    mods = [m for name, m in model.named_modules()
+            if isinstance(m, nn.Conv2d | nn.BatchNorm2d)
+            and not name.startswith("landmark_head")]
     pairs = []
     for i, m in enumerate(mods):
         if isinstance(m, nn.Conv2d):
