@@ -7,6 +7,9 @@
 #
 # Data: WORK/synth/train_v8p_128 (asgpose synth --n 100000 --seed 0: the images of recipe
 # v12's train_v8_128, with points.npy) and WORK/synth/val_v8p_128 (--n 2000 --split val).
+# DATA_TAG=v9p takes WORK/synth/train_v9p_128 and val_v9p_128 instead (the same samples
+# rendered with --engine-version 9). INIT=FILE.onnx warm-starts from another file than the
+# shipped one.
 # Recipe: configs/recipe_v12_cpu.yaml, train.init_from the shipped ONNX, 2 epochs of 100,000,
 # seed 0 unless an override says otherwise, packed pipeline (one pack for every arm).
 # Compare arms with python experiments/runs_report.py WORK/runs/NAME... . Resumable: a
@@ -24,13 +27,14 @@ fi
 if [[ -f $out/last.pt ]]; then
   exec "$PY" -m asgpose.cli train --resume --out "$out" --no-progress
 fi
-args=(--set "data.train=[{format: csv, root: $WORK/synth/train_v8p_128}]"
-      --set "data.val={format: csv, root: $WORK/synth/val_v8p_128}"
+tag=${DATA_TAG:-v8p}
+args=(--set "data.train=[{format: csv, root: $WORK/synth/train_${tag}_128}]"
+      --set "data.val={format: csv, root: $WORK/synth/val_${tag}_128}"
       --set "data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]"
       --set seed=0 --set data.pipeline=batch
-      --set "data.pack_dir=$WORK/synth/train_v8p_128/packed"
+      --set "data.pack_dir=$WORK/synth/train_${tag}_128/packed"
       --set epochs=2 --set epoch_samples=100000
-      --set "train.init_from=$REPO/app/models/asgpose_default.onnx")
+      --set "train.init_from=${INIT:-$REPO/app/models/asgpose_default.onnx}")
 for kv in "$@"; do args+=(--set "$kv"); done
 exec "$PY" -m asgpose.cli train --config "$REPO/configs/recipe_v12_cpu.yaml" --out "$out" \
   --no-progress "${args[@]}"

@@ -10,6 +10,11 @@
 # seed 0, packed pipeline), into WORK/runs/ab_TAG. The real-face monitor logs yaw and the
 # peer's pitch offset every epoch; the last epoch's figures are the comparison
 # (python experiments/runs_report.py WORK/runs/ab_*).
+#
+# SEEDS="0 1 2" repeats each arm with other training seeds (same renders), into
+# WORK/runs/ab_TAG_sN for seed N > 0: one seed's pitch median moved by 5 degrees between
+# epochs (docs/EXPERIMENTS.md, session 9), so a difference between arms is read against the
+# spread between seeds.
 set -euo pipefail
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 WORK=$1; shift
@@ -17,13 +22,16 @@ PY=${ASGPOSE_PYTHON:-python}
 AFLW=$REPO/../shared/data/aflw-yaw-val
 [[ -d $AFLW ]] || { echo "error: needs $AFLW (real validation)" >&2; exit 2; }
 mon="data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]"
+for seed in ${SEEDS:-0}; do
 for tag in "$@"; do
   out=$WORK/runs/ab_$tag
+  [[ $seed != 0 ]] && out=${out}_s$seed
   [[ -f $out/metrics.jsonl ]] && [[ $(wc -l <"$out/metrics.jsonl") -ge 4 ]] && continue
   rm -rf "$out"
   "$PY" -m asgpose.cli train --config "$REPO/configs/default_cpu.yaml" --out "$out" --no-progress \
     --set "data.train=[{format: csv, root: $WORK/synth/train_${tag}_128}]" \
     --set "data.val={format: csv, root: $WORK/synth/val_${tag}_128}" \
-    --set "$mon" --set seed=0 --set data.pipeline=batch \
+    --set "$mon" --set seed="$seed" --set data.pipeline=batch \
     --set epochs=4 --set epoch_samples=12000 --set warmup_steps=200
+done
 done

@@ -1,6 +1,6 @@
 """Engine versions: VERSIONS 4 and 5 still render as they did; VERSION 5 changes only the
-heads, VERSION 6 the heads and the body under them, VERSION 7 the crop, VERSION 8 (the default)
-headwear and the light.
+heads, VERSION 6 the heads and the body under them, VERSION 7 the crop, VERSION 8 headwear and
+the light, VERSION 9 (the default) shadows.
 
 Stills are held to fingerprints (``tests/data/synth_stills.json``: the label and the 8x8 block
 means of the image), not to bytes, because the same code rounds a few pixels differently on
@@ -234,13 +234,10 @@ def test_version7_renders_identically(makehuman_dir, tmp_path):
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
 
 
-def test_version8_is_the_default_adds_headwear_and_keeps_version7s_people(makehuman_dir,
-                                                                           tmp_path):
+def test_version8_adds_headwear_and_keeps_version7s_people(makehuman_dir, tmp_path):
     from asgpose.synth import headwear
 
-    assert engine.VERSION == "8" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7", "8")
-    heads = HeadSource(str(makehuman_dir))
-    assert heads.version == "8"
+    heads = HeadSource(str(makehuman_dir), version="8")
     got = _assert_stills(heads, "8")
     seven = HeadSource(str(makehuman_dir), version="7")
     for key, s in got.items():  # the same labels: only heads and light changed
@@ -267,6 +264,34 @@ def test_version8_is_the_default_adds_headwear_and_keeps_version7s_people(makehu
                                             if m.kind == "hair"]).sum())
     assert isinstance(a.meta["headwear"], headwear.Headwear)
     man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
-                                                    assets=str(makehuman_dir)))
+                                                    assets=str(makehuman_dir), version="8"))
     assert (man["version"], man["head_frame"]) == ("8", "canonical")
+    assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
+
+
+def test_version9_is_the_default_and_only_takes_light_away_from_version8(makehuman_dir,
+                                                                         tmp_path):
+    assert engine.VERSION == "9" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7", "8", "9")
+    heads = HeadSource(str(makehuman_dir))
+    assert heads.version == "9"
+    got = _assert_stills(heads, "9")
+    eight = HeadSource(str(makehuman_dir), version="8")
+    for key, s in got.items():  # the same labels and points: only the shading changed
+        e = render_sample(key[2], key[1], key[3], key[0], heads=eight)
+        assert np.array_equal(s.R, e.R) and np.array_equal(s.points, e.points)
+    # The same people, and the same scene without effects and occluders: shadows and ambient
+    # occlusion only take light away, so no pixel gets brighter (1 level of rounding), and
+    # some get much darker.
+    darker = 0
+    for index in (0, 5, 40, 77):
+        a = render_sample(index, 0, 64, heads=heads, effects=False, occluder_p=0.0).image
+        b = render_sample(index, 0, 64, heads=eight, effects=False, occluder_p=0.0).image
+        assert np.array_equal(heads.get(0, index // engine.SAMPLES_PER_IDENTITY).vertices,
+                              eight.get(0, index // engine.SAMPLES_PER_IDENTITY).vertices)
+        assert (a.astype(int) - b.astype(int)).max() <= 1
+        darker += int(((b.astype(int) - a.astype(int)) > 20).sum())
+    assert darker > 100
+    man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
+                                                    assets=str(makehuman_dir)))
+    assert (man["version"], man["head_frame"]) == ("9", "canonical")
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS

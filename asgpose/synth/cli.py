@@ -21,7 +21,8 @@ ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = Mak
                "axes as the label frame, before the canonical face frame of 5; 5 = heads "
                "without the upper body, clothing and facial variety of 6; 6 = crops framed "
                "by every face point, before 7 framed them by the points facing the camera; "
-               "7 = without the headwear and background-matched light of 8)")
+               "7 = without the headwear and background-matched light of 8; 8 = without "
+               "the cast shadows and ambient occlusion of 9)")
 
 
 def check_engine_version(version: str | None) -> str:

@@ -52,13 +52,15 @@ from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 #: 8: VERSION 7 with headwear on some identities (beanies, caps, headphones: ``headwear``) and
 #: light matched to the background on most samples (``scene.match_background``), both from
 #: draws of their own.
-VERSION = "8"
+#: 9: VERSION 8 with cast shadows and ambient occlusion (``shadows``): the same samples,
+#: shaded by the light that the head, hair and headwear let through.
+VERSION = "9"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
 #: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
 #: poses and scenes as VERSION 5's.
-ENGINE_VERSIONS = ("4", "5", "6", "7", "8")
+ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
@@ -186,9 +188,12 @@ MAX_ASPECT = 1.8
 #: Engine versions whose crops are framed by the face points facing the camera
 #: (:func:`asgpose.synth.render.facing_points_2d`, VERSION 3's rule) rather than by those the
 #: occlusion test marks; VERSION 7 is VERSION 6 with this framing.
-FACING_FRAMING = ("7", "8")
+FACING_FRAMING = ("7", "8", "9")
 #: Engine versions that match the light to the background (:func:`scene.match_background`).
-BACKGROUND_LIGHT = ("8",)
+BACKGROUND_LIGHT = ("8", "9")
+#: Engine versions whose lights cast shadows and whose ambient is occluded
+#: (:mod:`asgpose.synth.shadows`). No draws of their own: a VERSION 9 sample is VERSION 8's.
+SHADOWED = ("9",)
 
 
 def _framing_points(pts: np.ndarray, inst, cam, t: np.ndarray) -> np.ndarray:
@@ -274,7 +279,8 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
         light = scene.match_background(light, bg, light_rng(seed, index, split))
     lighting = light.to_lighting()
     res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                      pose_frame="apparent", face_points=marked, body=torso)
+                      pose_frame="apparent", face_points=marked, body=torso,
+                      shadows=heads.version in SHADOWED)
     img = _black_outside_frame(res.image, box, cam)
     occ = ""
     if occluder_p > 0:

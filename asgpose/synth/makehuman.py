@@ -109,6 +109,8 @@ RECIPES: dict[str, HeadRecipe] = {
     "7": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True),
     # VERSION 8 adds headwear here and light matched to the background in the engine.
     "8": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
+    # VERSION 9 shades VERSION 8's heads with shadows (engine.SHADOWED).
+    "9": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
 }
 #: The recipe :meth:`MakeHumanAssets.sample` and :meth:`~MakeHumanAssets.build` use when given
 #: none: VERSION 5's head (and neck), which the head-only tools and tests measure. The engine

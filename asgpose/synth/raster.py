@@ -9,6 +9,8 @@ Three passes over one packed triangle list (see :func:`rasterize`):
 3. blending of the fractional alpha left below the alpha test (hair, brow edges) over pass 2,
    without depth writes.
 
+:func:`depth_map` runs pass 1 alone from a light (shadow maps, :mod:`asgpose.synth.shadows`).
+
 Passes 1 and 3 walk the faces alike (setup, culling, coverage, the depth test) and are one
 function, :func:`_scan_pass`, with the pass as a flag: they cannot drift apart on which pixels
 a face covers.
@@ -73,10 +75,13 @@ def _alpha_at(tex, m, u, v):
 
 @njit(cache=True, inline="always")
 def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol, amb, mix,
-           rgba):
+           rgba, lvis, use_vis, aof):
     """Shaded BGR (in rgba[:3]) and texture alpha (rgba[3]) of one fragment.
 
     ``mix`` (4,): BGR and weight of a colour blended into the albedo (neck collar, tints).
+    ``lvis`` (L,): how much of each light reaches the fragment (cast shadows), used when
+    ``use_vis``; ``aof``: the ambient's share that reaches it (ambient occlusion), used when
+    below 1. Both off multiply nothing, so renders without them keep their bytes.
     """
     _sample(tex, m, u, v, rgba)
     if mix[3] > 0.0:
@@ -102,6 +107,10 @@ def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol
     dr = amb[0]
     dg = amb[1]
     db = amb[2]
+    if aof < 1.0:
+        dr *= aof
+        dg *= aof
+        db *= aof
     sr = 0.0
     sg = 0.0
     sb = 0.0
@@ -112,6 +121,12 @@ def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol
         nl = nx * lx + ny * ly + nz * lz
         if nl <= 0.0:
             continue
+        sv = 1.0
+        if use_vis:
+            sv = lvis[k]
+            if sv <= 0.0:
+                continue
+            nl *= sv
         dr += nl * lcol[k, 0]
         dg += nl * lcol[k, 1]
         db += nl * lcol[k, 2]
@@ -122,6 +137,8 @@ def _shade(tex, params, m, back, u, v, nx, ny, nz, px, py, pz, ortho, ldir, lcol
                 nh = (nx * hx + ny * hy + nz * hz) / hl
                 if nh > 0.5:  # below, nh**shine is negligible for any shininess used
                     s = spec * nh**shine
+                    if use_vis:
+                        s *= sv
                     sr += s * lcol[k, 0]
                     sg += s * lcol[k, 1]
                     sb += s * lcol[k, 2]
@@ -276,8 +293,20 @@ def _lerp3(a, i0, i1, i2, w0, w1, w2):
 
 
 @njit(cache=True, inline="always")
+def _fragment_light(vvis, vao, i0, i1, i2, w0, w1, w2, lvis):
+    """Per-vertex light visibility ``vvis`` ``(V, L)`` blended into ``lvis`` ``(L,)`` at
+    barycentrics w, and the blended ambient occlusion (1 when ``vao`` is empty)."""
+    if vvis.shape[0] > 0:
+        for k in range(lvis.shape[0]):
+            lvis[k] = w0 * vvis[i0, k] + w1 * vvis[i1, k] + w2 * vvis[i2, k]
+    if vao.shape[0] > 0:
+        return w0 * vao[i0] + w1 * vao[i1] + w2 * vao[i2]
+    return 1.0
+
+
+@njit(cache=True, inline="always")
 def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, ortho,
-               ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix):
+               ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix, vvis, vao, lvis):
     """Pass 1 (``blend`` False) or pass 3 (True): each face of the pass set up, culled, its
     covered pixels walked span by span and depth-tested; what a pixel nearer than the z-buffer
     does is the pass's own.
@@ -359,8 +388,9 @@ def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, 
                 X, Y, Z = _lerp3(verts, i0, i1, i2, w0, w1, w2)
                 for c in range(4):
                     mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
+                aof = _fragment_light(vvis, vao, i0, i1, i2, w0, w1, w2, lvis)
                 _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol, amb,
-                       mix, rgba)
+                       mix, rgba, lvis, vvis.shape[0] > 0, aof)
                 a = ta * (w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2])
                 color[py, px, 0] = a * rgba[0] + (1.0 - a) * color[py, px, 0]
                 color[py, px, 1] = a * rgba[1] + (1.0 - a) * color[py, px, 1]
@@ -370,7 +400,7 @@ def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, 
 
 @njit(cache=True)
 def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, K, ortho, W, H,
-                   ldir, lcol, amb):
+                   ldir, lcol, amb, vvis, vao):
     fx, fy, cx, cy = K[0], K[1], K[2], K[3]
     scr = _project(verts, fx, fy, cx, cy, ortho)
     F = faces.shape[0]
@@ -381,10 +411,13 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
     alpha = np.zeros((H, W), np.float32)
     rgba = np.empty(4, np.float64)
     mix = np.zeros(4, np.float64)
+    lvis = np.ones(ldir.shape[0], np.float64)
+    use_vis = vvis.shape[0] > 0
 
     # Pass 1: visibility (deferred shading: overdraw costs a depth compare).
     _scan_pass(False, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex,
-               params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix)
+               params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix,
+               vvis, vao, lvis)
 
     # Pass 2: shade visible pixels (premultiplied colour).
     mixed = np.zeros(F, np.bool_)  # faces with a colour mix on some vertex
@@ -415,8 +448,9 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
                     mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
             else:
                 mix[3] = 0.0
+            aof = _fragment_light(vvis, vao, i0, i1, i2, w0, w1, w2, lvis)
             _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, 1.0, ortho, ldir, lcol, amb,
-                   mix, rgba)
+                   mix, rgba, lvis, use_vis, aof)
             a = w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2]
             color[py, px, 0] = rgba[0] * a
             color[py, px, 1] = rgba[1] * a
@@ -425,7 +459,8 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
 
     # Pass 3: fractional alpha of blended materials, in front of the z-buffer, no depth write.
     _scan_pass(True, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex,
-               params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix)
+               params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix,
+               vvis, vao, lvis)
     return color, alpha, depth, fid
 
 
@@ -434,6 +469,8 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
               face_mat: np.ndarray, textures: np.ndarray, mat_params: np.ndarray,
               K: np.ndarray, ortho: bool, width: int, height: int,
               light_dirs: np.ndarray, light_cols: np.ndarray, ambient: np.ndarray,
+              light_visibility: np.ndarray | None = None,
+              ambient_occlusion: np.ndarray | None = None,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Render one packed mesh in camera coordinates.
 
@@ -442,7 +479,9 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
     ``(F, 3)``; ``uvs`` ``(F, 3, 2)``; ``face_mat`` ``(F,)``; ``textures`` ``(T, S, S, 4)`` uint8
     BGRA; ``mat_params`` ``(T, 8)`` (columns ``P_*``); ``K`` = ``(fx, fy, cx, cy)``;
     ``light_dirs`` (toward the light, camera frame), ``light_cols`` ``(L, 3)``;
-    ``ambient`` ``(3,)``.
+    ``ambient`` ``(3,)``. ``light_visibility`` ``(V, L)``: the share of each light that reaches
+    each vertex (cast shadows, :mod:`asgpose.synth.shadows`); ``ambient_occlusion`` ``(V,)``:
+    the share of the ambient that does. None for neither (every light reaches everywhere).
 
     Returns premultiplied BGR colour ``(H, W, 3)`` float32 (linear, may exceed 1), coverage
     ``(H, W)`` float32, the depth key ``(H, W)`` float64 (-inf = empty) and the face-id buffer
@@ -458,7 +497,50 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
         np.ascontiguousarray(K, np.float64), bool(ortho), int(width), int(height),
         np.ascontiguousarray(light_dirs, f32).reshape(-1, 3),
         np.ascontiguousarray(light_cols, f32).reshape(-1, 3), np.ascontiguousarray(ambient, f32),
+        _per_vertex(light_visibility, (0, len(np.atleast_2d(light_dirs)))),
+        _per_vertex(ambient_occlusion, (0,)),
     )
+
+
+def _per_vertex(a: np.ndarray | None, empty: tuple[int, ...]) -> np.ndarray:
+    """float32 contiguous ``a``, or an empty array of its rank (the kernel's "off")."""
+    if a is None:
+        return np.zeros(empty, np.float32)
+    return np.ascontiguousarray(a, np.float32).reshape((-1,) + empty[1:])
+
+
+@njit(cache=True)
+def _depth_kernel(verts, faces, uvs, fmat, tex, params, K, W, H):
+    scr = _project(verts, K[0], K[1], K[2], K[3], True)
+    depth = np.full((H, W), -np.inf, np.float64)
+    fid = np.full((H, W), -1, np.int64)
+    bary = np.zeros((H, W, 2), np.float32)
+    color = np.zeros((1, 1, 3), np.float32)
+    alpha = np.zeros((1, 1), np.float32)
+    rgba = np.empty(4, np.float64)
+    mix = np.zeros(4, np.float64)
+    ldir = np.zeros((0, 3), np.float32)
+    none2 = np.zeros((0, 0), np.float32)
+    none1 = np.zeros(0, np.float32)
+    lvis = np.ones(0, np.float64)
+    # Pass 1 alone: the same coverage, culling and alpha test as the image's visibility pass,
+    # so a surface casts the shadow of exactly what the camera would see of it.
+    _scan_pass(False, scr, verts, verts, none1, none2, faces, uvs, fmat, tex, params, True,
+               ldir, ldir, none1, depth, fid, bary, color, alpha, rgba, mix, none2, none1, lvis)
+    return depth
+
+
+def depth_map(verts: np.ndarray, faces: np.ndarray, uvs: np.ndarray, face_mat: np.ndarray,
+              textures: np.ndarray, mat_params: np.ndarray, K: np.ndarray, width: int,
+              height: int) -> np.ndarray:
+    """Orthographic depth of a packed mesh seen along +z: ``(H, W)`` float64 key ``-z``
+    (larger is nearer, -inf empty), pixel ``(fx x + cx, fy y + cy)`` with ``K = (fx, fy, cx,
+    cy)``. Mesh arrays as :func:`rasterize`; only the visibility pass runs (no shading)."""
+    return _depth_kernel(
+        np.ascontiguousarray(verts, np.float32), np.ascontiguousarray(faces, np.int32),
+        np.ascontiguousarray(uvs, np.float32), np.ascontiguousarray(face_mat, np.int32),
+        np.ascontiguousarray(textures, np.uint8), np.ascontiguousarray(mat_params, np.float32),
+        np.ascontiguousarray(K, np.float64), int(width), int(height))
 
 
 @njit(cache=True)

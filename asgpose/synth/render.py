@@ -279,7 +279,7 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
                 t: np.ndarray | None = None, crop_box: np.ndarray | None = None,
                 margin: float = LANDMARK_MARGIN, pose_frame: str = "camera",
                 face_points: np.ndarray | None = None,
-                body: np.ndarray | None = None) -> RenderResult:
+                body: np.ndarray | None = None, shadows: bool = False) -> RenderResult:
     """Render ``instance`` with pose ``R`` seen by ``camera``.
 
     ``size=None`` renders the camera's full frame; ``size=S`` renders the S x S crop of
@@ -289,7 +289,9 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     ``face_points``: this view's :func:`face_points_2d` (full frame) when the caller already has
     them (the occlusion test costs a few ms). ``body``: the neck base's camera-frame
     orientation (:func:`posed_vertices`, :func:`body_orientation`); None turns the neck with the
-    head. Deterministic: no randomness inside.
+    head. ``shadows``: the lights cast shadows and the ambient is occluded where the head hides
+    the sky (:mod:`asgpose.synth.shadows`, engine VERSION 9). Deterministic: no randomness
+    inside.
     """
     lighting = default_lighting() if lighting is None else lighting
     Q, t = place_head(instance, R, camera, t, pose_frame)
@@ -316,12 +318,16 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
         verts = (posed_vertices(instance, instance.vertices, Q, body) + t).astype(np.float32)
         normals = posed_vertices(instance, instance.normals, Q, body,
                                  normals=True).astype(np.float32)
+    vis = ao = None
+    if shadows:
+        vis, ao = shadow_terms(instance, verts, normals, lighting)
     color, alpha, _, _ = rasterize(
         verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces,
         instance.uvs, instance.face_material, packed["textures"],
         _lit_params(packed["params"], lighting),
         np.array([rcam.fx, rcam.fy, rcam.cx, rcam.cy]), rcam.ortho, rcam.width, rcam.height,
-        lighting.directions, lighting.colors, np.asarray(lighting.ambient, np.float32))
+        lighting.directions, lighting.colors, np.asarray(lighting.ambient, np.float32),
+        light_visibility=vis, ambient_occlusion=ao)
     if s > 1:
         color = cv2.resize(color, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         alpha = cv2.resize(alpha, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
@@ -340,6 +346,24 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
                         head_center_2d=cam.project(t), face_box=box,
                         R=apparent_pose(Q, t, cam.ortho), Q=Q, t=t, camera=cam,
                         face_points_all_2d=all_pts)
+
+
+def shadow_terms(instance: HeadInstance, verts_cam: np.ndarray, normals_cam: np.ndarray,
+                 lighting: Lighting) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex light visibility ``(V, L)`` of ``lighting``'s lights on the posed
+    ``verts_cam``, ``normals_cam`` ``(V, 3)``, and the identity's ambient occlusion ``(V,)`` (computed once in
+    the head frame at rest and cached: it depends on the shape alone). Shadow maps test the
+    coarsest texture level's alpha: hair strands at 128 texels are finer than a map pixel."""
+    from asgpose.synth import shadows
+
+    packed = instance.packed(MAX_MIP)
+    mesh = (instance.faces, instance.uvs, instance.face_material, packed["textures"],
+            packed["params"])
+    if "ambient_occlusion" not in instance._cache:
+        instance._cache["ambient_occlusion"] = shadows.ambient_occlusion(
+            instance.vertices, instance.normals, *mesh)
+    vis = shadows.light_visibility(lighting.directions, verts_cam, normals_cam, *mesh)
+    return vis, instance._cache["ambient_occlusion"]
 
 
 def _lit_params(params: np.ndarray, lighting: Lighting) -> np.ndarray:
