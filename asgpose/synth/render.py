@@ -351,9 +351,10 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
 def shadow_terms(instance: HeadInstance, verts_cam: np.ndarray, normals_cam: np.ndarray,
                  lighting: Lighting) -> tuple[np.ndarray, np.ndarray]:
     """Per-vertex light visibility ``(V, L)`` of ``lighting``'s lights on the posed
-    ``verts_cam``, ``normals_cam`` ``(V, 3)``, and the identity's ambient occlusion ``(V,)`` (computed once in
-    the head frame at rest and cached: it depends on the shape alone). Shadow maps test the
-    coarsest texture level's alpha: hair strands at 128 texels are finer than a map pixel."""
+    ``verts_cam``, ``normals_cam`` ``(V, 3)``, and the identity's ambient occlusion ``(V,)``
+    (computed once in the head frame at rest and cached: it depends on the shape alone).
+    Shadow maps test the coarsest texture level's alpha: hair strands at 128 texels are
+    finer than a map pixel."""
     from asgpose.synth import shadows
 
     packed = instance.packed(MAX_MIP)
