@@ -1,45 +1,100 @@
 """The last epoch of training runs side by side, from their metrics.jsonl (real validation first).
 
     python experiments/runs_report.py RUN [RUN...]
+    python experiments/runs_report.py --seeds RUN [RUN...]
 
 Prints a Markdown table: synthetic val MAE / MAEV, aflw-yaw-val yaw MAE and its |yaw| bins,
 and the peer file's pitch and roll offsets (median, MAE) where the run logged them, plus the
 training img/s. Used by experiments/pipeline_parity.sh and experiments/renders_ab.sh.
+
+``--seeds`` adds a table of arms: runs named ``NAME`` and ``NAME_sN`` (experiments/renders_ab.sh
+with SEEDS) are one arm, and each figure is its mean over the arm's seeds with the spread
+(min to max), so that a difference between arms can be read against the noise of one.
 """
 
 from __future__ import annotations
 
 import json
+import re
+import statistics
 import sys
 from pathlib import Path
+
+#: Figures of the arms table: (title, key in :func:`figures`).
+ARM_FIGURES = (("real yaw", "yaw"), ("pitch - peer median", "pitch_median"),
+               ("pitch MAE", "pitch_mae"), ("roll MAE", "roll_mae"), ("val MAEV", "maev"))
 
 
 def fmt(v) -> str:
     return f"{v:.2f}" if isinstance(v, int | float) else "-"
 
 
-def main(runs: list[str]) -> None:
+def last_epoch(run: str) -> dict | None:
+    path = Path(run) / "metrics.jsonl"
+    lines = path.read_text().splitlines() if path.is_file() else []
+    return json.loads(lines[-1]) if lines else None
+
+
+def figures(r: dict) -> dict:
+    """The comparison's numbers of one epoch record (None where the run did not log them)."""
+    v, a = r.get("val", {}), r.get("aflw-yaw", {})
+    p = a.get("peer") or {}
+    return {"epoch": r["epoch"], "mae": v.get("mae"), "maev": v.get("maev"), "yaw": a.get("yaw"),
+            "bins": [a.get("bins", {}).get(b, {}).get("yaw") for b in ("0-30", "30-60", "60-99")],
+            "pitch_median": p.get("pitch_median"), "pitch_mae": p.get("pitch_mae"),
+            "roll_median": p.get("roll_median"), "roll_mae": p.get("roll_mae"),
+            "img_s": r.get("train_img_s")}
+
+
+def arm_name(run: str) -> str:
+    """``ab_v9ab_s2`` -> ``ab_v9ab``: the arm a seed repeat belongs to."""
+    return re.sub(r"_s\d+$", "", Path(run).name)
+
+
+def arms_table(runs: list[str]) -> list[str]:
+    groups: dict[str, list[dict]] = {}
+    for run in runs:
+        r = last_epoch(run)
+        if r is not None:
+            groups.setdefault(arm_name(run), []).append(figures(r))
+    rows = ["| arm | seeds | " + " | ".join(t for t, _ in ARM_FIGURES) + " |",
+            "|---|---|" + "---|" * len(ARM_FIGURES)]
+    for arm, figs in groups.items():
+        cells = []
+        for _, key in ARM_FIGURES:
+            vals = [f[key] for f in figs if isinstance(f[key], int | float)]
+            if not vals:
+                cells.append("-")
+                continue
+            mean = statistics.fmean(vals)
+            cells.append(f"{mean:.2f}" if len(vals) == 1
+                         else f"{mean:.2f} ({min(vals):.2f} to {max(vals):.2f})")
+        rows.append(f"| {arm} | {len(figs)} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def main(argv: list[str]) -> None:
+    seeds = "--seeds" in argv
+    runs = [a for a in argv if a != "--seeds"]
     print("| run | epoch | val MAE | val MAEV | real yaw | bins 0-30 / 30-60 / 60-99 | "
           "pitch - peer median / MAE | roll - peer median / MAE | img/s |")
     print("|---" * 9 + "|")
     for run in runs:
-        path = Path(run) / "metrics.jsonl"
-        lines = path.read_text().splitlines() if path.is_file() else []
-        if not lines:
+        r = last_epoch(run)
+        if r is None:
             print(f"| {Path(run).name} | no epoch yet |" + " |" * 7)
             continue
-        r = json.loads(lines[-1])
-        v, a = r.get("val", {}), r.get("aflw-yaw", {})
-        bins = " / ".join(fmt(a.get("bins", {}).get(b, {}).get("yaw"))
-                          for b in ("0-30", "30-60", "60-99"))
-        p = a.get("peer") or {}
-        print(f"| {Path(run).name} | {r['epoch']} | {fmt(v.get('mae'))} | {fmt(v.get('maev'))} "
-              f"| {fmt(a.get('yaw'))} | {bins} | {fmt(p.get('pitch_median'))} / "
-              f"{fmt(p.get('pitch_mae'))} | {fmt(p.get('roll_median'))} / "
-              f"{fmt(p.get('roll_mae'))} | {fmt(r.get('train_img_s'))} |")
+        f = figures(r)
+        print(f"| {Path(run).name} | {f['epoch']} | {fmt(f['mae'])} | {fmt(f['maev'])} "
+              f"| {fmt(f['yaw'])} | {' / '.join(fmt(b) for b in f['bins'])} | "
+              f"{fmt(f['pitch_median'])} / {fmt(f['pitch_mae'])} | {fmt(f['roll_median'])} / "
+              f"{fmt(f['roll_mae'])} | {fmt(f['img_s'])} |")
+    if seeds:
+        print()
+        print("\n".join(arms_table(runs)))
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        raise SystemExit("usage: runs_report.py RUN [RUN...]")
+    if not [a for a in sys.argv[1:] if a != "--seeds"]:
+        raise SystemExit("usage: runs_report.py [--seeds] RUN [RUN...]")
     main(sys.argv[1:])
