@@ -2,6 +2,7 @@
 
     python scripts/ship_default.py [CHECKPOINT] [--work DIR] [--temperature T]
                                    [--[no-]flip-average] [--recipe CONFIG] [--dry-run]
+                                   [--keep CANDIDATE.onnx]
 
 Steps, each printed with its figures:
 
@@ -102,6 +103,9 @@ def main() -> int:
     ap.add_argument("--recipe", default="configs/default_cpu.yaml",
                     help="the recipe (repo path) that trained the checkpoint, for the metadata")
     ap.add_argument("--dry-run", action="store_true", help="validate, but ship nothing")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="also write the validated candidate file here (e.g. for a paired "
+                         "comparison with scripts/compare_per_image.py), shipped or not")
     args = ap.parse_args()
     if not (REPO / args.recipe).is_file():
         print(f"error: --recipe {args.recipe}: no such file in the repo", file=sys.stderr)
@@ -171,6 +175,11 @@ def main() -> int:
                 key = f"{name}_{other}"
                 figures[key] = evaluate(cand, data, fmt, flip_average=not args.flip_average)
                 print(f"{key}: {brief(figures[key])}")
+
+        if args.keep is not None:
+            with atomic_path(args.keep) as tmp:
+                shutil.copyfile(cand, tmp)
+            print(f"candidate kept at {args.keep}")
 
         gate = "no model shipped yet"
         before: dict[str, dict] = {}
