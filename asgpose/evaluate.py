@@ -276,12 +276,39 @@ def _bins(abs_yaw: np.ndarray) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+#: Peer pitches (deg) that :func:`pitch_line` fits over: the range the peer is good in, and
+#: one where pitch wraps nowhere.
+PITCH_LINE_RANGE = 30.0
+
+
+def pitch_line(pred: np.ndarray, peer: np.ndarray, limit: float = PITCH_LINE_RANGE
+               ) -> dict[str, float]:
+    """Least-squares line ``pred = slope * peer + at_zero`` over ``|peer| <= limit``.
+
+    ``pred``, ``peer``: ``(N,)`` pitch, degrees. -> ``{"pitch_slope", "pitch_at_zero"}``, both
+    NaN with fewer than 3 faces in range or no spread in the peer's pitch.
+    """
+    m = np.abs(peer) <= limit
+    x, y = peer[m].astype(np.float64), pred[m].astype(np.float64)
+    if m.sum() < 3 or np.ptp(x) == 0:
+        return {"pitch_slope": float("nan"), "pitch_at_zero": float("nan")}
+    slope, at_zero = np.polyfit(x, y, 1)
+    return {"pitch_slope": float(slope), "pitch_at_zero": float(at_zero)}
+
+
 def peer_figures(records: Sequence, e_pred: np.ndarray, true_yaw: np.ndarray
                  ) -> dict[str, Any] | None:
     """Pitch and roll against a peer's estimate (``PoseRecord.peer_deg``), where records carry
     one: ``n``, ``pitch_median`` / ``roll_median`` (signed, prediction minus peer),
     ``pitch_mae`` / ``roll_mae``, and the same per |label yaw| bin. A peer is not ground
-    truth: these show systematic offsets, they rank nothing. None without a peer."""
+    truth: these show systematic offsets, they rank nothing. None without a peer.
+
+    Overall only, ``pitch_slope`` and ``pitch_at_zero``: the least-squares line of predicted
+    pitch on the peer's, over the faces the peer puts within ``PITCH_LINE_RANGE``. The median
+    alone mixes two things, since the set's median pitch is not 0 (-4.7 deg on aflw-yaw-val):
+    a model that reads every pitch too small (slope < 1) shows a positive median although it
+    is unbiased at 0. The peer's own noise flattens the slope, so compare slopes between
+    models, not with 1."""
     have = np.array([r.peer_deg is not None for r in records], bool)
     if not have.any():
         return None
@@ -298,6 +325,7 @@ def peer_figures(records: Sequence, e_pred: np.ndarray, true_yaw: np.ndarray
                 "roll_mae": float(np.abs(d[m, 1]).mean())}
 
     out = figures(np.ones(len(d), bool))
+    out.update(pitch_line(e_pred[have][:, 0], peer[:, 0]))
     out["bins"] = {name: figures(m) for name, m in _bins(np.abs(true_yaw[have]))}
     return out
 

@@ -5,7 +5,9 @@
 
 Prints a Markdown table: synthetic val MAE / MAEV, aflw-yaw-val yaw MAE and its |yaw| bins,
 and the peer file's pitch and roll offsets (median, MAE) where the run logged them, plus the
-training img/s. Used by experiments/pipeline_parity.sh and experiments/renders_ab.sh.
+training img/s. The arms table adds the line of predicted pitch on the peer's (slope, and the
+value at peer pitch 0: ``asgpose.evaluate.pitch_line``), logged by runs from session 17 on.
+Used by experiments/pipeline_parity.sh and experiments/renders_ab.sh.
 
 ``--seeds`` adds a table of arms: runs named ``NAME`` and ``NAME_sN`` (experiments/renders_ab.sh
 with SEEDS) are one arm, and each figure is its mean over the arm's seeds with the spread
@@ -22,6 +24,7 @@ from pathlib import Path
 
 #: Figures of the arms table: (title, key in :func:`figures`).
 ARM_FIGURES = (("real yaw", "yaw"), ("pitch - peer median", "pitch_median"),
+               ("pitch slope", "pitch_slope"), ("pitch at peer 0", "pitch_at_zero"),
                ("pitch MAE", "pitch_mae"), ("roll MAE", "roll_mae"), ("val MAEV", "maev"))
 
 
@@ -42,6 +45,7 @@ def figures(r: dict) -> dict:
     return {"epoch": r["epoch"], "mae": v.get("mae"), "maev": v.get("maev"), "yaw": a.get("yaw"),
             "bins": [a.get("bins", {}).get(b, {}).get("yaw") for b in ("0-30", "30-60", "60-99")],
             "pitch_median": p.get("pitch_median"), "pitch_mae": p.get("pitch_mae"),
+            "pitch_slope": p.get("pitch_slope"), "pitch_at_zero": p.get("pitch_at_zero"),
             "roll_median": p.get("roll_median"), "roll_mae": p.get("roll_mae"),
             "img_s": r.get("train_img_s")}
 

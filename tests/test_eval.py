@@ -304,6 +304,24 @@ def test_peer_file_gives_pitch_and_roll_offsets_against_the_peer(tmp_path):
     assert peer["pitch_mae"] == pytest.approx(10.0 / 3)
     assert peer["roll_median"] == pytest.approx(2.0)  # +2, +2 (not -358), +1
     assert peer["bins"]["30-60"]["n"] == 1 and peer["bins"]["60-99"] == {"n": 0}
+    # The line through (1, 5), (-3, -1), (0, 4): slope 120/78, through the means (-2/3, 8/3).
+    assert peer["pitch_slope"] == pytest.approx(120 / 78)
+    assert peer["pitch_at_zero"] == pytest.approx(8 / 3 + 120 / 78 * 2 / 3)
     (tmp_path / "peer_mediapipe_pose.csv").unlink()
     result, _ = evaluate.summarize(read_dataset(tmp_path, "aflw-yaw"), M, np.ones(4, bool))
     assert "peer" not in result
+
+
+def test_pitch_line_separates_a_scale_error_from_an_offset():
+    """A model that reads pitch at half scale but unbiased at 0 has a positive median error on
+    a set whose median pitch is negative: the line gives back slope 0.5 and 0 at zero. Peer
+    pitches past the range are left out, and too few faces give NaN."""
+    peer = np.linspace(-25.0, 15.0, 81)  # median -5
+    pred = 0.5 * peer
+    assert np.median(pred - peer) == pytest.approx(2.5)
+    line = evaluate.pitch_line(pred, peer)
+    assert line["pitch_slope"] == pytest.approx(0.5) and line["pitch_at_zero"] == pytest.approx(0)
+    wild = evaluate.pitch_line(np.r_[pred + 2.0, 500.0], np.r_[peer, 60.0])
+    assert wild["pitch_slope"] == pytest.approx(0.5) and wild["pitch_at_zero"] == pytest.approx(2)
+    assert np.isnan(evaluate.pitch_line(np.ones(2), np.arange(2.0))["pitch_slope"])
+    assert np.isnan(evaluate.pitch_line(np.ones(5), np.zeros(5))["pitch_at_zero"])

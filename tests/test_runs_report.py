@@ -32,6 +32,6 @@ def test_arms_table_means_the_last_epochs_of_each_arm(tmp_path):
     a = next(r for r in rows if r.startswith("| ab_a |"))
     b = next(r for r in rows if r.startswith("| ab_b |"))
     # Real yaw: mean 11 (10 to 12); pitch median 2 (1 to 3); MAEV of the last epoch.
-    assert a == ("| ab_a | 2 | 11.00 (10.00 to 12.00) | 2.00 (1.00 to 3.00) | - | - "
+    assert a == ("| ab_a | 2 | 11.00 (10.00 to 12.00) | 2.00 (1.00 to 3.00) | - | - | - | - "
                  "| 20.00 (20.00 to 20.00) |")
-    assert b == "| ab_b | 1 | 8.00 | - | - | - | 20.00 |"
+    assert b == "| ab_b | 1 | 8.00 | - | - | - | - | - | 20.00 |"

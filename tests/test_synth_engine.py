@@ -111,9 +111,10 @@ def _trunc_normal_tail(x: float, sigma: float, limit: float) -> float:
     return (cdf(limit) - cdf(x)) / cdf(limit)
 
 
-def test_pose_prior_matches_its_documented_density():
-    P = poses.sample_poses(100_000, np.random.default_rng(0))
-    for k, prior in enumerate(poses.POSE_PRIOR):
+@pytest.mark.parametrize("name", sorted(poses.POSE_PRIORS))
+def test_pose_prior_matches_its_documented_density(name):
+    P = poses.sample_poses(100_000, np.random.default_rng(0), poses.pose_prior(name))
+    for k, prior in enumerate(poses.pose_prior(name)):
         a = np.abs(P[:, k])
         assert a.max() <= prior.limit
         for x in (15.0, 45.0, 75.0):
@@ -123,6 +124,23 @@ def test_pose_prior_matches_its_documented_density():
     # Profiles are covered: a fifth of the samples beyond 60 deg of yaw, some beyond 90.
     assert 0.18 < (np.abs(P[:, 1]) > 60).mean() < 0.24
     assert (np.abs(P[:, 1]) > 90).mean() > 0.02
+    # Tilts past 45 deg of pitch: 13 % in the wide prior, 4 % in the photo one.
+    assert (np.abs(P[:, 0]) > 45).mean() == pytest.approx(
+        {"wide": 0.13, "photo": 0.04}[name], abs=0.01)
+
+
+def test_a_pose_prior_is_named_in_the_manifest_unless_it_is_the_default(tmp_path):
+    assert "pose_prior" not in engine.DatasetSpec(n=1, seed=0, size=32).manifest()
+    spec = engine.DatasetSpec(n=1, seed=0, size=32, pose_prior="photo")
+    assert spec.manifest()["pose_prior"] == "photo"
+    with pytest.raises(ValueError, match="wide, photo"):
+        engine.DatasetSpec(n=1, seed=0, size=32, pose_prior="studio").manifest()
+    # The same sample index, a pose from the other prior: the prior reaches the renderer.
+    a = engine.render_sample(3, 0, 32)
+    b = engine.render_sample(3, 0, 32, pose_prior="photo")
+    assert not np.allclose(a.angles, b.angles)
+    want = poses.sample_pose(engine.sample_rng(0, 3), poses.PHOTO_POSE_PRIOR)
+    np.testing.assert_allclose(b.angles, want)
 
 
 def test_detector_framing_agrees_with_the_protocol_crop_without_jitter():

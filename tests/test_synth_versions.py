@@ -271,7 +271,7 @@ def test_version8_adds_headwear_and_keeps_version7s_people(makehuman_dir, tmp_pa
 
 def test_version9_is_the_default_and_only_takes_light_away_from_version8(makehuman_dir,
                                                                          tmp_path):
-    assert engine.VERSION == "9" and engine.ENGINE_VERSIONS == ("4", "5", "6", "7", "8", "9")
+    assert engine.VERSION == "9" and engine.ENGINE_VERSIONS[:6] == ("4", "5", "6", "7", "8", "9")
     heads = HeadSource(str(makehuman_dir))
     assert heads.version == "9"
     got = _assert_stills(heads, "9")
@@ -294,4 +294,33 @@ def test_version9_is_the_default_and_only_takes_light_away_from_version8(makehum
     man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
                                                     assets=str(makehuman_dir)))
     assert (man["version"], man["head_frame"]) == ("9", "canonical")
+    assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
+
+
+def test_version10_sees_version9s_samples_through_distorting_lenses(makehuman_dir, tmp_path):
+    from asgpose.synth import lens, scene
+
+    heads = HeadSource(str(makehuman_dir), version="10")
+    got = _assert_stills(heads, "10")
+    nine = HeadSource(str(makehuman_dir), version="9")
+    for key, s in got.items():  # the same labels: the lens moves pixels, not the pose
+        assert np.array_equal(s.R, render_sample(key[2], key[1], key[3], key[0], heads=nine).R)
+    bent = 0
+    for index in range(8):
+        cam, _ = scene.sample_camera(engine.sample_rng(0, index))
+        d = lens.sample_distortion(engine.lens_rng(0, index), cam)
+        a = render_sample(index, 0, 64, heads=heads, effects=False, occluder_p=0.0)
+        b = render_sample(index, 0, 64, heads=nine, effects=False, occluder_p=0.0)
+        if d is None:  # a corrected lens: VERSION 9's sample, byte for byte
+            assert np.array_equal(a.image, b.image) and np.array_equal(a.points, b.points)
+            continue
+        bent += 1
+        # The same scene, a little bent: pixels and points move, by a few at most.
+        assert not np.array_equal(a.image, b.image)
+        moved = np.nanmax(np.abs(a.points - b.points))
+        assert 0.0 < moved < 3.0, (index, moved)
+    assert 0 < bent < 8
+    man = write_dataset(tmp_path / "d", DatasetSpec(n=4, seed=1, size=32, shard_size=4,
+                                                    assets=str(makehuman_dir), version="10"))
+    assert man["version"] == "10"
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS

@@ -155,6 +155,18 @@ def test_cli_engine_version_flag(tmp_path):
     assert json.loads((tmp_path / "d4" / "manifest.json").read_text())["version"] == "4"
 
 
+def test_cli_pose_prior_flag(tmp_path):
+    import json
+
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d"),
+                                    "--procedural", "--pose-prior", "studio"])
+    assert r.exit_code == 2 and "--pose-prior" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "p"), "--size",
+                                    "32", "--procedural", "--pose-prior", "photo"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "p" / "manifest.json").read_text())["pose_prior"] == "photo"
+
+
 def test_yunet_finds_the_faces_of_the_committed_sample_clip():
     if not SAMPLE_CLIP.exists():
         pytest.fail("samples/synth_clip.mp4 is committed to the repository but missing")

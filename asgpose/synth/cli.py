@@ -22,7 +22,10 @@ ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = Mak
                "without the upper body, clothing and facial variety of 6; 6 = crops framed "
                "by every face point, before 7 framed them by the points facing the camera; "
                "7 = without the headwear and background-matched light of 8; 8 = without "
-               "the cast shadows and ambient occlusion of 9)")
+               "the cast shadows and ambient occlusion of 9; 10 = 9 through distorting "
+               "lenses, not the default)")
+POSE_PRIOR_HELP = ("still-pose prior: wide (every engine version's) | photo (narrower pitch "
+                   "and roll, an experiment)")
 
 
 def check_engine_version(version: str | None) -> str:
@@ -84,6 +87,7 @@ def synth(
     procedural: Annotated[bool, typer.Option("--procedural", help=PROCEDURAL_HELP)] = False,
     engine_version: Annotated[str | None, typer.Option("--engine-version", help=ENGINE_HELP)
                               ] = None,
+    pose_prior: Annotated[str, typer.Option("--pose-prior", help=POSE_PRIOR_HELP)] = "wide",
 ) -> None:
     """Render a synthetic training set of labelled face crops (resumable, deterministic)."""
     from asgpose.synth.engine import SPLIT_TAGS, DatasetSpec, ManifestMismatch, write_dataset
@@ -101,9 +105,13 @@ def synth(
     if out.exists() and not out.is_dir():
         fail(f"--out {out} exists and is not a folder")
     version = check_engine_version(engine_version)
+    from asgpose.synth.poses import POSE_PRIORS
+
+    if pose_prior not in POSE_PRIORS:
+        fail(f"--pose-prior must be one of {', '.join(POSE_PRIORS)}, not {pose_prior!r}")
     assets_dir = resolve_assets(assets, procedural)
     spec = DatasetSpec(n=n, seed=seed, size=size, split=split, shard_size=shard_size,
-                       assets=assets_dir, version=version)
+                       assets=assets_dir, version=version, pose_prior=pose_prior)
     from tqdm import tqdm
 
     with tqdm(total=n, unit="img", desc="synth") as bar:

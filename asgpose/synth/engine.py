@@ -37,7 +37,7 @@ import numpy as np
 from asgpose import crop, geometry
 from asgpose.atomic import atomic_path, csv_text, write_text_atomic
 from asgpose.datasets.csvfolder import POINTS_NAME
-from asgpose.synth import backgrounds, body, occluders, poses, post, scene
+from asgpose.synth import backgrounds, body, lens, occluders, poses, post, scene
 
 #: Bumped when the same (seed, index) would render a different image.
 #: 5: the label frame is the canonical face's, fitted per identity (``head_frame``); the chin
@@ -54,19 +54,23 @@ from asgpose.synth import backgrounds, body, occluders, poses, post, scene
 #: draws of their own.
 #: 9: VERSION 8 with cast shadows and ambient occlusion (``shadows``): the same samples,
 #: shaded by the light that the head, hair and headwear let through.
+#: 10: VERSION 9 through lenses with radial distortion on half the samples (``lens``), from a
+#: draw of its own: the other half are VERSION 9's samples.
 VERSION = "9"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
 #: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
 #: poses and scenes as VERSION 5's.
-ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9")
+ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9", "10")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
 BODY_TAG = 0xB0D7
 #: Spawn key of a sample's VERSION 8 light-matching stream.
 LIGHT_TAG = 0x11C8
+#: Spawn key of a sample's VERSION 10 lens stream.
+LENS_TAG = 0x1E45
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
 #: render ~10 ms. 100k images still show 3k different heads (each at 32 random poses, lights...).
 SAMPLES_PER_IDENTITY = 32
@@ -111,6 +115,13 @@ def light_rng(seed: int, index: int, split: str = "train") -> np.random.Generato
     """The generator of sample ``index``'s background-matched light (VERSION 8), a child of its
     sample seed like :func:`body_rng`."""
     ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)], spawn_key=(LIGHT_TAG,))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def lens_rng(seed: int, index: int, split: str = "train") -> np.random.Generator:
+    """The generator of sample ``index``'s lens distortion (VERSION 10), a child of its sample
+    seed like :func:`body_rng`."""
+    ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)], spawn_key=(LENS_TAG,))
     return np.random.Generator(np.random.PCG64(ss))
 
 
@@ -188,12 +199,14 @@ MAX_ASPECT = 1.8
 #: Engine versions whose crops are framed by the face points facing the camera
 #: (:func:`asgpose.synth.render.facing_points_2d`, VERSION 3's rule) rather than by those the
 #: occlusion test marks; VERSION 7 is VERSION 6 with this framing.
-FACING_FRAMING = ("7", "8", "9")
+FACING_FRAMING = ("7", "8", "9", "10")
 #: Engine versions that match the light to the background (:func:`scene.match_background`).
-BACKGROUND_LIGHT = ("8", "9")
+BACKGROUND_LIGHT = ("8", "9", "10")
 #: Engine versions whose lights cast shadows and whose ambient is occluded
 #: (:mod:`asgpose.synth.shadows`). No draws of their own: a VERSION 9 sample is VERSION 8's.
-SHADOWED = ("9",)
+SHADOWED = ("9", "10")
+#: Versions whose cameras may have radial lens distortion (:mod:`asgpose.synth.lens`).
+DISTORTED_LENS = ("10",)
 
 
 def _framing_points(pts: np.ndarray, inst, cam, t: np.ndarray) -> np.ndarray:
@@ -245,14 +258,16 @@ def _eye_centres(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
                   heads: HeadSource | None = None, detector_p: float = 0.5,
-                  occluder_p: float = 0.3, effects: bool = True) -> Sample:
+                  occluder_p: float = 0.3, effects: bool = True,
+                  pose_prior: str = poses.DEFAULT_POSE_PRIOR) -> Sample:
     """Render sample ``index`` of the dataset ``(seed, split)`` as an ``size`` x ``size`` crop.
 
     Pose from :func:`asgpose.synth.poses.sample_pose` (used as the apparent pose, i.e. the label
     the crop shows), identity ``index // SAMPLES_PER_IDENTITY`` from ``heads`` (procedural head
     when None), camera, lights, background, framing, occluder and image effects from
     :mod:`asgpose.synth.scene`, :mod:`~asgpose.synth.backgrounds`, :mod:`~asgpose.synth.occluders`
-    and :mod:`~asgpose.synth.post`.
+    and :mod:`~asgpose.synth.post`. ``pose_prior``: the name of the still-pose prior
+    (:data:`asgpose.synth.poses.POSE_PRIORS`).
     """
     from asgpose.synth.render import face_points_2d, facing_points_2d, place_head, render_head
 
@@ -261,7 +276,7 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     identity = int(index) // SAMPLES_PER_IDENTITY
     inst = heads.get(seed, identity, split)
 
-    angles = poses.sample_pose(rng)
+    angles = poses.sample_pose(rng, poses.pose_prior(pose_prior))
     R = geometry.euler_deg_to_matrix(angles)
     cam, t = scene.sample_camera(rng)
     Q, t = place_head(inst, R, cam, t, pose_frame="apparent")
@@ -271,16 +286,28 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     marked = face_points_2d(inst, Q, t, cam, torso)
     # The occlusion test's points still place the occluders and the eyes' effects.
     framer = facing_points_2d(inst, Q, t, cam) if heads.version in FACING_FRAMING else marked
-    box, framing, _ = scene.sample_crop_box(_framing_points(framer, inst, cam, t), rng,
-                                            detector_p=detector_p)
+    framing_pts = _framing_points(framer, inst, cam, t)
+    distortion = None
+    if heads.version in DISTORTED_LENS:
+        distortion = lens.sample_distortion(lens_rng(seed, index, split), cam)
+    if distortion is not None:  # frame the face where the distorted lens shows it
+        framing_pts = lens.distort_points(framing_pts, cam, distortion)
+    box, framing, _ = scene.sample_crop_box(framing_pts, rng, detector_p=detector_p)
     light = scene.sample_lighting(rng)
     bg = backgrounds.random_background(rng, size, size)
     if heads.version in BACKGROUND_LIGHT:
         light = scene.match_background(light, bg, light_rng(seed, index, split))
     lighting = light.to_lighting()
-    res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
-                      pose_frame="apparent", face_points=marked, body=torso,
-                      shadows=heads.version in SHADOWED)
+    if distortion is None:
+        res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
+                          pose_frame="apparent", face_points=marked, body=torso,
+                          shadows=heads.version in SHADOWED)
+    else:
+        warp = lens.crop_warp(box, size, cam, distortion)
+        pinhole = render_head(inst, R, cam, lighting, size=warp.source_size, t=t,
+                              crop_box=warp.source_box, pose_frame="apparent",
+                              face_points=marked, body=torso, shadows=heads.version in SHADOWED)
+        res = lens.warp_render(pinhole, warp, cam, distortion, bg)
     img = _black_outside_frame(res.image, box, cam)
     occ = ""
     if occluder_p > 0:
@@ -369,11 +396,11 @@ POINTS_KEY = "_points"
 
 def _render_chunk(task: tuple) -> list[dict]:
     """Render indices [start, stop) into the shard's temporary folder. -> CSV rows."""
-    start, stop, seed, split, size, tmp_dir, quality = task
+    start, stop, seed, split, size, tmp_dir, quality, prior = task
     heads = _WORKER.get("heads") or HeadSource(None)
     rows = []
     for i in range(start, stop):
-        s = render_sample(i, seed, size, split, heads=heads)
+        s = render_sample(i, seed, size, split, heads=heads, pose_prior=prior)
         ok, buf = cv2.imencode(".jpg", s.image, [cv2.IMWRITE_JPEG_QUALITY, quality])
         if not ok:
             raise RuntimeError(f"could not encode sample {i}")
@@ -393,6 +420,7 @@ class DatasetSpec:
     jpeg_quality: int = 95
     assets: str | None = None
     version: str = VERSION  #: engine version (ENGINE_VERSIONS)
+    pose_prior: str = poses.DEFAULT_POSE_PRIOR  #: still-pose prior (poses.POSE_PRIORS)
 
     def manifest(self) -> dict:
         n_shards = (self.n + self.shard_size - 1) // self.shard_size
@@ -406,6 +434,10 @@ class DatasetSpec:
             # An earlier, reverted VERSION 5 (a farther camera, EXPERIMENTS.md "The v5 run")
             # wrote manifests without this key: resuming one of those folders must fail.
             man["head_frame"] = "canonical"
+        poses.pose_prior(self.pose_prior)  # a one-line error for an unknown name
+        if self.pose_prior != poses.DEFAULT_POSE_PRIOR:
+            # Only when not the default: the manifests of every earlier folder stay valid.
+            man["pose_prior"] = self.pose_prior
         return man
 
 
@@ -446,7 +478,7 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
         shutil.rmtree(final, ignore_errors=True)
         tmp.mkdir()
         todo[k] = [(a, min(a + CHUNK, hi), spec.seed, spec.split, spec.size, str(tmp),
-                    spec.jpeg_quality) for a in range(lo, hi, CHUNK)]
+                    spec.jpeg_quality, spec.pose_prior) for a in range(lo, hi, CHUNK)]
 
     tasks = [(k, t) for k, ts in todo.items() for t in ts]
     pending = {k: len(ts) for k, ts in todo.items()}

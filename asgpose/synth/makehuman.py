@@ -111,6 +111,8 @@ RECIPES: dict[str, HeadRecipe] = {
     "8": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
     # VERSION 9 shades VERSION 8's heads with shadows (engine.SHADOWED).
     "9": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
+    # VERSION 10 sees VERSION 9's heads through distorting lenses (engine.DISTORTED_LENS).
+    "10": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
 }
 #: The recipe :meth:`MakeHumanAssets.sample` and :meth:`~MakeHumanAssets.build` use when given
 #: none: VERSION 5's head (and neck), which the head-only tools and tests measure. The engine

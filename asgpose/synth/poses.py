@@ -48,6 +48,29 @@ POSE_PRIOR: tuple[AnglePrior, AnglePrior, AnglePrior] = (
 )
 
 
+#: A prior nearer photos and videos of people (session 17's A/B, ``--pose-prior photo``): the
+#: same yaw, and pitch and roll drawn mostly from narrower Gaussians, keeping extreme tilts
+#: but rarely (|pitch| > 45 about 4 % of samples against 13 %). The hypothesis: a short run
+#: spends fewer samples on tilts that photos rarely show and reads in-range pitch better.
+PHOTO_POSE_PRIOR: tuple[AnglePrior, AnglePrior, AnglePrior] = (
+    AnglePrior(90.0, 15.0, 0.08),
+    AnglePrior(99.0, 35.0, 0.40),
+    AnglePrior(90.0, 12.0, 0.08),
+)
+#: Still-image priors by name (``asgpose synth --pose-prior``); "wide" is :data:`POSE_PRIOR`,
+#: which every engine version draws unless told otherwise.
+POSE_PRIORS: dict[str, tuple[AnglePrior, AnglePrior, AnglePrior]] = {
+    "wide": POSE_PRIOR, "photo": PHOTO_POSE_PRIOR}
+DEFAULT_POSE_PRIOR = "wide"
+
+
+def pose_prior(name: str) -> tuple[AnglePrior, AnglePrior, AnglePrior]:
+    """The prior called ``name`` (:data:`POSE_PRIORS`), or ValueError naming the choices."""
+    if name not in POSE_PRIORS:
+        raise ValueError(f"pose prior must be one of {', '.join(POSE_PRIORS)}, not {name!r}")
+    return POSE_PRIORS[name]
+
+
 def _sample_angle(prior: AnglePrior, rng: np.random.Generator, n: int) -> np.ndarray:
     uni = rng.uniform(-prior.limit, prior.limit, size=n)
     # Truncation by resampling is exact; the loop ends fast since sigma << limit.
