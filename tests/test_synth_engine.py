@@ -124,16 +124,16 @@ def test_pose_prior_matches_its_documented_density(name):
     # Profiles are covered: a fifth of the samples beyond 60 deg of yaw, some beyond 90.
     assert 0.18 < (np.abs(P[:, 1]) > 60).mean() < 0.24
     assert (np.abs(P[:, 1]) > 90).mean() > 0.02
-    # Tilts past 45 deg of pitch: 13 % in the wide prior, 4 % in the photo one.
+    # Tilts past 45 deg of pitch: 13 % in the wide prior, 4 % in the photo one, 22 % flat.
     assert (np.abs(P[:, 0]) > 45).mean() == pytest.approx(
-        {"wide": 0.13, "photo": 0.04}[name], abs=0.01)
+        {"wide": 0.13, "photo": 0.04, "flat-pitch": 0.22}[name], abs=0.01)
 
 
 def test_a_pose_prior_is_named_in_the_manifest_unless_it_is_the_default(tmp_path):
     assert "pose_prior" not in engine.DatasetSpec(n=1, seed=0, size=32).manifest()
     spec = engine.DatasetSpec(n=1, seed=0, size=32, pose_prior="photo")
     assert spec.manifest()["pose_prior"] == "photo"
-    with pytest.raises(ValueError, match="wide, photo"):
+    with pytest.raises(ValueError, match="wide, photo, flat-pitch"):
         engine.DatasetSpec(n=1, seed=0, size=32, pose_prior="studio").manifest()
     # The same sample index, a pose from the other prior: the prior reaches the renderer.
     a = engine.render_sample(3, 0, 32)

@@ -25,7 +25,7 @@ ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = Mak
                "the cast shadows and ambient occlusion of 9; 10 = 9 through distorting "
                "lenses, not the default)")
 POSE_PRIOR_HELP = ("still-pose prior: wide (every engine version's) | photo (narrower pitch "
-                   "and roll, an experiment)")
+                   "and roll) | flat-pitch (wider pitch); the last two are experiments")
 
 
 def check_engine_version(version: str | None) -> str:

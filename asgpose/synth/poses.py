@@ -57,10 +57,19 @@ PHOTO_POSE_PRIOR: tuple[AnglePrior, AnglePrior, AnglePrior] = (
     AnglePrior(99.0, 35.0, 0.40),
     AnglePrior(90.0, 12.0, 0.08),
 )
+#: The other way (session 17's second A/B, ``--pose-prior flat-pitch``): the photo prior made
+#: short runs read real pitch flatter, as if a narrow prior pulled uncertain faces to 0, so
+#: this one widens the pitch Gaussian (sigma 30: at 20 deg, 80 % of the density at 0 against
+#: 54 %); |pitch| > 45 about 22 % of samples.
+FLAT_PITCH_POSE_PRIOR: tuple[AnglePrior, AnglePrior, AnglePrior] = (
+    AnglePrior(90.0, 30.0, 0.25),
+    AnglePrior(99.0, 35.0, 0.40),
+    AnglePrior(90.0, 15.0, 0.20),
+)
 #: Still-image priors by name (``asgpose synth --pose-prior``); "wide" is :data:`POSE_PRIOR`,
 #: which every engine version draws unless told otherwise.
 POSE_PRIORS: dict[str, tuple[AnglePrior, AnglePrior, AnglePrior]] = {
-    "wide": POSE_PRIOR, "photo": PHOTO_POSE_PRIOR}
+    "wide": POSE_PRIOR, "photo": PHOTO_POSE_PRIOR, "flat-pitch": FLAT_PITCH_POSE_PRIOR}
 DEFAULT_POSE_PRIOR = "wide"
 
 
