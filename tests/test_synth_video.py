@@ -143,28 +143,20 @@ def test_cli_synth_writes_a_dataset(tmp_path):
     assert len(list((tmp_path / "d").rglob("*.jpg"))) == 6
 
 
-def test_cli_engine_version_flag(tmp_path):
+@pytest.mark.parametrize("flag, bad, good, key", [("--engine-version", "3", "4", "version"),
+                                                   ("--pose-prior", "studio", "photo",
+                                                    "pose_prior")])
+def test_cli_synth_choice_flags(tmp_path, flag, bad, good, key):
+    """An unknown choice is a one-line error (exit 2); a known one reaches the manifest."""
     import json
 
     r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d"),
-                                    "--procedural", "--engine-version", "3"])
-    assert r.exit_code == 2 and "--engine-version" in r.output and "Traceback" not in r.output
-    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d4"), "--size",
-                                    "32", "--procedural", "--engine-version", "4"])
+                                    "--procedural", flag, bad])
+    assert r.exit_code == 2 and flag in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "ok"), "--size",
+                                    "32", "--procedural", flag, good])
     assert r.exit_code == 0, r.output
-    assert json.loads((tmp_path / "d4" / "manifest.json").read_text())["version"] == "4"
-
-
-def test_cli_pose_prior_flag(tmp_path):
-    import json
-
-    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d"),
-                                    "--procedural", "--pose-prior", "studio"])
-    assert r.exit_code == 2 and "--pose-prior" in r.output and "Traceback" not in r.output
-    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "p"), "--size",
-                                    "32", "--procedural", "--pose-prior", "photo"])
-    assert r.exit_code == 0, r.output
-    assert json.loads((tmp_path / "p" / "manifest.json").read_text())["pose_prior"] == "photo"
+    assert json.loads((tmp_path / "ok" / "manifest.json").read_text())[key] == good
 
 
 def test_yunet_finds_the_faces_of_the_committed_sample_clip():
