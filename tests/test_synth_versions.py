@@ -1,6 +1,6 @@
 """Engine versions: VERSIONS 4 and 5 still render as they did; VERSION 5 changes only the
 heads, VERSION 6 the heads and the body under them, VERSION 7 the crop, VERSION 8 headwear and
-the light, VERSION 9 (the default) shadows.
+the light, VERSION 9 (the default) shadows, VERSION 10 the lens.
 
 Stills are held to fingerprints (``tests/data/synth_stills.json``: the label and the 8x8 block
 means of the image), not to bytes, because the same code rounds a few pixels differently on
