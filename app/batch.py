@@ -212,6 +212,7 @@ def run(planned: Plan, opts: Options, workers: int = 1,
     else:
         import multiprocessing as mp
 
+        dump_stacks_on_sigusr1()
         pool = mp.get_context("spawn").Pool(min(workers, len(planned.todo)), worker_init,
                                             (opts, os.getpid()))
         try:
@@ -387,6 +388,16 @@ def _die_with_parent() -> None:
         os._exit(128 + signal.SIGTERM)
 
 
+def dump_stacks_on_sigusr1() -> None:
+    """``kill -USR1 PID`` prints every thread's stack to stderr, for the batch's parent and
+    its pool workers: how to see where a batch that does not stop is waiting (CI saw one
+    Ctrl-C'd batch on Python 3.12 not end in 30 s, once in many runs). Not on Windows."""
+    import faulthandler
+
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True, chain=False)
+
+
 def worker_init(opts: Options, parent_pid: int | None = None) -> None:
     global _parts, _opts, _parent_pid
     # The parent handles Ctrl-C and terminates the pool (SIGTERM): the file in progress is
@@ -397,6 +408,7 @@ def worker_init(opts: Options, parent_pid: int | None = None) -> None:
     import faulthandler
 
     faulthandler.enable()
+    dump_stacks_on_sigusr1()
     _parent_pid = parent_pid
     if parent_pid is not None:
         _die_with_parent()

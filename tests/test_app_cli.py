@@ -384,12 +384,14 @@ def test_plot_writes_png(model, noise_video, tmp_path):
         assert np.any(np.all(img == np.array(color, np.uint8), axis=-1))
 
 
-@pytest.mark.slow
-def test_batch_interrupt_stops_workers_and_leaves_no_partial_file(model, tmp_path):
+def _batch_writing(model: Path, tmp_path: Path, names: tuple[str, ...]
+                   ) -> tuple[subprocess.Popen, Path]:
+    """A 2-worker ``asgapp batch`` of 1,200-frame clips ``names``, once a worker writes its
+    temporary table. -> (the process, its output folder)."""
     vids = tmp_path / "in"
     vids.mkdir()
     frames = [np.full((240, 320, 3), 40 + k, np.uint8) for k in range(8)]
-    for name in ("a", "b", "c"):
+    for name in names:
         write_video(vids / f"{name}.avi", frames * 150)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "asgapp.cli", "batch", str(vids), "--out-dir",
@@ -398,9 +400,43 @@ def test_batch_interrupt_stops_workers_and_leaves_no_partial_file(model, tmp_pat
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out.is_dir() and list(out.glob(".*.tmp"))):
         time.sleep(0.05)
+    return proc, out
+
+
+def _stacks_of_hung(proc: subprocess.Popen) -> str:
+    """Every thread's stack of a hung batch and of its workers (SIGUSR1: asgapp.batch's
+    dump_stacks_on_sigusr1), then the processes killed; -> their stderr."""
+    pids = [proc.pid]
+    try:  # the workers: the parent's children (Linux)
+        for task in Path(f"/proc/{proc.pid}/task").iterdir():
+            pids += [int(c) for c in (task / "children").read_text().split()]
+    except OSError:
+        pass
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGUSR1)
+        except OSError:
+            pass
+    time.sleep(2.0)
+    for pid in pids[1:]:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    proc.kill()
+    return proc.communicate()[1]
+
+
+@pytest.mark.slow
+def test_batch_interrupt_stops_workers_and_leaves_no_partial_file(model, tmp_path):
+    proc, out = _batch_writing(model, tmp_path, ("a", "b", "c"))
     proc.send_signal(signal.SIGINT)
     # The pool must stop: no hang waiting for workers.
-    _, err = proc.communicate(timeout=30)
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the interrupted batch did not end in 30 s; where it waited:\n"
+                    + _stacks_of_hung(proc)[-6000:])
     assert proc.returncode == ExitCode.INTERRUPTED, err
     assert "Traceback" not in err
     assert not list(out.glob(".*")), "a worker left its temporary CSV"
@@ -408,6 +444,17 @@ def test_batch_interrupt_stops_workers_and_leaves_no_partial_file(model, tmp_pat
         header, rows = read(p)
         check_schema(header, rows)
         assert len(rows) == 1200
+
+
+@pytest.mark.slow
+def test_a_running_batch_prints_its_stacks_on_sigusr1(model, tmp_path):
+    """The diagnosis of a batch that does not stop: SIGUSR1 prints every thread's stack of
+    the parent and of each pool worker (on the batch's stderr), and the run goes on."""
+    proc, out = _batch_writing(model, tmp_path, ("a", "b"))
+    err = _stacks_of_hung(proc)
+    # One dump per process: the parent in run(), each worker in its task.
+    assert err.count("Current thread") >= 2, err[-3000:]
+    assert "app/batch.py" in err and "in run" in err and "in work" in err, err[-3000:]
 
 
 def test_version_and_help_stand_alone():
