@@ -173,3 +173,22 @@ def test_rasterize_scales_direct_light_by_visibility_and_ambient_by_occlusion():
     assert centre(ao=np.full(len(V), 0.5)) == pytest.approx([0.9] * 3, abs=1e-5)
     # Both at 1 are the unshadowed render.
     assert centre(np.ones((len(V), 1)), np.ones(len(V))) == pytest.approx(centre(), abs=1e-6)
+
+
+def test_light_frame_is_a_rotation_looking_toward_the_scene():
+    rng = np.random.default_rng(3)
+    for d in [*rng.normal(size=(20, 3)), np.array([0.0, 1.0, 0.0]), np.array([0.0, -5.0, 0.1])]:
+        L = shadows.light_frame(d)
+        np.testing.assert_allclose(L @ L.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(L) == pytest.approx(1.0)
+        np.testing.assert_allclose(L[2], -d / np.linalg.norm(d), atol=1e-12)
+
+
+def test_bounds_cover_all_points_or_only_the_extent():
+    P = np.random.default_rng(4).normal(size=(50, 3))
+    lo_x, lo_y, hi_x, hi_y = shadows._bounds_xy(P, np.zeros(0, np.int64))
+    assert (lo_x, lo_y) == tuple(P[:, :2].min(axis=0))
+    assert (hi_x, hi_y) == tuple(P[:, :2].max(axis=0))
+    ids = np.array([3, 7, 11], np.int64)
+    got = shadows._bounds_xy(P, ids)
+    assert got == (*P[ids, :2].min(axis=0), *P[ids, :2].max(axis=0))

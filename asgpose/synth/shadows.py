@@ -57,10 +57,15 @@ def light_frame(direction: np.ndarray) -> np.ndarray:
     d = np.asarray(direction, np.float64)
     d = d / np.linalg.norm(d)
     f = -d
-    helper = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    a = np.cross(helper, f)
+    # The cross products written out: np.cross costs 70 us per call on 3-vectors, as much as
+    # the rest of a shadow map's set-up; the arithmetic is the same.
+    if abs(f[1]) < 0.9:  # helper (0, 1, 0)
+        a = np.array([f[2], 0.0, -f[0]])
+    else:  # helper (1, 0, 0)
+        a = np.array([0.0, -f[2], f[1]])
     a /= np.linalg.norm(a)
-    b = np.cross(f, a)
+    b = np.array([f[1] * a[2] - f[2] * a[1], f[2] * a[0] - f[0] * a[2],
+                  f[0] * a[1] - f[1] * a[0]])
     return np.stack([a, b, f])
 
 
@@ -74,25 +79,56 @@ def fibonacci_directions(n: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _pcf(xy, key, depth, bias, radius):
-    """Share of the ``(2r+1)^2`` map pixels around each point's ``xy`` ``(V, 2)`` whose depth
-    ``depth`` is not nearer the light than ``key`` ``(V,)`` by more than ``bias`` ``(V,)``."""
+def _bounds_xy(P, ids):
+    """``(x_lo, y_lo, x_hi, y_hi)`` of the rows ``ids`` of ``P`` ``(V, 3)`` (all rows when
+    ``ids`` is empty). One pass: numpy's strided ``P[:, :2].min(axis=0)`` cost a quarter of a
+    shadow map."""
+    lo_x = lo_y = np.inf
+    hi_x = hi_y = -np.inf
+    n = ids.shape[0] if ids.shape[0] > 0 else P.shape[0]
+    for k in range(n):
+        i = ids[k] if ids.shape[0] > 0 else k
+        x, y = P[i, 0], P[i, 1]
+        if x < lo_x:
+            lo_x = x
+        if x > hi_x:
+            hi_x = x
+        if y < lo_y:
+            lo_y = y
+        if y > hi_y:
+            hi_y = y
+    return lo_x, lo_y, hi_x, hi_y
+
+
+@njit(cache=True)
+def _pcf(P, cos, depth, scale, cx, cy, radius, bias_pixels, slope_bias, max_slope):
+    """Share of the ``(2r+1)^2`` map pixels around each light-frame point ``P`` ``(V, 3)``
+    (map pixel ``P[:, :2] * scale + (cx, cy)``, key ``-P[:, 2]``) whose ``depth`` is not nearer
+    the light than the point by more than its bias: ``bias_pixels`` plus ``slope_bias`` per unit
+    of the surface's slope toward the light (from ``cos`` ``(V,)``, capped at ``max_slope``),
+    in map pixels."""
     H, W = depth.shape
-    V = xy.shape[0]
+    V = P.shape[0]
     out = np.ones(V, np.float32)
     n = (2 * radius + 1) ** 2
     for i in range(V):
-        cx = int(np.floor(xy[i, 0] + 0.5))
-        cy = int(np.floor(xy[i, 1] + 0.5))
+        c = cos[i]
+        slope = min(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-6), max_slope)
+        limit = -P[i, 2] + (bias_pixels + slope_bias * slope) / scale
+        cx_i = int(np.floor(P[i, 0] * scale + cx + 0.5))
+        cy_i = int(np.floor(P[i, 1] * scale + cy + 0.5))
         lit = 0
         for dy in range(-radius, radius + 1):
-            y = cy + dy
+            y = cy_i + dy
             for dx in range(-radius, radius + 1):
-                x = cx + dx
-                if x < 0 or y < 0 or x >= W or y >= H or depth[y, x] <= key[i] + bias[i]:
+                x = cx_i + dx
+                if x < 0 or y < 0 or x >= W or y >= H or depth[y, x] <= limit:
                     lit += 1
         out[i] = lit / n
     return out
+
+
+_ALL = np.zeros(0, np.int64)
 
 
 def visibility_from(direction: np.ndarray, verts: np.ndarray, normals: np.ndarray,
@@ -106,17 +142,14 @@ def visibility_from(direction: np.ndarray, verts: np.ndarray, normals: np.ndarra
     map spans (default all: a vertex outside it is lit)."""
     L = light_frame(direction)
     P = np.asarray(verts, np.float64) @ L.T
-    span = P if extent is None else P[extent]
-    lo, hi = span[:, :2].min(axis=0), span[:, :2].max(axis=0)
-    scale = (size - 3) / max(float(np.max(hi - lo)), 1e-9)
-    K = np.array([scale, scale, 1.0 - scale * lo[0], 1.0 - scale * lo[1]])
+    ids = _ALL if extent is None else np.ascontiguousarray(extent, np.int64)
+    lo_x, lo_y, hi_x, hi_y = _bounds_xy(P, ids)
+    scale = (size - 3) / max(float(max(hi_x - lo_x, hi_y - lo_y)), 1e-9)
+    K = np.array([scale, scale, 1.0 - scale * lo_x, 1.0 - scale * lo_y])
     depth = depth_map(P, faces, uvs, face_mat, textures, mat_params, K, size, size)
-    xy = P[:, :2] * scale + K[2:]
     cos = np.abs(np.asarray(normals, np.float64) @ (L[2]))
-    slope = np.minimum(np.sqrt(np.maximum(1.0 - cos * cos, 0.0)) / np.maximum(cos, 1e-6),
-                       MAX_SLOPE)
-    bias = (BIAS_PIXELS + SLOPE_BIAS * slope) / scale
-    return _pcf(xy, -P[:, 2], depth, bias, PCF_RADIUS)
+    return _pcf(P, cos, depth, scale, K[2], K[3], PCF_RADIUS, BIAS_PIXELS, SLOPE_BIAS,
+                MAX_SLOPE)
 
 
 def light_visibility(directions: np.ndarray, verts: np.ndarray, normals: np.ndarray,
