@@ -143,6 +143,39 @@ def test_a_pose_prior_is_named_in_the_manifest_unless_it_is_the_default(tmp_path
     np.testing.assert_allclose(b.angles, want)
 
 
+
+def test_features_left_out_are_named_in_the_manifest_and_checked():
+    assert "without" not in engine.DatasetSpec(n=1, seed=0, size=32).manifest()
+    spec = engine.DatasetSpec(n=1, seed=0, size=32, without=("headwear", "background-light"))
+    assert spec.manifest()["without"] == ["background-light", "headwear"]
+    with pytest.raises(ValueError, match="unknown feature to leave out: hats"):
+        engine.DatasetSpec(n=1, seed=0, size=32, without=("hats",)).manifest()
+    with pytest.raises(ValueError, match="hats"):
+        HeadSource(without=("hats",))
+
+
+def test_without_headwear_the_same_people_go_bare(makehuman_dir):
+    """Identity 3 of train seed 0 wears headphones in VERSION 9, identity 0 nothing."""
+    v9 = HeadSource(str(makehuman_dir), version="9")
+    bare = HeadSource(str(makehuman_dir), version="9", without=("headwear",))
+    worn, off = v9.get(0, 3), bare.get(0, 3)
+    assert worn.meta["headwear"] is not None and off.meta.get("headwear") is None
+    assert worn.name == off.name  # the same skin, hair and brows
+    assert len(off.vertices) < len(worn.vertices)
+    a, b = v9.get(0, 0), bare.get(0, 0)
+    assert a.meta["headwear"] is None and np.array_equal(a.vertices, b.vertices)
+
+
+def test_without_background_light_only_the_light_changes(makehuman_dir):
+    v9 = HeadSource(str(makehuman_dir), version="9")
+    flat = HeadSource(str(makehuman_dir), version="9", without=("background-light",))
+    moved = 0
+    for i in range(4):
+        a, b = render_sample(i, 0, 64, heads=v9), render_sample(i, 0, 64, heads=flat)
+        assert np.array_equal(a.R, b.R) and np.array_equal(a.points, b.points)
+        moved += not np.array_equal(a.image, b.image)
+    assert moved >= 3
+
 def test_detector_framing_agrees_with_the_protocol_crop_without_jitter():
     pts = np.array([[100.0, 120.0], [160.0, 110.0], [130.0, 200.0], [np.nan, np.nan]])
     face = crop.landmark_box(pts)

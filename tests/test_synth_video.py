@@ -159,6 +159,20 @@ def test_cli_synth_choice_flags(tmp_path, flag, bad, good, key):
     assert json.loads((tmp_path / "ok" / "manifest.json").read_text())[key] == good
 
 
+
+def test_cli_synth_without_names_known_features(tmp_path):
+    import json
+
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "d"),
+                                    "--procedural", "--without", "headwear,hats"])
+    assert r.exit_code == 2 and "--without" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(_app(), ["synth", "--n", "2", "--out", str(tmp_path / "ok"),
+                                    "--size", "32", "--procedural",
+                                    "--without", "headwear, background-light"])
+    assert r.exit_code == 0, r.output
+    man = json.loads((tmp_path / "ok" / "manifest.json").read_text())
+    assert man["without"] == ["background-light", "headwear"]
+
 def test_yunet_finds_the_faces_of_the_committed_sample_clip():
     if not SAMPLE_CLIP.exists():
         pytest.fail("samples/synth_clip.mp4 is committed to the repository but missing")

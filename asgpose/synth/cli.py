@@ -27,6 +27,10 @@ ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = Mak
 POSE_PRIOR_HELP = ("still-pose prior: wide (every engine version's) | photo (narrower pitch "
                    "and roll) | flat-pitch (wider pitch); the last two are experiments")
 
+WITHOUT_HELP = ("comma-separated features of the engine version to leave out, for ablations: "
+                "headwear (no beanies, caps or headphones) | background-light (light not "
+                "matched to the background)")
+
 
 def check_engine_version(version: str | None) -> str:
     """``--engine-version`` (None: the current one), or a one-line error."""
@@ -57,7 +61,7 @@ def resolve_assets(assets: Path | None, procedural: bool) -> str | None:
     try:
         from asgpose.synth.makehuman import load_assets
 
-        load_assets(assets)  # validates, and forked workers inherit the loaded assets
+        load_assets(assets)  # validates here, for a one-line error; each worker loads its own
     except (FileNotFoundError, ValueError) as e:
         fail(f"bad assets folder {assets}: {str(e).splitlines()[0] if str(e) else e}")
     return str(assets)
@@ -88,9 +92,16 @@ def synth(
     engine_version: Annotated[str | None, typer.Option("--engine-version", help=ENGINE_HELP)
                               ] = None,
     pose_prior: Annotated[str, typer.Option("--pose-prior", help=POSE_PRIOR_HELP)] = "wide",
+    without: Annotated[str, typer.Option("--without", help=WITHOUT_HELP)] = "",
 ) -> None:
     """Render a synthetic training set of labelled face crops (resumable, deterministic)."""
-    from asgpose.synth.engine import SPLIT_TAGS, DatasetSpec, ManifestMismatch, write_dataset
+    from asgpose.synth.engine import (
+        ABLATIONS,
+        SPLIT_TAGS,
+        DatasetSpec,
+        ManifestMismatch,
+        write_dataset,
+    )
 
     if n < 1:
         fail("--n must be >= 1")
@@ -109,9 +120,14 @@ def synth(
 
     if pose_prior not in POSE_PRIORS:
         fail(f"--pose-prior must be one of {', '.join(POSE_PRIORS)}, not {pose_prior!r}")
+    left_out = tuple(sorted({w.strip() for w in without.split(",") if w.strip()}))
+    bad = [w for w in left_out if w not in ABLATIONS]
+    if bad:
+        fail(f"--without must name some of {', '.join(ABLATIONS)}, not {', '.join(bad)!r}")
     assets_dir = resolve_assets(assets, procedural)
     spec = DatasetSpec(n=n, seed=seed, size=size, split=split, shard_size=shard_size,
-                       assets=assets_dir, version=version, pose_prior=pose_prior)
+                       assets=assets_dir, version=version, pose_prior=pose_prior,
+                       without=left_out)
     from tqdm import tqdm
 
     with tqdm(total=n, unit="img", desc="synth") as bar:

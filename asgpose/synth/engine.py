@@ -28,7 +28,7 @@ import os
 import shutil
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -74,6 +74,12 @@ LENS_TAG = 0x1E45
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
 #: render ~10 ms. 100k images still show 3k different heads (each at 32 random poses, lights...).
 SAMPLES_PER_IDENTITY = 32
+#: Features of an engine version that a dataset can leave out (``DatasetSpec.without``,
+#: ``asgpose synth --without``), for ablations: each draws from a stream of its own, so the
+#: rest of every sample stays the version's. ``headwear``: no identity wears any (VERSION 8's
+#: beanies, caps and headphones); ``background-light``: the light is not matched to the
+#: background (VERSION 8's :func:`asgpose.synth.scene.match_background`).
+ABLATIONS = ("headwear", "background-light")
 #: Samples per shard folder.
 SHARD_SIZE = 1000
 #: Samples per multiprocessing task (a multiple of SAMPLES_PER_IDENTITY: cache hits).
@@ -134,6 +140,16 @@ def check_version(version: str) -> str:
     return version
 
 
+def check_without(without) -> tuple[str, ...]:
+    """``without`` (names of :data:`ABLATIONS`) as a sorted tuple, or ValueError."""
+    names = tuple(sorted(set(without)))
+    bad = [n for n in names if n not in ABLATIONS]
+    if bad:
+        raise ValueError(f"unknown feature to leave out: {', '.join(bad)} "
+                         f"(known: {', '.join(ABLATIONS)})")
+    return names
+
+
 class HeadSource:
     """Head identities by number, with a small per-process LRU cache.
 
@@ -142,10 +158,11 @@ class HeadSource:
     """
 
     def __init__(self, assets: str | Path | None = None, cache_size: int = 8,
-                 version: str = VERSION):
+                 version: str = VERSION, without: tuple[str, ...] = ()):
         # A str, always: load_assets caches per argument value (a Path would load again).
         self.assets = None if assets is None else str(assets)
         self.version = check_version(version)
+        self.without = check_without(without)
         self.cache_size = cache_size
         self._cache: OrderedDict[tuple, object] = OrderedDict()
         self._mh = None
@@ -160,8 +177,11 @@ class HeadSource:
 
         if self._mh is None:
             self._mh = load_assets(self.assets)
-        return self._mh.sample(np.random.Generator(np.random.PCG64(ss)),
-                               recipe=RECIPES[self.version])
+        recipe = RECIPES[self.version]
+        if "headwear" in self.without:
+            # The headwear is the recipe's last draw: the identity is the same person, bare.
+            recipe = replace(recipe, headwear=False)
+        return self._mh.sample(np.random.Generator(np.random.PCG64(ss)), recipe=recipe)
 
     def get(self, seed: int, identity: int, split: str = "train"):
         key = (int(seed), int(identity), split)
@@ -295,7 +315,7 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     box, framing, _ = scene.sample_crop_box(framing_pts, rng, detector_p=detector_p)
     light = scene.sample_lighting(rng)
     bg = backgrounds.random_background(rng, size, size)
-    if heads.version in BACKGROUND_LIGHT:
+    if heads.version in BACKGROUND_LIGHT and "background-light" not in heads.without:
         light = scene.match_background(light, bg, light_rng(seed, index, split))
     lighting = light.to_lighting()
     if distortion is None:
@@ -379,9 +399,10 @@ def _json_text(obj: dict) -> str:
 _WORKER: dict = {}
 
 
-def _init_worker(assets: str | None, threads: int = 1, version: str = VERSION) -> None:
+def _init_worker(assets: str | None, threads: int = 1, version: str = VERSION,
+                 without: tuple[str, ...] = ()) -> None:
     cv2.setNumThreads(threads)
-    _WORKER["heads"] = HeadSource(assets, version=version)
+    _WORKER["heads"] = HeadSource(assets, version=version, without=without)
     if assets is not None:
         from asgpose.synth.makehuman import load_assets
 
@@ -421,6 +442,8 @@ class DatasetSpec:
     assets: str | None = None
     version: str = VERSION  #: engine version (ENGINE_VERSIONS)
     pose_prior: str = poses.DEFAULT_POSE_PRIOR  #: still-pose prior (poses.POSE_PRIORS)
+    #: features of ``version`` left out (:data:`ABLATIONS`)
+    without: tuple[str, ...] = ()
 
     def manifest(self) -> dict:
         n_shards = (self.n + self.shard_size - 1) // self.shard_size
@@ -438,6 +461,8 @@ class DatasetSpec:
         if self.pose_prior != poses.DEFAULT_POSE_PRIOR:
             # Only when not the default: the manifests of every earlier folder stay valid.
             man["pose_prior"] = self.pose_prior
+        if check_without(self.without):  # likewise only when some feature is left out
+            man["without"] = list(check_without(self.without))
         return man
 
 
@@ -503,7 +528,8 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
             os.replace(final / "labels.csv.part", final / "labels.csv")
 
     if workers <= 1 or len(tasks) <= 1:
-        _init_worker(spec.assets, threads=max(cv2.getNumThreads(), 1), version=spec.version)
+        _init_worker(spec.assets, threads=max(cv2.getNumThreads(), 1), version=spec.version,
+                     without=check_without(spec.without))
         for k, t in tasks:
             finish(k, _render_chunk(t))
     else:
@@ -514,7 +540,8 @@ def write_dataset(out: str | Path, spec: DatasetSpec, workers: int = 1,
         # renderer's numba kernels come from numba's on-disk cache.
         ctx = mp.get_context("spawn")
         with ctx.Pool(workers, initializer=_init_worker,
-                      initargs=(spec.assets, 1, spec.version)) as pool:
+                      initargs=(spec.assets, 1, spec.version,
+                                check_without(spec.without))) as pool:
             it = pool.imap_unordered(_tagged_chunk, tasks)
             for k, r in it:
                 finish(k, r)
