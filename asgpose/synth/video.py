@@ -115,10 +115,12 @@ def plan_video(seconds: float, fps: float, size: tuple[int, int], people: int, s
     return VideoPlan(cam, persons, bg, light, rng)
 
 
-def _render_frame(plan: VideoPlan, f: int, lighting: Lighting, noise: float
+def _render_frame(plan: VideoPlan, f: int, lighting: Lighting, noise: float,
+                  shadows: bool = False
                   ) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
     """Frame ``f`` of the clip and each person's (face box, label); the sensor noise continues
-    ``plan.rng``, so frames must be drawn in order."""
+    ``plan.rng``, so frames must be drawn in order. ``shadows``: the key light casts shadows
+    and the ambient is occluded (engine VERSION 9, ``render_head(shadows=True)``)."""
     from asgpose.synth.render import render_head
 
     frame = plan.background
@@ -130,7 +132,7 @@ def _render_frame(plan: VideoPlan, f: int, lighting: Lighting, noise: float
         p = plan.people[k]
         R = geometry.euler_deg_to_matrix(p.angles[f])
         res = render_head(p.head, R, plan.camera, lighting, background=frame, t=p.centre[f],
-                          pose_frame="camera")
+                          pose_frame="camera", shadows=shadows)
         frame = res.image
         labels[k] = (clip_box(res.face_box, (w, h)), res.R)
     if noise > 0:
@@ -147,9 +149,10 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
     """Render the clip to ``out`` (mp4v) and its ground truth to ``gt_csv`` (default: .csv next).
 
     Both files are written atomically. Returns the CSV path. ``engine_version``: whose heads
-    (and so whose label frame) to render (``engine.ENGINE_VERSIONS``; default the current).
+    (and so whose label frame) to render (``engine.ENGINE_VERSIONS``; default the current),
+    and whether they are shadowed (VERSION 9 on: ``engine.SHADOWED``; the labels are the same).
     """
-    from asgpose.synth.engine import VERSION, HeadSource
+    from asgpose.synth.engine import SHADOWED, VERSION, HeadSource
 
     if people not in (1, 2):
         raise ValueError(f"--people must be 1 or 2, not {people}")
@@ -173,7 +176,8 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
             raise RuntimeError(f"OpenCV cannot write mp4v video to {staged.tmp}")
         try:
             for f in range(len(plan.people[0].angles)):
-                frame, labels = _render_frame(plan, f, lighting, noise)
+                frame, labels = _render_frame(plan, f, lighting, noise,
+                                              shadows=src.version in SHADOWED)
                 writer.write(frame)
                 rows += [_row(f, fps, k, *labels[k]) for k in range(people)]
                 if progress:
