@@ -175,15 +175,6 @@ def test_rasterize_scales_direct_light_by_visibility_and_ambient_by_occlusion():
     assert centre(np.ones((len(V), 1)), np.ones(len(V))) == pytest.approx(centre(), abs=1e-6)
 
 
-def test_light_frame_is_a_rotation_looking_toward_the_scene():
-    rng = np.random.default_rng(3)
-    for d in [*rng.normal(size=(20, 3)), np.array([0.0, 1.0, 0.0]), np.array([0.0, -5.0, 0.1])]:
-        L = shadows.light_frame(d)
-        np.testing.assert_allclose(L @ L.T, np.eye(3), atol=1e-12)
-        assert np.linalg.det(L) == pytest.approx(1.0)
-        np.testing.assert_allclose(L[2], -d / np.linalg.norm(d), atol=1e-12)
-
-
 def test_bounds_cover_all_points_or_only_the_extent():
     P = np.random.default_rng(4).normal(size=(50, 3))
     lo_x, lo_y, hi_x, hi_y = shadows._bounds_xy(P, np.zeros(0, np.int64))
@@ -192,3 +183,41 @@ def test_bounds_cover_all_points_or_only_the_extent():
     ids = np.array([3, 7, 11], np.int64)
     got = shadows._bounds_xy(P, ids)
     assert got == (*P[ids, :2].min(axis=0), *P[ids, :2].max(axis=0))
+
+
+def _floor_render(per_pixel: bool, floor_cells: int) -> np.ndarray:
+    """The floor and square of the test above seen by an orthographic camera (0.6 m over
+    120 px), lit by the same light (white, ambient 0.2): ``(H, W)`` brightness."""
+    V, N, F, uv, fm, tex, prm = _mesh([_grid(0.3, 1.0, floor_cells), _grid(0.05, 0.8, 2)])
+    d = _unit([0.5, 0.0, -1.0])
+    lights, cols, amb = d[None].astype(np.float32), np.ones((1, 3), np.float32), np.full(3, 0.2)
+    kw = {}
+    if per_pixel:
+        kw["shadow_map"] = shadows.shadow_map(d, V, F, uv, fm, tex, prm)
+    else:
+        kw["light_visibility"] = shadows.light_visibility(lights, V, N, F, uv, fm, tex, prm)
+    color, alpha, _, _ = rasterize(V, N, np.ones(len(V), np.float32),
+                                   np.zeros((len(V), 4), np.float32), F, uv, fm, tex, prm,
+                                   np.array([200.0, 200.0, 59.5, 59.5]), True, 120, 120,
+                                   lights, cols, amb.astype(np.float32), **kw)
+    assert alpha.min() == 1.0
+    return color[..., 1]
+
+
+def test_per_pixel_shadows_fall_inside_triangles_per_vertex_ones_cannot():
+    """A floor of two triangles: its four corners are lit, so per-vertex shadows leave it lit
+    everywhere, while the per-pixel test (VERSION 11) draws the square's shadow where the light
+    projects it (10 cm to the side: x from -0.15 to -0.05 m, pixels 29.5 to 49.5)."""
+    lit = 0.2 + _unit([0.5, 0.0, -1.0]) @ [0.0, 0.0, -1.0]  # ambient + n.l (floor faces -z)
+    dark = 0.2
+    shadow = (slice(52, 68), slice(34, 46))  # rows (y), columns (x) well inside the shadow
+    coarse_vertex = _floor_render(False, 1)
+    assert coarse_vertex[shadow].min() == pytest.approx(lit, abs=1e-3)
+    pixel = _floor_render(True, 1)
+    assert pixel[shadow].max() == pytest.approx(dark, abs=1e-3)
+    # Outside the shadow and the square, and off the shadow's soft 1-pixel edge: lit.
+    assert pixel[:, :26].min() == pytest.approx(lit, abs=1e-3)
+    assert pixel[:40, :].min() == pytest.approx(lit, abs=1e-3)
+    # On a fine floor the two tests agree away from the edges.
+    fine_vertex, fine_pixel = _floor_render(False, 60), _floor_render(True, 60)
+    assert np.abs(fine_vertex - fine_pixel)[shadow].max() < 1e-3

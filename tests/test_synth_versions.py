@@ -324,3 +324,23 @@ def test_version10_sees_version9s_samples_through_distorting_lenses(makehuman_di
                                                     assets=str(makehuman_dir), version="10"))
     assert man["version"] == "10"
     assert _sha((tmp_path / "d" / "shard_00000" / "labels.csv").read_bytes()) == V4_LABELS
+
+
+def test_version11_is_version9_with_its_shadows_tested_per_pixel(makehuman_dir):
+    heads = HeadSource(str(makehuman_dir), version="11")
+    got = _assert_stills(heads, "11")
+    nine = HeadSource(str(makehuman_dir), version="9")
+    for key, s in got.items():  # the same samples and labels
+        n = render_sample(key[2], key[1], key[3], key[0], heads=nine)
+        assert np.array_equal(s.R, n.R) and np.array_equal(s.points, n.points)
+    # Only the shadows' edges move: a small share of pixels, some by a lot (a sharp edge where
+    # the vertices blurred it over a triangle).
+    moved = sharp = 0
+    for index in (0, 5, 40, 77):
+        a = render_sample(index, 0, 96, heads=heads, effects=False, occluder_p=0.0).image
+        b = render_sample(index, 0, 96, heads=nine, effects=False, occluder_p=0.0).image
+        d = np.abs(a.astype(int) - b.astype(int)).max(axis=2)
+        assert (d > 2).mean() < 0.05
+        moved += int((d > 2).sum())
+        sharp += int((d > 25).sum())
+    assert moved > 50 and sharp > 5

@@ -198,9 +198,11 @@ def test_yunet_finds_the_faces_of_the_committed_sample_clip():
     assert found >= 0.8 * total, f"YuNet found {found} of {total} faces"
 
 
-def test_version9_videos_are_shadowed_with_the_same_labels(makehuman_dir):
-    """VERSION 9 shadows clips as it does stills: the same people, poses and labels, and light
-    only taken away (1 level of rounding), under the nose, brows and hair."""
+@pytest.mark.parametrize("per_pixel", [False, True])
+def test_version9_videos_are_shadowed_with_the_same_labels(makehuman_dir, per_pixel):
+    """VERSION 9 (and 11, per pixel) shadows clips as it does stills: the same people, poses
+    and labels, and light only taken away (1 level of rounding), under the nose, brows and
+    hair."""
     from asgpose.synth.engine import HeadSource
 
     src = HeadSource(str(makehuman_dir), version="9")
@@ -209,7 +211,8 @@ def test_version9_videos_are_shadowed_with_the_same_labels(makehuman_dir):
     lighting = plan.lighting.to_lighting()
     for f in (0, 2):
         flat, flat_labels = video._render_frame(plan, f, lighting, 0.0, shadows=False)
-        shaded, labels = video._render_frame(plan, f, lighting, 0.0, shadows=True)
+        shaded, labels = video._render_frame(plan, f, lighting, 0.0, shadows=True,
+                                             shadow_pixels=per_pixel)
         np.testing.assert_array_equal(labels[0][1], flat_labels[0][1])
         np.testing.assert_array_equal(labels[0][0], flat_labels[0][0])
         d = shaded.astype(int) - flat.astype(int)

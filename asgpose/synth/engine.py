@@ -56,13 +56,15 @@ from asgpose.synth import backgrounds, body, lens, occluders, poses, post, scene
 #: shaded by the light that the head, hair and headwear let through.
 #: 10: VERSION 9 through lenses with radial distortion on half the samples (``lens``), from a
 #: draw of its own: the other half are VERSION 9's samples.
+#: 11: VERSION 9 with the key light's shadow map tested per pixel rather than per vertex
+#: (``render_head(shadow_pixels=True)``): the same samples, with sharper shadow edges.
 VERSION = "9"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
 #: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
 #: poses and scenes as VERSION 5's.
-ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9", "10")
+ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9", "10", "11")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
@@ -219,12 +221,14 @@ MAX_ASPECT = 1.8
 #: Engine versions whose crops are framed by the face points facing the camera
 #: (:func:`asgpose.synth.render.facing_points_2d`, VERSION 3's rule) rather than by those the
 #: occlusion test marks; VERSION 7 is VERSION 6 with this framing.
-FACING_FRAMING = ("7", "8", "9", "10")
+FACING_FRAMING = ("7", "8", "9", "10", "11")
 #: Engine versions that match the light to the background (:func:`scene.match_background`).
-BACKGROUND_LIGHT = ("8", "9", "10")
+BACKGROUND_LIGHT = ("8", "9", "10", "11")
 #: Engine versions whose lights cast shadows and whose ambient is occluded
 #: (:mod:`asgpose.synth.shadows`). No draws of their own: a VERSION 9 sample is VERSION 8's.
-SHADOWED = ("9", "10")
+SHADOWED = ("9", "10", "11")
+#: Shadowed versions that test the key light's shadow map per pixel (the others per vertex).
+PIXEL_SHADOWS = ("11",)
 #: Versions whose cameras may have radial lens distortion (:mod:`asgpose.synth.lens`).
 DISTORTED_LENS = ("10",)
 
@@ -321,12 +325,14 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     if distortion is None:
         res = render_head(inst, R, cam, lighting, size=size, background=bg, t=t, crop_box=box,
                           pose_frame="apparent", face_points=marked, body=torso,
-                          shadows=heads.version in SHADOWED)
+                          shadows=heads.version in SHADOWED,
+                          shadow_pixels=heads.version in PIXEL_SHADOWS)
     else:
         warp = lens.crop_warp(box, size, cam, distortion)
         pinhole = render_head(inst, R, cam, lighting, size=warp.source_size, t=t,
                               crop_box=warp.source_box, pose_frame="apparent",
-                              face_points=marked, body=torso, shadows=heads.version in SHADOWED)
+                              face_points=marked, body=torso, shadows=heads.version in SHADOWED,
+                              shadow_pixels=heads.version in PIXEL_SHADOWS)
         res = lens.warp_render(pinhole, warp, cam, distortion, bg)
     img = _black_outside_frame(res.image, box, cam)
     occ = ""

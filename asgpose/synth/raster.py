@@ -305,8 +305,41 @@ def _fragment_light(vvis, vao, i0, i1, i2, w0, w1, w2, lvis):
 
 
 @njit(cache=True, inline="always")
+def _pixel_light(smap, sp, X, Y, Z, nx, ny, nz):
+    """Share of the key light that reaches the camera-frame point ``(X, Y, Z)`` with normal
+    ``n``: :func:`asgpose.synth.shadows.visibility_from`'s percentage-closer test, per pixel.
+
+    ``smap`` ``(Hs, Ws)``: the light's depth map (key ``-z``, larger nearer); ``sp`` ``(16,)``:
+    the light frame's rows ``L`` (9), the map's ``scale, cx, cy``, the bias in map pixels and
+    per unit of slope, the slope cap, and the window's half-width
+    (:func:`asgpose.synth.shadows.shadow_map`).
+    """
+    lx = sp[0] * X + sp[1] * Y + sp[2] * Z
+    ly = sp[3] * X + sp[4] * Y + sp[5] * Z
+    lz = sp[6] * X + sp[7] * Y + sp[8] * Z
+    scale = sp[9]
+    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+    c = abs(nx * sp[6] + ny * sp[7] + nz * sp[8]) / ln if ln > 0.0 else 1.0
+    slope = min(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-6), sp[14])
+    limit = -lz + (sp[12] + sp[13] * slope) / scale
+    cxi = int(np.floor(lx * scale + sp[10] + 0.5))
+    cyi = int(np.floor(ly * scale + sp[11] + 0.5))
+    r = int(sp[15])
+    Hs, Ws = smap.shape
+    lit = 0
+    for dy in range(-r, r + 1):
+        y = cyi + dy
+        for dx in range(-r, r + 1):
+            x = cxi + dx
+            if x < 0 or y < 0 or x >= Ws or y >= Hs or smap[y, x] <= limit:
+                lit += 1
+    return lit / ((2 * r + 1) * (2 * r + 1))
+
+
+@njit(cache=True, inline="always")
 def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, ortho,
-               ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix, vvis, vao, lvis):
+               ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix, vvis, vao, lvis,
+               smap, sp):
     """Pass 1 (``blend`` False) or pass 3 (True): each face of the pass set up, culled, its
     covered pixels walked span by span and depth-tested; what a pixel nearer than the z-buffer
     does is the pass's own.
@@ -389,8 +422,10 @@ def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, 
                 for c in range(4):
                     mix[c] = w0 * vcol[i0, c] + w1 * vcol[i1, c] + w2 * vcol[i2, c]
                 aof = _fragment_light(vvis, vao, i0, i1, i2, w0, w1, w2, lvis)
+                if smap.shape[0] > 0:
+                    lvis[0] = _pixel_light(smap, sp, X, Y, Z, nx, ny, nz)
                 _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, Z, ortho, ldir, lcol, amb,
-                       mix, rgba, lvis, vvis.shape[0] > 0, aof)
+                       mix, rgba, lvis, vvis.shape[0] > 0 or smap.shape[0] > 0, aof)
                 a = ta * (w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2])
                 color[py, px, 0] = a * rgba[0] + (1.0 - a) * color[py, px, 0]
                 color[py, px, 1] = a * rgba[1] + (1.0 - a) * color[py, px, 1]
@@ -400,7 +435,7 @@ def _scan_pass(blend, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex, 
 
 @njit(cache=True)
 def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, K, ortho, W, H,
-                   ldir, lcol, amb, vvis, vao):
+                   ldir, lcol, amb, vvis, vao, smap, sp):
     fx, fy, cx, cy = K[0], K[1], K[2], K[3]
     scr = _project(verts, fx, fy, cx, cy, ortho)
     F = faces.shape[0]
@@ -412,12 +447,12 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
     rgba = np.empty(4, np.float64)
     mix = np.zeros(4, np.float64)
     lvis = np.ones(ldir.shape[0], np.float64)
-    use_vis = vvis.shape[0] > 0
+    use_vis = vvis.shape[0] > 0 or smap.shape[0] > 0
 
     # Pass 1: visibility (deferred shading: overdraw costs a depth compare).
     _scan_pass(False, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex,
                params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix,
-               vvis, vao, lvis)
+               vvis, vao, lvis, smap, sp)
 
     # Pass 2: shade visible pixels (premultiplied colour).
     mixed = np.zeros(F, np.bool_)  # faces with a colour mix on some vertex
@@ -449,6 +484,9 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
             else:
                 mix[3] = 0.0
             aof = _fragment_light(vvis, vao, i0, i1, i2, w0, w1, w2, lvis)
+            if smap.shape[0] > 0:
+                PX, PY, PZ = _lerp3(verts, i0, i1, i2, w0, w1, w2)
+                lvis[0] = _pixel_light(smap, sp, PX, PY, PZ, nx, ny, nz)
             _shade(tex, params, m, back, u, v, nx, ny, nz, X, Y, 1.0, ortho, ldir, lcol, amb,
                    mix, rgba, lvis, use_vis, aof)
             a = w0 * valpha[i0] + w1 * valpha[i1] + w2 * valpha[i2]
@@ -460,7 +498,7 @@ def _raster_kernel(verts, normals, valpha, vcol, faces, uvs, fmat, tex, params, 
     # Pass 3: fractional alpha of blended materials, in front of the z-buffer, no depth write.
     _scan_pass(True, scr, verts, normals, valpha, vcol, faces, uvs, fmat, tex,
                params, ortho, ldir, lcol, amb, depth, fid, bary, color, alpha, rgba, mix,
-               vvis, vao, lvis)
+               vvis, vao, lvis, smap, sp)
     return color, alpha, depth, fid
 
 
@@ -471,6 +509,7 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
               light_dirs: np.ndarray, light_cols: np.ndarray, ambient: np.ndarray,
               light_visibility: np.ndarray | None = None,
               ambient_occlusion: np.ndarray | None = None,
+              shadow_map: tuple[np.ndarray, np.ndarray] | None = None,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Render one packed mesh in camera coordinates.
 
@@ -482,6 +521,9 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
     ``ambient`` ``(3,)``. ``light_visibility`` ``(V, L)``: the share of each light that reaches
     each vertex (cast shadows, :mod:`asgpose.synth.shadows`); ``ambient_occlusion`` ``(V,)``:
     the share of the ambient that does. None for neither (every light reaches everywhere).
+    ``shadow_map``: ``(depth, params)`` of the first light
+    (:func:`asgpose.synth.shadows.shadow_map`), tested per pixel instead of per vertex (engine
+    VERSION 11); it replaces that light's column of ``light_visibility``.
 
     Returns premultiplied BGR colour ``(H, W, 3)`` float32 (linear, may exceed 1), coverage
     ``(H, W)`` float32, the depth key ``(H, W)`` float64 (-inf = empty) and the face-id buffer
@@ -499,6 +541,9 @@ def rasterize(verts_cam: np.ndarray, normals_cam: np.ndarray, vertex_alpha: np.n
         np.ascontiguousarray(light_cols, f32).reshape(-1, 3), np.ascontiguousarray(ambient, f32),
         _per_vertex(light_visibility, (0, len(np.atleast_2d(light_dirs)))),
         _per_vertex(ambient_occlusion, (0,)),
+        *((np.zeros((0, 0), np.float64), np.zeros(0, np.float64)) if shadow_map is None else
+          (np.ascontiguousarray(shadow_map[0], np.float64),
+           np.ascontiguousarray(shadow_map[1], np.float64))),
     )
 
 
@@ -526,7 +571,8 @@ def _depth_kernel(verts, faces, uvs, fmat, tex, params, K, W, H):
     # Pass 1 alone: the same coverage, culling and alpha test as the image's visibility pass,
     # so a surface casts the shadow of exactly what the camera would see of it.
     _scan_pass(False, scr, verts, verts, none1, none2, faces, uvs, fmat, tex, params, True,
-               ldir, ldir, none1, depth, fid, bary, color, alpha, rgba, mix, none2, none1, lvis)
+               ldir, ldir, none1, depth, fid, bary, color, alpha, rgba, mix, none2, none1, lvis,
+               np.zeros((0, 0), np.float64), np.zeros(0, np.float64))
     return depth
 
 

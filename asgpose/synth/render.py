@@ -279,7 +279,8 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
                 t: np.ndarray | None = None, crop_box: np.ndarray | None = None,
                 margin: float = LANDMARK_MARGIN, pose_frame: str = "camera",
                 face_points: np.ndarray | None = None,
-                body: np.ndarray | None = None, shadows: bool = False) -> RenderResult:
+                body: np.ndarray | None = None, shadows: bool = False,
+                shadow_pixels: bool = False) -> RenderResult:
     """Render ``instance`` with pose ``R`` seen by ``camera``.
 
     ``size=None`` renders the camera's full frame; ``size=S`` renders the S x S crop of
@@ -290,8 +291,10 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
     them (the occlusion test costs a few ms). ``body``: the neck base's camera-frame
     orientation (:func:`posed_vertices`, :func:`body_orientation`); None turns the neck with the
     head. ``shadows``: the lights cast shadows and the ambient is occluded where the head hides
-    the sky (:mod:`asgpose.synth.shadows`, engine VERSION 9). Deterministic: no randomness
-    inside.
+    the sky (:mod:`asgpose.synth.shadows`, engine VERSION 9). ``shadow_pixels``: with
+    ``shadows``, the key light's shadow map is tested at every pixel rather than at the
+    vertices (engine VERSION 11: edges as sharp as the map, not blurred over a triangle).
+    Deterministic: no randomness inside.
     """
     lighting = default_lighting() if lighting is None else lighting
     Q, t = place_head(instance, R, camera, t, pose_frame)
@@ -318,16 +321,16 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
         verts = (posed_vertices(instance, instance.vertices, Q, body) + t).astype(np.float32)
         normals = posed_vertices(instance, instance.normals, Q, body,
                                  normals=True).astype(np.float32)
-    vis = ao = None
+    vis = ao = smap = None
     if shadows:
-        vis, ao = shadow_terms(instance, verts, normals, lighting)
+        vis, ao, smap = shadow_terms(instance, verts, normals, lighting, per_pixel=shadow_pixels)
     color, alpha, _, _ = rasterize(
         verts, normals, instance.vertex_alpha, instance.vertex_color, instance.faces,
         instance.uvs, instance.face_material, packed["textures"],
         _lit_params(packed["params"], lighting),
         np.array([rcam.fx, rcam.fy, rcam.cx, rcam.cy]), rcam.ortho, rcam.width, rcam.height,
         lighting.directions, lighting.colors, np.asarray(lighting.ambient, np.float32),
-        light_visibility=vis, ambient_occlusion=ao)
+        light_visibility=vis, ambient_occlusion=ao, shadow_map=smap)
     if s > 1:
         color = cv2.resize(color, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         alpha = cv2.resize(alpha, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
@@ -349,12 +352,15 @@ def render_head(instance: HeadInstance, R: np.ndarray, camera: Camera,
 
 
 def shadow_terms(instance: HeadInstance, verts_cam: np.ndarray, normals_cam: np.ndarray,
-                 lighting: Lighting) -> tuple[np.ndarray, np.ndarray]:
+                 lighting: Lighting, per_pixel: bool = False
+                 ) -> tuple[np.ndarray | None, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     """Per-vertex light visibility ``(V, L)`` of ``lighting``'s lights on the posed
-    ``verts_cam``, ``normals_cam`` ``(V, 3)``, and the identity's ambient occlusion ``(V,)``
-    (computed once in the head frame at rest and cached: it depends on the shape alone).
-    Shadow maps test the coarsest texture level's alpha: hair strands at 128 texels are
-    finer than a map pixel."""
+    ``verts_cam``, ``normals_cam`` ``(V, 3)``, the identity's ambient occlusion ``(V,)``
+    (computed once in the head frame at rest and cached: it depends on the shape alone), and
+    None. ``per_pixel``: instead of the visibility (None), the key light's
+    :func:`~asgpose.synth.shadows.shadow_map` for the rasterizer to test per pixel (the other
+    lights cast none). Shadow maps test the coarsest texture level's alpha: hair strands at
+    128 texels are finer than a map pixel."""
     from asgpose.synth import shadows
 
     packed = instance.packed(MAX_MIP)
@@ -363,8 +369,12 @@ def shadow_terms(instance: HeadInstance, verts_cam: np.ndarray, normals_cam: np.
     if "ambient_occlusion" not in instance._cache:
         instance._cache["ambient_occlusion"] = shadows.ambient_occlusion(
             instance.vertices, instance.normals, *mesh)
+    ao = instance._cache["ambient_occlusion"]
+    dirs = np.atleast_2d(np.asarray(lighting.directions, np.float64))
+    if per_pixel and len(dirs):
+        return None, ao, shadows.shadow_map(dirs[0], verts_cam, *mesh)
     vis = shadows.light_visibility(lighting.directions, verts_cam, normals_cam, *mesh)
-    return vis, instance._cache["ambient_occlusion"]
+    return vis, ao, None
 
 
 def _lit_params(params: np.ndarray, lighting: Lighting) -> np.ndarray:

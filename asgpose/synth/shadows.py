@@ -131,6 +131,21 @@ def _pcf(P, cos, depth, scale, cx, cy, radius, bias_pixels, slope_bias, max_slop
 _ALL = np.zeros(0, np.int64)
 
 
+def _light_map(direction: np.ndarray, verts: np.ndarray, faces: np.ndarray, uvs: np.ndarray,
+               face_mat: np.ndarray, textures: np.ndarray, mat_params: np.ndarray, size: int,
+               extent: np.ndarray | None):
+    """The light frame ``L`` ``(3, 3)``, the vertices in it ``P`` ``(V, 3)``, the map's scale and
+    ``K`` ``(4,)`` (map pixel ``P[:, :2] * scale + K[2:]``), and its depth ``(size, size)``."""
+    L = light_frame(direction)
+    P = np.asarray(verts, np.float64) @ L.T
+    ids = _ALL if extent is None else np.ascontiguousarray(extent, np.int64)
+    lo_x, lo_y, hi_x, hi_y = _bounds_xy(P, ids)
+    scale = (size - 3) / max(float(max(hi_x - lo_x, hi_y - lo_y)), 1e-9)
+    K = np.array([scale, scale, 1.0 - scale * lo_x, 1.0 - scale * lo_y])
+    depth = depth_map(P, faces, uvs, face_mat, textures, mat_params, K, size, size)
+    return L, P, scale, K, depth
+
+
 def visibility_from(direction: np.ndarray, verts: np.ndarray, normals: np.ndarray,
                     faces: np.ndarray, uvs: np.ndarray, face_mat: np.ndarray,
                     textures: np.ndarray, mat_params: np.ndarray, size: int = SHADOW_MAP,
@@ -140,16 +155,32 @@ def visibility_from(direction: np.ndarray, verts: np.ndarray, normals: np.ndarra
     set the slope bias. Mesh arrays as
     :func:`~asgpose.synth.raster.rasterize`. ``extent``: the vertex ids whose bounding box the
     map spans (default all: a vertex outside it is lit)."""
-    L = light_frame(direction)
-    P = np.asarray(verts, np.float64) @ L.T
-    ids = _ALL if extent is None else np.ascontiguousarray(extent, np.int64)
-    lo_x, lo_y, hi_x, hi_y = _bounds_xy(P, ids)
-    scale = (size - 3) / max(float(max(hi_x - lo_x, hi_y - lo_y)), 1e-9)
-    K = np.array([scale, scale, 1.0 - scale * lo_x, 1.0 - scale * lo_y])
-    depth = depth_map(P, faces, uvs, face_mat, textures, mat_params, K, size, size)
+    L, P, scale, K, depth = _light_map(direction, verts, faces, uvs, face_mat, textures,
+                                       mat_params, size, extent)
     cos = np.abs(np.asarray(normals, np.float64) @ (L[2]))
     return _pcf(P, cos, depth, scale, K[2], K[3], PCF_RADIUS, BIAS_PIXELS, SLOPE_BIAS,
                 MAX_SLOPE)
+
+
+def shadow_map(direction: np.ndarray, verts: np.ndarray, faces: np.ndarray, uvs: np.ndarray,
+               face_mat: np.ndarray, textures: np.ndarray, mat_params: np.ndarray,
+               size: int = SHADOW_MAP, extent: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The depth map of a directional light from ``direction`` ``(3,)`` over ``verts``
+    ``(V, 3)`` (mesh arrays as :func:`visibility_from`) and its parameters, for the renderer to
+    test every pixel against (``rasterize(..., shadow_map=)``, engine VERSION 11) with
+    :func:`visibility_from`'s window and biases.
+
+    Returns ``depth`` ``(size, size)`` float64 and ``params`` ``(16,)`` float64: the light
+    frame's rows (9), ``scale, cx, cy`` (map pixel of a light-frame point ``p``:
+    ``p[:2] * scale + (cx, cy)``), :data:`BIAS_PIXELS`, :data:`SLOPE_BIAS`, :data:`MAX_SLOPE`
+    and :data:`PCF_RADIUS`.
+    """
+    L, _, scale, K, depth = _light_map(direction, verts, faces, uvs, face_mat, textures,
+                                       mat_params, size, extent)
+    params = np.concatenate([L.ravel(), [scale, K[2], K[3], BIAS_PIXELS, SLOPE_BIAS,
+                                         MAX_SLOPE, PCF_RADIUS]])
+    return depth, params
 
 
 def light_visibility(directions: np.ndarray, verts: np.ndarray, normals: np.ndarray,

@@ -116,11 +116,11 @@ def plan_video(seconds: float, fps: float, size: tuple[int, int], people: int, s
 
 
 def _render_frame(plan: VideoPlan, f: int, lighting: Lighting, noise: float,
-                  shadows: bool = False
+                  shadows: bool = False, shadow_pixels: bool = False
                   ) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
     """Frame ``f`` of the clip and each person's (face box, label); the sensor noise continues
-    ``plan.rng``, so frames must be drawn in order. ``shadows``: the key light casts shadows
-    and the ambient is occluded (engine VERSION 9, ``render_head(shadows=True)``)."""
+    ``plan.rng``, so frames must be drawn in order. ``shadows``, ``shadow_pixels``: as
+    :func:`~asgpose.synth.render.render_head`'s (engine VERSIONS 9 and 11)."""
     from asgpose.synth.render import render_head
 
     frame = plan.background
@@ -132,7 +132,7 @@ def _render_frame(plan: VideoPlan, f: int, lighting: Lighting, noise: float,
         p = plan.people[k]
         R = geometry.euler_deg_to_matrix(p.angles[f])
         res = render_head(p.head, R, plan.camera, lighting, background=frame, t=p.centre[f],
-                          pose_frame="camera", shadows=shadows)
+                          pose_frame="camera", shadows=shadows, shadow_pixels=shadow_pixels)
         frame = res.image
         labels[k] = (clip_box(res.face_box, (w, h)), res.R)
     if noise > 0:
@@ -152,7 +152,7 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
     (and so whose label frame) to render (``engine.ENGINE_VERSIONS``; default the current),
     and whether they are shadowed (VERSION 9 on: ``engine.SHADOWED``; the labels are the same).
     """
-    from asgpose.synth.engine import SHADOWED, VERSION, HeadSource
+    from asgpose.synth.engine import PIXEL_SHADOWS, SHADOWED, VERSION, HeadSource
 
     if people not in (1, 2):
         raise ValueError(f"--people must be 1 or 2, not {people}")
@@ -177,7 +177,8 @@ def make_video(out: str | Path, seconds: float = 6.0, fps: float = 10.0,
         try:
             for f in range(len(plan.people[0].angles)):
                 frame, labels = _render_frame(plan, f, lighting, noise,
-                                              shadows=src.version in SHADOWED)
+                                              shadows=src.version in SHADOWED,
+                                              shadow_pixels=src.version in PIXEL_SHADOWS)
                 writer.write(frame)
                 rows += [_row(f, fps, k, *labels[k]) for k in range(people)]
                 if progress:
