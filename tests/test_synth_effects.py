@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -132,3 +134,67 @@ def test_color_jitter_known_answers():
     assert flat.std(axis=(0, 1)).max() < 0.6
     g = post.color_jitter(np.full((4, 4, 3), 64, np.uint8), gamma=0.5)
     assert g[0, 0, 0] == round(255 * (64 / 255) ** 0.5)
+
+
+def _square_scene():
+    image = np.full((64, 64, 3), 100, np.uint8)
+    foot = np.zeros((64, 64))
+    foot[27:37, 27:37] = 1.0  # a 10 px occluder centred on (31.5, 31.5)
+    image[foot > 0] = 255
+    return image, foot
+
+
+def test_an_occluders_shadow_lands_away_from_the_light_by_gap_over_depth():
+    """Light up and to the right of the camera axis (toward the light: +x, -y, -z, at 45
+    degrees in each of x and y): a surface 3 cm behind a 500 px/m occluder receives its shadow
+    15 px left and 15 px down, darkened by the key light's share; the occluder itself is not
+    darkened."""
+    image, foot = _square_scene()
+    d = np.array([1.0, -1.0, -1.0])
+    out = occluders.cast_shadow(image, foot, np.ones((64, 64)), d, 500.0, 0.03, 0.6)
+    on = foot > 0
+    assert np.array_equal(out[on], image[on])
+    dark = (100.0 - out[..., 0]) / 100.0
+    dark[on] = 0.0
+    ys, xs = np.mgrid[0:64, 0:64]
+    cx, cy = (dark * xs).sum() / dark.sum(), (dark * ys).sum() / dark.sum()
+    assert cx == pytest.approx(31.5 - 15, abs=1.0) and cy == pytest.approx(31.5 + 15, abs=1.0)
+    # The core: the key light's share times a 10 px square's blurred peak (penumbra sigma
+    # a quarter of the gap, 3.75 px).
+    sigma = 0.25 * 0.03 * 500.0
+    assert dark.max() == pytest.approx(0.6 * math.erf(5 / (sigma * math.sqrt(2))) ** 2, abs=0.02)
+    assert dark[:, 45:].max() == 0.0 and dark[:20, :].max() == 0.0  # none toward the light
+
+
+def test_no_occluder_shadow_off_the_face_or_from_behind():
+    image, foot = _square_scene()
+    d = np.array([0.5, -0.5, -1.0])
+    same = occluders.cast_shadow(image, foot, np.zeros((64, 64)), d, 500.0, 0.03, 0.6)
+    assert np.array_equal(same, image)  # nothing rendered there: the far background
+    behind = occluders.cast_shadow(image, foot, np.ones((64, 64)), np.array([0.5, 0, 1.0]),
+                                   500.0, 0.03, 0.6)
+    assert behind is image
+
+
+def test_each_occluder_reports_its_footprint_without_changing_its_draws():
+    pts = np.array([[30.0 + 2 * i, 40.0 + (i % 5) * 6] for i in range(21)])
+    seen = set()
+    for seed in range(40):
+        a, b = _img(seed), _img(seed)
+        foot = np.zeros((64, 64), np.uint8)
+        na = occluders.random_occluder(a, pts, np.random.default_rng(seed), p=1.0)
+        nb = occluders.random_occluder(b, pts, np.random.default_rng(seed), p=1.0, mask=foot)
+        assert na == nb and np.array_equal(a, b)
+        if na and foot.any():  # the footprint lies where the image changed (a block can
+            # land outside the crop)
+            changed = (a != _img(seed)).any(axis=2)
+            assert changed[foot > 128].mean() > 0.9, na
+            seen.add(na)
+    assert seen == set(occluders.OCCLUDERS)
+
+
+def test_key_light_share_is_the_key_lights_part_of_the_light():
+    assert occluders.key_light_share(np.zeros(3), np.ones((1, 3))) == 1.0
+    assert occluders.key_light_share(np.full(3, 0.7), np.ones((1, 3))) == pytest.approx(0.5)
+    assert occluders.key_light_share(np.zeros(3), np.ones((2, 3))) == pytest.approx(0.7 / 1.2)
+    assert occluders.key_light_share(np.ones(3), np.zeros((0, 3))) == 0.0

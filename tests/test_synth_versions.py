@@ -344,3 +344,24 @@ def test_version11_is_version9_with_its_shadows_tested_per_pixel(makehuman_dir):
         moved += int((d > 2).sum())
         sharp += int((d > 25).sum())
     assert moved > 50 and sharp > 5
+
+
+def test_version12_shadows_the_occluders_and_changes_nothing_else(makehuman_dir):
+    heads = HeadSource(str(makehuman_dir), version="12")
+    got = _assert_stills(heads, "12")
+    eleven = HeadSource(str(makehuman_dir), version="11")
+    for key, s in got.items():
+        e = render_sample(key[2], key[1], key[3], key[0], heads=eleven)
+        assert np.array_equal(s.R, e.R) and np.array_equal(s.points, e.points)
+        if not s.meta["occluder"]:  # no occluder, no shadow: VERSION 11's bytes
+            assert np.array_equal(s.image, e.image), key
+    # With an occluder: only darker, near it (train/0/5 holds a hand to the face).
+    shaded = 0
+    for index in range(12):
+        a = render_sample(index, 0, 64, heads=heads, effects=False)
+        b = render_sample(index, 0, 64, heads=eleven, effects=False)
+        assert a.meta["occluder"] == b.meta["occluder"]
+        d = a.image.astype(int) - b.image.astype(int)
+        assert d.max() <= 0
+        shaded += bool(a.meta["occluder"]) and d.min() < -10
+    assert shaded >= 1

@@ -23,7 +23,8 @@ ENGINE_HELP = ("renderer version to reproduce (default: the current one; 4 = Mak
                "by every face point, before 7 framed them by the points facing the camera; "
                "7 = without the headwear and background-matched light of 8; 8 = without "
                "the cast shadows and ambient occlusion of 9; 10 = 9 through distorting "
-               "lenses; 11 = 9 with shadows tested per pixel; 10 and 11 are not the default)")
+               "lenses; 11 = 9 with shadows tested per pixel; 12 = 11 with the occluders' "
+               "shadows; 10 to 12 are not the default)")
 POSE_PRIOR_HELP = ("still-pose prior: wide (every engine version's) | photo (narrower pitch "
                    "and roll) | flat-pitch (wider pitch); the last two are experiments")
 

@@ -58,13 +58,15 @@ from asgpose.synth import backgrounds, body, lens, occluders, poses, post, scene
 #: draw of its own: the other half are VERSION 9's samples.
 #: 11: VERSION 9 with the key light's shadow map tested per pixel rather than per vertex
 #: (``render_head(shadow_pixels=True)``): the same samples, with sharper shadow edges.
+#: 12: VERSION 11 with the shadows of the 2-D occluders (hands, glasses, masks, held objects)
+#: on the face under them (``occluders.cast_shadow``), from a draw of its own.
 VERSION = "9"
 #: Versions this code renders (``HeadSource(version=...)``, ``asgpose synth --engine-version``).
 #: Only the MakeHuman heads differ between them: poses, cameras, lights, backgrounds, framing,
 #: occluders and effects are drawn alike, and the procedural test head is the same. VERSION 6's
 #: torso turn comes from a stream of its own (:func:`body_rng`), so its samples show the same
 #: poses and scenes as VERSION 5's.
-ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9", "10", "11")
+ENGINE_VERSIONS = ("4", "5", "6", "7", "8", "9", "10", "11", "12")
 SPLIT_TAGS = {"train": 0x7A1, "val": 0x7A2, "test": 0x7A3}
 IDENTITY_TAG = 0x1D
 #: Spawn key of a sample's VERSION 6 body stream (a child of its sample seed).
@@ -73,6 +75,8 @@ BODY_TAG = 0xB0D7
 LIGHT_TAG = 0x11C8
 #: Spawn key of a sample's VERSION 10 lens stream.
 LENS_TAG = 0x1E45
+#: Spawn key of a sample's VERSION 12 occluder-shadow stream.
+OCCLUDER_SHADOW_TAG = 0x05AD
 #: Consecutive samples share a head identity: sampling a MakeHuman head costs ~100 ms, a
 #: render ~10 ms. 100k images still show 3k different heads (each at 32 random poses, lights...).
 SAMPLES_PER_IDENTITY = 32
@@ -130,6 +134,14 @@ def lens_rng(seed: int, index: int, split: str = "train") -> np.random.Generator
     """The generator of sample ``index``'s lens distortion (VERSION 10), a child of its sample
     seed like :func:`body_rng`."""
     ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)], spawn_key=(LENS_TAG,))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def occluder_shadow_rng(seed: int, index: int, split: str = "train") -> np.random.Generator:
+    """The generator of sample ``index``'s occluder shadow (VERSION 12), a child of its sample
+    seed like :func:`body_rng`."""
+    ss = np.random.SeedSequence([_split_tag(split), int(seed), int(index)],
+                                spawn_key=(OCCLUDER_SHADOW_TAG,))
     return np.random.Generator(np.random.PCG64(ss))
 
 
@@ -221,14 +233,16 @@ MAX_ASPECT = 1.8
 #: Engine versions whose crops are framed by the face points facing the camera
 #: (:func:`asgpose.synth.render.facing_points_2d`, VERSION 3's rule) rather than by those the
 #: occlusion test marks; VERSION 7 is VERSION 6 with this framing.
-FACING_FRAMING = ("7", "8", "9", "10", "11")
+FACING_FRAMING = ("7", "8", "9", "10", "11", "12")
 #: Engine versions that match the light to the background (:func:`scene.match_background`).
-BACKGROUND_LIGHT = ("8", "9", "10", "11")
+BACKGROUND_LIGHT = ("8", "9", "10", "11", "12")
 #: Engine versions whose lights cast shadows and whose ambient is occluded
 #: (:mod:`asgpose.synth.shadows`). No draws of their own: a VERSION 9 sample is VERSION 8's.
-SHADOWED = ("9", "10", "11")
+SHADOWED = ("9", "10", "11", "12")
 #: Shadowed versions that test the key light's shadow map per pixel (the others per vertex).
-PIXEL_SHADOWS = ("11",)
+PIXEL_SHADOWS = ("11", "12")
+#: Versions whose 2-D occluders cast the key light's shadow on the face.
+OCCLUDER_SHADOWS = ("12",)
 #: Versions whose cameras may have radial lens distortion (:mod:`asgpose.synth.lens`).
 DISTORTED_LENS = ("10",)
 
@@ -338,7 +352,15 @@ def render_sample(index: int, seed: int, size: int = 128, split: str = "train",
     occ = ""
     if occluder_p > 0:
         tex = backgrounds.random_background(rng, size, size) if rng.random() < 0.5 else None
-        occ = occluders.random_occluder(img, res.face_points_2d, rng, p=occluder_p, texture=tex)
+        foot = np.zeros(img.shape[:2], np.uint8) if heads.version in OCCLUDER_SHADOWS else None
+        occ = occluders.random_occluder(img, res.face_points_2d, rng, p=occluder_p, texture=tex,
+                                        mask=foot)
+        if occ and foot is not None and len(lighting.directions):
+            gap = occluder_shadow_rng(seed, index, split).uniform(*occluders.SHADOW_GAP_M[occ])
+            img = occluders.cast_shadow(
+                img, foot / 255.0, res.alpha, lighting.directions[0],
+                res.camera.fx / float(res.t[2]), gap,
+                occluders.key_light_share(lighting.ambient, lighting.colors))
     info: dict = {"look": "color"}
     if effects:
         eyes, radius = _eye_centres(res.face_points_2d)

@@ -115,6 +115,8 @@ RECIPES: dict[str, HeadRecipe] = {
     "10": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
     # VERSION 11 tests VERSION 9's shadows per pixel (engine.PIXEL_SHADOWS).
     "11": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
+    # VERSION 12 adds the occluders' shadows in the engine (engine.OCCLUDER_SHADOWS).
+    "12": HeadRecipe(bias=PROPORTION_BIAS, upper_body=True, looks=True, headwear=True),
 }
 #: The recipe :meth:`MakeHumanAssets.sample` and :meth:`~MakeHumanAssets.build` use when given
 #: none: VERSION 5's head (and neck), which the head-only tools and tests measure. The engine

@@ -45,8 +45,10 @@ def _eye(points: np.ndarray, side: str, fallback: dict | None) -> np.ndarray:
 
 
 def draw_glasses(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
-                 sun: bool = False) -> bool:
-    """Frames (and dark lenses if ``sun``) around the visible eyes. Returns whether drawn."""
+                 sun: bool = False, mask: np.ndarray | None = None) -> bool:
+    """Frames (and dark lenses if ``sun``) around the visible eyes. Returns whether drawn.
+    ``mask`` ``(H, W)`` uint8: where given, each primitive is drawn into it too, at its opacity
+    (255 opaque), the footprint that :func:`cast_shadow` needs; likewise below."""
     scale = _face_scale(points)
     eyes = [(s, _pt(points, f"{s}_eye_center")) for s in ("right", "left")]
     eyes = [(s, e) for s, e in eyes if _visible(e)]
@@ -70,21 +72,31 @@ def draw_glasses(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
                         -1, lineType=cv2.LINE_AA)
             a = float(rng.uniform(0.75, 0.97))
             cv2.addWeighted(lens, a, img, 1 - a, 0, dst=img)
+            if mask is not None:
+                cv2.ellipse(mask, c, axes, ang, 0, 360, int(round(255 * a)), -1,
+                            lineType=cv2.LINE_AA)
         cv2.ellipse(img, c, axes, ang, 0, 360, frame, th, lineType=cv2.LINE_AA)
+        if mask is not None:
+            cv2.ellipse(mask, c, axes, ang, 0, 360, 255, th, lineType=cv2.LINE_AA)
     if len(eyes) == 2:
         a, b = eyes[0][1], eyes[1][1]
         u = (b - a) / max(float(np.hypot(*(b - a))), 1e-6)
         cv2.line(img, _ipt(a + u * rw), _ipt(b - u * rw), frame, th, lineType=cv2.LINE_AA)
+        if mask is not None:
+            cv2.line(mask, _ipt(a + u * rw), _ipt(b - u * rw), 255, th, lineType=cv2.LINE_AA)
     for side, e in eyes:  # temple arms toward a visible ear
         ear = _pt(points, f"{side}_ear")
         if _visible(ear):
             u = ear - e
             n = max(float(np.hypot(*u)), 1e-6)
             cv2.line(img, _ipt(e + u / n * rw), _ipt(ear), frame, th, lineType=cv2.LINE_AA)
+            if mask is not None:
+                cv2.line(mask, _ipt(e + u / n * rw), _ipt(ear), 255, th, lineType=cv2.LINE_AA)
     return True
 
 
-def draw_mask(img: np.ndarray, points: np.ndarray, rng: np.random.Generator) -> bool:
+def draw_mask(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
+              mask: np.ndarray | None = None) -> bool:
     """A surgical / cloth face mask from below the eyes to under the chin."""
     names = ("right_ear", "nose_right", "nose_tip", "nose_left", "left_ear", "mouth_left", "chin",
              "mouth_right")
@@ -112,6 +124,8 @@ def draw_mask(img: np.ndarray, points: np.ndarray, rng: np.random.Generator) -> 
     colour = tuple(float(v) * rng.uniform(0.8, 1.05) for v in colour)
     layer = img.copy()
     cv2.fillConvexPoly(layer, hull, colour, lineType=cv2.LINE_AA)
+    if mask is not None:
+        cv2.fillConvexPoly(mask, hull, 255, lineType=cv2.LINE_AA)
     # Soft vertical shading: masks are lit like the face under them, darker at the bottom.
     ys = hull[:, 0, 1]
     y0, y1 = int(ys.min()), int(ys.max()) + 1
@@ -129,7 +143,8 @@ def draw_mask(img: np.ndarray, points: np.ndarray, rng: np.random.Generator) -> 
     return True
 
 
-def draw_hand(img: np.ndarray, points: np.ndarray, rng: np.random.Generator) -> bool:
+def draw_hand(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
+              mask: np.ndarray | None = None) -> bool:
     """A palm with fingers over a random face part, in the skin colour of the rendered face."""
     scale = _face_scale(points)
     ok = np.isfinite(points).all(axis=1)
@@ -147,6 +162,9 @@ def draw_hand(img: np.ndarray, points: np.ndarray, rng: np.random.Generator) -> 
     layer = img.copy()
     cv2.ellipse(layer, _ipt(c), (int(palm), int(palm * 1.2)), float(np.degrees(ang)) + 90, 0, 360,
                 colour, -1, lineType=cv2.LINE_AA)
+    if mask is not None:
+        cv2.ellipse(mask, _ipt(c), (int(palm), int(palm * 1.2)), float(np.degrees(ang)) + 90, 0,
+                    360, 255, -1, lineType=cv2.LINE_AA)
     fdir = -np.array([np.cos(ang), np.sin(ang)])
     side = np.array([-fdir[1], fdir[0]])
     fw = max(int(palm * 0.35), 1)
@@ -154,13 +172,15 @@ def draw_hand(img: np.ndarray, points: np.ndarray, rng: np.random.Generator) -> 
         base = c + fdir * palm * 0.8 + side * (k - 1.5) * palm * 0.5
         tip = base + fdir * palm * rng.uniform(0.9, 1.5)
         cv2.line(layer, _ipt(base), _ipt(tip), colour, fw, lineType=cv2.LINE_AA)
+        if mask is not None:
+            cv2.line(mask, _ipt(base), _ipt(tip), 255, fw, lineType=cv2.LINE_AA)
     layer = cv2.GaussianBlur(layer, (3, 3), 0)
     img[:] = layer
     return True
 
 
 def draw_block(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
-               texture: np.ndarray | None = None) -> bool:
+               texture: np.ndarray | None = None, mask: np.ndarray | None = None) -> bool:
     """A rectangle or rotated box (phone, cup, microphone...) over part of the face."""
     scale = _face_scale(points)
     ok = np.isfinite(points).all(axis=1)
@@ -172,6 +192,8 @@ def draw_block(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
     box = cv2.boxPoints(((float(centre[0]), float(centre[1])), (float(size[0]), float(size[1])),
                          float(rng.uniform(0, 180))))
     poly = np.round(box).astype(np.int32)
+    if mask is not None:
+        cv2.fillConvexPoly(mask, poly, 255)
     if texture is not None:
         m = np.zeros(img.shape[:2], np.uint8)
         cv2.fillConvexPoly(m, poly, 1)
@@ -187,19 +209,74 @@ _OCCLUDER_P = np.array([0.3, 0.15, 0.2, 0.2, 0.15])
 
 
 def random_occluder(img: np.ndarray, points: np.ndarray, rng: np.random.Generator,
-                    p: float = 0.3, texture: np.ndarray | None = None) -> str:
-    """With probability ``p`` draw one occluder in place. Returns its name or ``""``."""
+                    p: float = 0.3, texture: np.ndarray | None = None,
+                    mask: np.ndarray | None = None) -> str:
+    """With probability ``p`` draw one occluder in place. Returns its name or ``""``.
+    ``mask`` ``(H, W)`` uint8: receives the occluder's footprint (the draws are the same)."""
     if rng.random() >= p:
         return ""
     name = OCCLUDERS[int(rng.choice(len(OCCLUDERS), p=_OCCLUDER_P))]
     if name == "glasses":
-        done = draw_glasses(img, points, rng)
+        done = draw_glasses(img, points, rng, mask=mask)
     elif name == "sunglasses":
-        done = draw_glasses(img, points, rng, sun=True)
+        done = draw_glasses(img, points, rng, sun=True, mask=mask)
     elif name == "mask":
-        done = draw_mask(img, points, rng)
+        done = draw_mask(img, points, rng, mask=mask)
     elif name == "hand":
-        done = draw_hand(img, points, rng)
+        done = draw_hand(img, points, rng, mask=mask)
     else:
-        done = draw_block(img, points, rng, texture=texture)
+        done = draw_block(img, points, rng, texture=texture, mask=mask)
     return name if done else ""
+
+
+#: How far behind each occluder the face lies (metres, uniform range): the shadow's offset
+#: and blur grow with it. Glasses sit ~1.5 cm in front of the face, a mask lies on it, a hand or
+#: a held object is a few centimetres off.
+SHADOW_GAP_M = {"glasses": (0.01, 0.02), "sunglasses": (0.01, 0.02), "mask": (0.002, 0.006),
+                "hand": (0.015, 0.05), "block": (0.02, 0.08)}
+#: Lights that reach the face from less than this far in front (|z| of the unit direction)
+#: throw the occluder's shadow off the visible face: none is drawn.
+MIN_FRONT = 0.2
+
+
+def key_light_share(ambient: np.ndarray, colors: np.ndarray) -> float:
+    """The share of a face's light that the key light (the first of ``colors`` ``(L, 3)``)
+    gives, with ``ambient`` ``(3,)``: what the key light's shadow takes away. A typical
+    surface sees the key light at n.l ~ 0.7 and the others at ~0.5."""
+    cols = np.atleast_2d(np.asarray(colors, np.float64))
+    if len(cols) == 0:
+        return 0.0
+    key = 0.7 * float(cols[0].mean())
+    rest = float(np.asarray(ambient, np.float64).mean()) + 0.5 * float(cols[1:].mean(1).sum())
+    return key / max(key + rest, 1e-9)
+
+
+def cast_shadow(image: np.ndarray, footprint: np.ndarray, coverage: np.ndarray,
+                light_dir: np.ndarray, px_per_m: float, gap_m: float, share: float
+                ) -> np.ndarray:
+    """The shadow of a 2-D occluder on the face under it: ``image`` ``(H, W, 3)`` uint8, with
+    the occluder drawn, darkened where the key light, from ``light_dir`` ``(3,)`` (camera
+    frame, toward the light), is blocked.
+
+    The occluder's ``footprint`` ``(H, W)`` (its opacity in [0, 1],
+    :func:`random_occluder`'s ``mask`` / 255) is moved to where its shadow lands on a surface
+    ``gap_m`` behind it, ``gap_m * light_xy / light_z`` metres at ``px_per_m``, blurred by a
+    penumbra that grows with the gap (sigma a quarter of it), and darkens by ``share`` (the key
+    light's part of the light, :func:`key_light_share`) what the renderer covered
+    (``coverage`` ``(H, W)`` in [0, 1]: the head and body, not the far background) and the
+    occluder does not hide. Returns a new image; ``image`` itself when the light is not in
+    front of the face or there is no footprint.
+    """
+    d = np.asarray(light_dir, np.float64)
+    d = d / max(float(np.linalg.norm(d)), 1e-12)
+    foot = np.clip(np.asarray(footprint, np.float32), 0.0, 1.0)
+    if d[2] > -MIN_FRONT or share <= 0.0 or not foot.any():
+        return image
+    shift = gap_m * px_per_m * d[:2] / d[2]  # lz < 0: away from the light's side
+    M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+    h, w = foot.shape
+    shadow = cv2.warpAffine(foot, M, (w, h), flags=cv2.INTER_LINEAR, borderValue=0.0)
+    shadow = cv2.GaussianBlur(shadow, (0, 0), max(0.5, 0.25 * gap_m * px_per_m))
+    dark = share * shadow * np.clip(coverage, 0.0, 1.0) * (1.0 - foot)
+    out = image.astype(np.float32) * (1.0 - dark[..., None])
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
