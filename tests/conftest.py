@@ -15,6 +15,26 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("ASGPOSE_SHARED", REPO.parent / "shared"))
 
 
+_TEXTURE_CACHE: list[str] = []
+
+
+def pytest_configure(config):
+    # The renderer's prepared textures go to a folder of this run, not the user's
+    # ~/.cache (asgpose.synth.textures.cache_dir); worker processes inherit it.
+    if "ASGPOSE_TEXTURE_CACHE" not in os.environ:
+        import tempfile
+
+        _TEXTURE_CACHE.append(tempfile.mkdtemp(prefix="asgpose-textures-"))
+        os.environ["ASGPOSE_TEXTURE_CACHE"] = _TEXTURE_CACHE[0]
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    for d in _TEXTURE_CACHE:
+        shutil.rmtree(d, ignore_errors=True)
+
+
 def load_script(path: Path) -> ModuleType:
     """Import a tool that is a file, not a package module (``scripts/``, ``cpp/tests/``)."""
     spec = importlib.util.spec_from_file_location(path.stem, path)

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+import cv2
 import numpy as np
 
+from asgpose.synth import textures
 from asgpose.synth.textures import bleed_colors
 
 
@@ -42,3 +46,51 @@ def test_a_fully_opaque_or_fully_transparent_image_is_unchanged():
     np.testing.assert_array_equal(bleed_colors(full), full)
     empty = _img(6)
     np.testing.assert_array_equal(bleed_colors(empty), empty)
+
+
+def _png(tmp_path, name="t.png"):
+    img = np.zeros((64, 64, 4), np.uint8)
+    img[20:40, 20:40] = (10, 200, 30, 255)
+    p = tmp_path / name
+    cv2.imwrite(str(p), img)
+    return str(p)
+
+
+def test_the_disk_cache_returns_the_prepared_bytes_and_survives_a_bad_entry(tmp_path,
+                                                                            monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(textures.CACHE_ENV, str(cache))
+    path = _png(tmp_path)
+    want = textures.prepare_texture(path, 32)
+    textures.load_texture.cache_clear()
+    got = textures.load_texture(path, 32)  # prepared, then written
+    assert np.array_equal(got, want) and not got.flags.writeable
+    (entry,) = cache.glob("*.npy")
+    assert not list(cache.glob("*.tmp*")) and not list(cache.glob(".*"))
+    textures.load_texture.cache_clear()
+    assert np.array_equal(textures.load_texture(path, 32), want)  # read back
+    entry.write_bytes(b"not an array")  # a torn or foreign file: prepared again
+    textures.load_texture.cache_clear()
+    assert np.array_equal(textures.load_texture(path, 32), want)
+    assert np.array_equal(np.load(entry), want)  # and rewritten whole
+    textures.load_texture.cache_clear()
+
+
+def test_the_cache_key_follows_the_file_and_size_and_can_be_turned_off(tmp_path,
+                                                                       monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(textures.CACHE_ENV, str(cache))
+    path = _png(tmp_path)
+    a = textures._cache_file(cache, path, 32)
+    assert a != textures._cache_file(cache, path, 64)
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    img[0, 0] = (1, 2, 3, 255)  # another file at the same path: another key
+    cv2.imwrite(path, img)
+    os.utime(path, ns=(1, 1))
+    assert textures._cache_file(cache, path, 32) != a
+    monkeypatch.setenv(textures.CACHE_ENV, "off")
+    assert textures.cache_dir() is None
+    textures.load_texture.cache_clear()
+    textures.load_texture(path, 32)
+    assert not cache.exists() or not list(cache.glob("*.npy"))
+    textures.load_texture.cache_clear()
