@@ -219,11 +219,10 @@ def run(planned: Plan, opts: Options, workers: int = 1,
             for r in pool.imap_unordered(work, planned.todo):
                 tally(r)
             pool.close()
-        except BaseException:
-            pool.terminate()
-            raise
-        finally:
             pool.join()
+        except BaseException:
+            stop_pool(pool, planned.todo)
+            raise
     summary.wall_s = time.perf_counter() - start
     if planned.manifest is not None:
         write_manifest(planned, results, opts.model)
@@ -296,6 +295,37 @@ def file_sha256(path: Path) -> str:
         for block in iter(partial(fh.read, 1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+#: Seconds ``Pool.terminate`` gets before the workers are killed (see :func:`stop_pool`).
+TERMINATE_S = 10.0
+
+
+def stop_pool(pool, jobs: list[Job], timeout: float = TERMINATE_S) -> bool:
+    """Terminate ``pool`` (its workers discard the files in progress on SIGTERM), within
+    ``timeout`` seconds. Returns whether it ended cleanly.
+
+    ``Pool.terminate`` can wedge for good on a race among its handler threads and dying
+    workers (CPython gh-78178 and gh-96995, open; CI saw a Ctrl-C'd batch hang once in many
+    runs). It runs in a thread here: past the timeout the workers are killed (SIGKILL), their
+    temporaries removed (:func:`remove_temporaries`), and the wedged handler threads, daemons,
+    are left to the process exit.
+    """
+    import threading
+
+    t = threading.Thread(target=lambda: (pool.terminate(), pool.join()), daemon=True,
+                         name="asgapp-pool-stop")
+    t.start()
+    t.join(timeout)
+    if not t.is_alive():
+        return True
+    for proc in list(getattr(pool, "_pool", [])):
+        if proc.exitcode is None:
+            proc.kill()
+    for proc in list(getattr(pool, "_pool", [])):
+        proc.join(timeout)
+    remove_temporaries(jobs)
+    return False
 
 
 def remove_temporaries(jobs: list[Job]) -> list[Path]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -171,3 +172,61 @@ def test_a_batch_worker_leaving_on_an_interruption_leaves_no_temporary(monkeypat
     assert codes == [143]
     assert list(tmp_path.iterdir()) == []
     assert sink.staged.tmp not in atomic._LIVE
+
+
+class _WedgedPool:
+    """A pool whose ``terminate`` never returns (CPython gh-78178), with one live worker."""
+
+    def __init__(self, worker):
+        self._pool = [worker]
+        self.released = threading.Event()
+
+    def terminate(self):
+        self.released.wait()
+
+    def join(self):
+        pass
+
+
+def _sleeper():
+    import time
+
+    time.sleep(60)
+
+
+def test_a_wedged_pool_terminate_is_cut_short_and_its_worker_killed(tmp_path):
+    """asgapp batch's Ctrl-C path: past the timeout, stop_pool kills the workers itself and
+    removes the temporaries they could not discard."""
+    import multiprocessing as mp
+    import time
+
+    from asgapp import batch
+
+    worker = mp.get_context("spawn").Process(target=_sleeper, daemon=True)
+    worker.start()
+    job = batch.Job(tmp_path / "a.mp4", tmp_path / "a.csv")
+    temp = tmp_path / ".a.csv.0123abcd.tmp"
+    temp.write_text("partial")
+    other = tmp_path / ".b.csv.0123abcd.tmp"  # not this batch's output: kept
+    other.write_text("another run")
+    pool = _WedgedPool(worker)
+    t0 = time.monotonic()
+    try:
+        assert batch.stop_pool(pool, [job], timeout=0.5) is False
+        assert time.monotonic() - t0 < 10
+        assert worker.exitcode == -signal.SIGKILL
+        assert not temp.exists() and other.exists()
+    finally:
+        pool.released.set()
+        if worker.is_alive():
+            worker.kill()
+
+
+def test_a_pool_that_terminates_is_stopped_cleanly(tmp_path):
+    import multiprocessing as mp
+
+    from asgapp import batch
+
+    pool = mp.get_context("spawn").Pool(1)
+    assert batch.stop_pool(pool, [], timeout=30) is True
+    assert all(p.exitcode is not None for p in pool._pool)
