@@ -322,16 +322,23 @@ def _pixel_light(smap, sp, X, Y, Z, nx, ny, nz):
     c = abs(nx * sp[6] + ny * sp[7] + nz * sp[8]) / ln if ln > 0.0 else 1.0
     slope = min(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-6), sp[14])
     limit = -lz + (sp[12] + sp[13] * slope) / scale
-    cxi = int(np.floor(lx * scale + sp[10] + 0.5))
-    cyi = int(np.floor(ly * scale + sp[11] + 0.5))
-    r = int(sp[15])
-    Hs, Ws = smap.shape
+    return closer_share(smap, lx * scale + sp[10], ly * scale + sp[11], limit, int(sp[15]))
+
+
+@njit(cache=True, inline="always")
+def closer_share(depth, x, y, limit, r):
+    """The percentage-closer test: the share of the ``(2r+1)^2`` pixels of the depth map
+    ``depth`` ``(H, W)`` (key ``-z``, larger nearer) around the map point ``(x, y)`` (rounded to
+    the nearest pixel) whose depth is not above ``limit``; pixels off the map count as lit."""
+    H, W = depth.shape
+    cx = int(np.floor(x + 0.5))
+    cy = int(np.floor(y + 0.5))
     lit = 0
     for dy in range(-r, r + 1):
-        y = cyi + dy
+        yy = cy + dy
         for dx in range(-r, r + 1):
-            x = cxi + dx
-            if x < 0 or y < 0 or x >= Ws or y >= Hs or smap[y, x] <= limit:
+            xx = cx + dx
+            if xx < 0 or yy < 0 or xx >= W or yy >= H or depth[yy, xx] <= limit:
                 lit += 1
     return lit / ((2 * r + 1) * (2 * r + 1))
 

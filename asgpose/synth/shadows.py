@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from asgpose.synth.raster import depth_map
+from asgpose.synth.raster import closer_share, depth_map
 
 #: Side of a shadow map (pixels). The map spans the mesh's extent across the light: a head with
 #: shoulders (~0.5 m) at 192 px is ~2.6 mm per pixel, enough for the nose's and brows' shadows
@@ -107,24 +107,13 @@ def _pcf(P, cos, depth, scale, cx, cy, radius, bias_pixels, slope_bias, max_slop
     the light than the point by more than its bias: ``bias_pixels`` plus ``slope_bias`` per unit
     of the surface's slope toward the light (from ``cos`` ``(V,)``, capped at ``max_slope``),
     in map pixels."""
-    H, W = depth.shape
     V = P.shape[0]
     out = np.ones(V, np.float32)
-    n = (2 * radius + 1) ** 2
     for i in range(V):
         c = cos[i]
         slope = min(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-6), max_slope)
         limit = -P[i, 2] + (bias_pixels + slope_bias * slope) / scale
-        cx_i = int(np.floor(P[i, 0] * scale + cx + 0.5))
-        cy_i = int(np.floor(P[i, 1] * scale + cy + 0.5))
-        lit = 0
-        for dy in range(-radius, radius + 1):
-            y = cy_i + dy
-            for dx in range(-radius, radius + 1):
-                x = cx_i + dx
-                if x < 0 or y < 0 or x >= W or y >= H or depth[y, x] <= limit:
-                    lit += 1
-        out[i] = lit / n
+        out[i] = closer_share(depth, P[i, 0] * scale + cx, P[i, 1] * scale + cy, limit, radius)
     return out
 
 
