@@ -11,8 +11,13 @@ yaw error, and candidate scores of how unsure the model is:
   mirror (computed anyway when flip averaging is on);
 * ``spread_T1``: 1 - mean column norm of the expected vectors at decode temperature 1
   (the predicted distributions' spread; the file's own T is usually far lower);
+* ``spread_T<t>`` (``--temperatures``): the same at other decode temperatures, from the
+  crop's logits alone (no flip), to see which temperature's spread tracks the error;
 * ``norm_file``: 1 - the CSV's current ``confidence`` (mean column norm at the file's T);
 * ``abs_yaw``: the predicted |yaw| itself (a pose prior: real profiles are the hard faces);
+* ``ortho``: how far the three heads disagree, the mean angle (deg) between each expected
+  column's direction and the same column of the nearest rotation (three heads that each see
+  the face the same way give orthogonal columns, and the SVD then moves nothing);
 * ``runtime_conf`` (with ``--conf-model``, the same network with ``asgpose.confidence_quantiles``
   from ``python -m asgexport.confidence``): 1 - the CSV's confidence as the runtime computes
   it, through ``asgapp.estimator`` (1 - the mean of the percentiles of 1 - norm and |yaw| on
@@ -55,7 +60,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--conf-model", type=Path, default=None,
                     help="the model with confidence tables (asgexport.confidence)")
+    ap.add_argument("--temperatures", default="",
+                    help="comma-separated decode temperatures whose spread to score too")
     args = ap.parse_args()
+    temps = [float(t) for t in args.temperatures.split(",") if t]
     torch.set_num_threads(args.threads)
     recs = read_dataset(args.data, "aflw-yaw")[: args.n]
     onnx_pred = ev.OnnxPredictor(args.model, args.threads)
@@ -69,7 +77,8 @@ def main() -> None:
         if scored.confidence_quantiles is None:
             raise SystemExit(f"{args.conf_model} has no asgpose.confidence_quantiles")
     errs, flip, spread, norm, ayaw, runtime = [], [], [], [], [], []
-    col_norm = []
+    col_norm, ortho = [], []
+    spread_t: dict[str, list[np.ndarray]] = {f"spread_T{t:g}": [] for t in temps}
     for lo in range(0, len(recs), 64):
         batch = recs[lo:lo + 64]
         crops = np.stack([load_image(r) for r in batch])
@@ -90,9 +99,15 @@ def main() -> None:
                                           geometry.nearest_rotation(Mb)))
         norm.append(1 - np.linalg.norm(Mf, axis=-2).mean(-1))
         col_norm.append(1 - np.linalg.norm(Mf, axis=-2))
+        unit = Mf / np.linalg.norm(Mf, axis=-2, keepdims=True)
+        cos = np.clip((unit * R).sum(-2), -1.0, 1.0)
+        ortho.append(np.degrees(np.arccos(cos)).mean(-1))
         with torch.no_grad():
             out = model(torch.from_numpy(x))
         spread.append(1 - np.linalg.norm(out["matrix"].numpy(), axis=-2).mean(-1))
+        for t in temps:
+            vec = torch.softmax(out["logits"] / t, dim=-1) @ model.lattice  # (B, 3, 3) rows
+            spread_t[f"spread_T{t:g}"].append(1 - vec.norm(dim=-1).mean(-1).numpy())
         if scored is not None:
             # The runtime's own path: its flip default, its post-processing and tables.
             p = postprocess(scored.infer(crops), scored.confidence_quantiles)
@@ -106,13 +121,18 @@ def main() -> None:
     print("|---|---|---|---|")
     scores = {k: np.concatenate(v) for k, v in
               (("flip", flip), ("spread_T1", spread), ("norm_file", norm),
-               ("abs_yaw", ayaw), ("runtime_conf", runtime)) if v}
+               ("abs_yaw", ayaw), ("ortho", ortho), ("runtime_conf", runtime),
+               *spread_t.items()) if v}
     # Combinations without fitted weights: the sum of the scores' ranks (each in [0, 1]).
     ranks = {k: np.argsort(np.argsort(v)) / (len(v) - 1) for k, v in scores.items()}
     scores["flip+norm_file"] = ranks["flip"] + ranks["norm_file"]
     scores["flip+spread_T1"] = ranks["flip"] + ranks["spread_T1"]
     scores["abs_yaw+norm_file"] = ranks["abs_yaw"] + ranks["norm_file"]
     scores["abs_yaw+norm_file+flip"] = ranks["abs_yaw"] + ranks["norm_file"] + ranks["flip"]
+    scores["abs_yaw+ortho"] = ranks["abs_yaw"] + ranks["ortho"]
+    scores["abs_yaw+norm_file+ortho"] = ranks["abs_yaw"] + ranks["norm_file"] + ranks["ortho"]
+    for key in spread_t:
+        scores[f"abs_yaw+{key}"] = ranks["abs_yaw"] + ranks[key]
     # Each column's own spread: yaw turns the x and z columns, not y (the up axis).
     cols = np.concatenate(col_norm)
     for j, axis in enumerate("xyz"):
