@@ -2,6 +2,7 @@
 
     python experiments/runs_report.py RUN [RUN...]
     python experiments/runs_report.py --seeds RUN [RUN...]
+    python experiments/runs_report.py --seeds --paired BASE_ARM RUN [RUN...]
 
 Prints a Markdown table: synthetic val MAE / MAEV, aflw-yaw-val yaw MAE and its |yaw| bins,
 and the peer file's pitch and roll offsets (median, MAE) where the run logged them, plus the
@@ -12,6 +13,11 @@ Used by experiments/pipeline_parity.sh and experiments/renders_ab.sh.
 ``--seeds`` adds a table of arms: runs named ``NAME`` and ``NAME_sN`` (experiments/renders_ab.sh
 with SEEDS) are one arm, and each figure is its mean over the arm's seeds with the spread
 (min to max), so that a difference between arms can be read against the noise of one.
+
+``--paired BASE_ARM`` adds each arm's difference from ``BASE_ARM`` seed by seed (the same
+training seed on both sides: the same sample order and initial weights), with how many seeds
+it was better on (errors lower, the pitch offsets nearer 0, the slope higher): a mean
+difference that one seed carries shows as 1 of 3.
 """
 
 from __future__ import annotations
@@ -26,6 +32,9 @@ from pathlib import Path
 ARM_FIGURES = (("real yaw", "yaw"), ("pitch - peer median", "pitch_median"),
                ("pitch slope", "pitch_slope"), ("pitch at peer 0", "pitch_at_zero"),
                ("pitch MAE", "pitch_mae"), ("roll MAE", "roll_mae"), ("val MAEV", "maev"))
+#: Which way is better, for ``--paired``: errors lower, offsets nearer 0, the slope higher.
+NEARER_ZERO = ("pitch_median", "pitch_at_zero")
+HIGHER = ("pitch_slope",)
 
 
 def fmt(v) -> str:
@@ -55,6 +64,49 @@ def arm_name(run: str) -> str:
     return re.sub(r"_s\d+$", "", Path(run).name)
 
 
+def seed_of(run: str) -> int:
+    """``ab_v9ab_s2`` -> 2, ``ab_v9ab`` -> 0 (experiments/renders_ab.sh's naming)."""
+    m = re.search(r"_s(\d+)$", Path(run).name)
+    return int(m.group(1)) if m else 0
+
+
+def paired_table(runs: list[str], base: str) -> list[str]:
+    """Each arm minus ``base``, seed by seed: mean difference, the per-seed differences, and
+    on how many seeds the arm was better."""
+    by: dict[str, dict[int, dict]] = {}
+    for run in runs:
+        r = last_epoch(run)
+        if r is not None:
+            by.setdefault(arm_name(run), {})[seed_of(run)] = figures(r)
+    if base not in by:
+        raise SystemExit(f"--paired: no finished run of arm {base!r}")
+    rows = [f"| arm - {base} | seeds | " + " | ".join(t for t, _ in ARM_FIGURES) + " |",
+            "|---|---|" + "---|" * len(ARM_FIGURES)]
+    for arm, seeds in by.items():
+        common = sorted(set(seeds) & set(by[base]))
+        if arm == base or not common:
+            continue
+        cells = []
+        for _, key in ARM_FIGURES:
+            pairs = [(seeds[k][key], by[base][k][key]) for k in common
+                     if isinstance(seeds[k][key], int | float)
+                     and isinstance(by[base][k][key], int | float)]
+            if not pairs:
+                cells.append("-")
+                continue
+            d = [a - b for a, b in pairs]
+            if key in NEARER_ZERO:
+                better = sum(abs(a) < abs(b) for a, b in pairs)
+            elif key in HIGHER:
+                better = sum(a > b for a, b in pairs)
+            else:
+                better = sum(a < b for a, b in pairs)
+            each = " / ".join(f"{x:+.2f}" for x in d)
+            cells.append(f"{statistics.fmean(d):+.2f} ({each}; better {better} of {len(d)})")
+        rows.append(f"| {arm} | {','.join(map(str, common))} | " + " | ".join(cells) + " |")
+    return rows
+
+
 def arms_table(runs: list[str]) -> list[str]:
     groups: dict[str, list[dict]] = {}
     for run in runs:
@@ -79,7 +131,15 @@ def arms_table(runs: list[str]) -> list[str]:
 
 def main(argv: list[str]) -> None:
     seeds = "--seeds" in argv
-    runs = [a for a in argv if a != "--seeds"]
+    argv = [a for a in argv if a != "--seeds"]
+    base = None
+    if "--paired" in argv:
+        i = argv.index("--paired")
+        if i + 1 >= len(argv):
+            raise SystemExit("--paired needs the name of the baseline arm")
+        base = argv[i + 1]
+        argv = argv[:i] + argv[i + 2:]
+    runs = argv
     print("| run | epoch | val MAE | val MAEV | real yaw | bins 0-30 / 30-60 / 60-99 | "
           "pitch - peer median / MAE | roll - peer median / MAE | img/s |")
     print("|---" * 9 + "|")
@@ -96,9 +156,12 @@ def main(argv: list[str]) -> None:
     if seeds:
         print()
         print("\n".join(arms_table(runs)))
+    if base is not None:
+        print()
+        print("\n".join(paired_table(runs, base)))
 
 
 if __name__ == "__main__":
     if not [a for a in sys.argv[1:] if a != "--seeds"]:
-        raise SystemExit("usage: runs_report.py [--seeds] RUN [RUN...]")
+        raise SystemExit("usage: runs_report.py [--seeds] [--paired BASE_ARM] RUN [RUN...]")
     main(sys.argv[1:])
