@@ -15,23 +15,23 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("ASGPOSE_SHARED", REPO.parent / "shared"))
 
 
-_TEXTURE_CACHE: list[str] = []
+_SYNTH_CACHE: list[str] = []
 
 
 def pytest_configure(config):
-    # The renderer's prepared textures go to a folder of this run, not the user's
-    # ~/.cache (asgpose.synth.textures.cache_dir); worker processes inherit it.
-    if "ASGPOSE_TEXTURE_CACHE" not in os.environ:
+    # The renderer's prepared textures and parsed meshes go to a folder of this run, not the
+    # user's ~/.cache (asgpose.synth.diskcache); worker processes inherit it.
+    if "ASGPOSE_SYNTH_CACHE" not in os.environ:
         import tempfile
 
-        _TEXTURE_CACHE.append(tempfile.mkdtemp(prefix="asgpose-textures-"))
-        os.environ["ASGPOSE_TEXTURE_CACHE"] = _TEXTURE_CACHE[0]
+        _SYNTH_CACHE.append(tempfile.mkdtemp(prefix="asgpose-synth-cache-"))
+        os.environ["ASGPOSE_SYNTH_CACHE"] = _SYNTH_CACHE[0]
 
 
 def pytest_unconfigure(config):
     import shutil
 
-    for d in _TEXTURE_CACHE:
+    for d in _SYNTH_CACHE:
         shutil.rmtree(d, ignore_errors=True)
 
 

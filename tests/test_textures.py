@@ -7,7 +7,7 @@ import os
 import cv2
 import numpy as np
 
-from asgpose.synth import textures
+from asgpose.synth import diskcache, textures
 from asgpose.synth.textures import bleed_colors
 
 
@@ -59,38 +59,38 @@ def _png(tmp_path, name="t.png"):
 def test_the_disk_cache_returns_the_prepared_bytes_and_survives_a_bad_entry(tmp_path,
                                                                             monkeypatch):
     cache = tmp_path / "cache"
-    monkeypatch.setenv(textures.CACHE_ENV, str(cache))
+    monkeypatch.setenv(diskcache.CACHE_ENV, str(cache))
     path = _png(tmp_path)
     want = textures.prepare_texture(path, 32)
     textures.load_texture.cache_clear()
     got = textures.load_texture(path, 32)  # prepared, then written
     assert np.array_equal(got, want) and not got.flags.writeable
-    (entry,) = cache.glob("*.npy")
-    assert not list(cache.glob("*.tmp*")) and not list(cache.glob(".*"))
+    (entry,) = (cache / "textures").glob("*.npz")
+    assert not list(cache.rglob("*.tmp*")) and not list(cache.rglob(".*"))
     textures.load_texture.cache_clear()
     assert np.array_equal(textures.load_texture(path, 32), want)  # read back
     entry.write_bytes(b"not an array")  # a torn or foreign file: prepared again
     textures.load_texture.cache_clear()
     assert np.array_equal(textures.load_texture(path, 32), want)
-    assert np.array_equal(np.load(entry), want)  # and rewritten whole
+    assert np.array_equal(np.load(entry)["image"], want)  # and rewritten whole
     textures.load_texture.cache_clear()
 
 
 def test_the_cache_key_follows_the_file_and_size_and_can_be_turned_off(tmp_path,
                                                                        monkeypatch):
     cache = tmp_path / "cache"
-    monkeypatch.setenv(textures.CACHE_ENV, str(cache))
+    monkeypatch.setenv(diskcache.CACHE_ENV, str(cache))
     path = _png(tmp_path)
-    a = textures._cache_file(cache, path, 32)
-    assert a != textures._cache_file(cache, path, 64)
+    a = textures._cache_file(path, 32)
+    assert a.parent == cache / "textures" and a != textures._cache_file(path, 64)
     img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     img[0, 0] = (1, 2, 3, 255)  # another file at the same path: another key
     cv2.imwrite(path, img)
     os.utime(path, ns=(1, 1))
-    assert textures._cache_file(cache, path, 32) != a
-    monkeypatch.setenv(textures.CACHE_ENV, "off")
+    assert textures._cache_file(path, 32) != a
+    monkeypatch.setenv(diskcache.CACHE_ENV, "off")
     assert textures.cache_dir() is None
     textures.load_texture.cache_clear()
     textures.load_texture(path, 32)
-    assert not cache.exists() or not list(cache.glob("*.npy"))
+    assert not cache.exists() or not list(cache.rglob("*.npz"))
     textures.load_texture.cache_clear()

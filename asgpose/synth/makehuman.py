@@ -32,7 +32,7 @@ from asgpose.synth.mesh import (
     Material,
     vertex_normals,
 )
-from asgpose.synth.mh_formats import Mhclo, fit_proxy, group_names, read_mhclo, read_obj
+from asgpose.synth.mh_formats import Mhclo, fit_proxy, group_names, load_mhclo, load_obj
 from asgpose.synth.textures import lash_texture, load_texture, mouth_texture
 
 #: Body vertices kept: above NECK_TOP_Y (dm; chin ~ 6.2, head top 8.5), or down to
@@ -138,8 +138,8 @@ class _Proxy:
 
 
 def _load_proxy(mhclo_path: Path, texture: Path | None) -> _Proxy:
-    clo = read_mhclo(mhclo_path)
-    obj = read_obj(mhclo_path.parent / clo.obj_file)
+    clo = load_mhclo(mhclo_path)
+    obj = load_obj(mhclo_path.parent / clo.obj_file)
     if len(obj.vertices) != len(clo.refs):
         raise ValueError(f"{mhclo_path}: {len(clo.refs)} fitted vertices, obj has "
                          f"{len(obj.vertices)}")

@@ -3,6 +3,8 @@ packed face-group names, and the rule that fits a proxy onto a (morphed) base me
 
 Parsing only: which files make up an asset folder is :mod:`asgpose.synth.makehuman`'s job.
 :func:`read_obj` also reads MediaPipe's canonical face (:mod:`asgpose.synth.head_frame`).
+:func:`load_obj` and :func:`load_mhclo` are the same parses kept on disk between processes
+(:mod:`asgpose.synth.diskcache`): text parsing costs every rendering worker ~0.6 s.
 """
 
 from __future__ import annotations
@@ -13,6 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from asgpose.synth import diskcache
+
+#: Bumped whenever :func:`read_obj` or :func:`read_mhclo` changes what it returns.
+MESH_CACHE_FORMAT = 1
+
 
 @dataclass
 class ObjMesh:
@@ -22,6 +29,14 @@ class ObjMesh:
     texcoords: np.ndarray  #: (M, 2) float64, OBJ convention (v up)
     faces: np.ndarray  #: (F, 3) int64 vertex ids
     face_uvs: np.ndarray  #: (F, 3) int64 texcoord ids
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"vertices": self.vertices, "texcoords": self.texcoords, "faces": self.faces,
+                "face_uvs": self.face_uvs}
+
+    @classmethod
+    def from_arrays(cls, a: Mapping[str, np.ndarray]) -> ObjMesh:
+        return cls(a["vertices"], a["texcoords"], a["faces"], a["face_uvs"])
 
 
 def read_obj(path: Path) -> ObjMesh:
@@ -56,6 +71,19 @@ class Mhclo:
     weights: np.ndarray  #: (N, 3) float64
     offsets: np.ndarray  #: (N, 3) float64, MakeHuman frame, in units of the reference scale
     scales: dict[int, tuple[int, int, float]]  #: axis -> (vertex a, vertex b, reference distance)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        # The scales as rows (axis, a, b, reference): vertex ids are exact in float64.
+        rows = [(axis, a, b, ref) for axis, (a, b, ref) in sorted(self.scales.items())]
+        return {"name": np.array(self.name), "obj_file": np.array(self.obj_file),
+                "refs": self.refs, "weights": self.weights, "offsets": self.offsets,
+                "scales": np.array(rows, np.float64).reshape(-1, 4)}
+
+    @classmethod
+    def from_arrays(cls, a: Mapping[str, np.ndarray]) -> Mhclo:
+        scales = {int(r[0]): (int(r[1]), int(r[2]), float(r[3])) for r in a["scales"]}
+        return cls(str(a["name"]), str(a["obj_file"]), a["refs"], a["weights"], a["offsets"],
+                   scales)
 
 
 def read_mhclo(path: Path) -> Mhclo:
@@ -95,6 +123,22 @@ def read_mhclo(path: Path) -> Mhclo:
                 scales["xyz".index(key[0])] = (int(parts[1]), int(parts[2]), float(parts[3]))
     return Mhclo(name, obj_file, np.asarray(refs, np.int64), np.asarray(weights, np.float64),
                  np.asarray(offsets, np.float64), scales)
+
+
+def load_obj(path: Path) -> ObjMesh:
+    """:func:`read_obj`, through the disk cache: the same arrays."""
+    got = diskcache.cached(diskcache.entry_path("meshes", path, MESH_CACHE_FORMAT, "obj"),
+                           lambda: read_obj(path).to_arrays(),
+                           lambda a: set(a) == {"vertices", "texcoords", "faces", "face_uvs"})
+    return ObjMesh.from_arrays(got)
+
+
+def load_mhclo(path: Path) -> Mhclo:
+    """:func:`read_mhclo`, through the disk cache: the same fitting."""
+    keys = {"name", "obj_file", "refs", "weights", "offsets", "scales"}
+    got = diskcache.cached(diskcache.entry_path("meshes", path, MESH_CACHE_FORMAT, "mhclo"),
+                           lambda: read_mhclo(path).to_arrays(), lambda a: set(a) == keys)
+    return Mhclo.from_arrays(got)
 
 
 def fit_proxy(clo: Mhclo, coords: np.ndarray) -> np.ndarray:

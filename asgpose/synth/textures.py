@@ -8,15 +8,13 @@ to every head instance that uses it.
 from __future__ import annotations
 
 import functools
-import hashlib
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 from numba import njit
 
-from asgpose.atomic import atomic_path
+from asgpose.synth import diskcache
 
 #: Opacity (0-255) of the eyelash film.
 LASH_ALPHA = 150
@@ -61,29 +59,18 @@ def _grow_ring(col, mask, num, den):
     return grew
 
 
-#: Environment variable naming the on-disk texture cache folder ("off": none).
-CACHE_ENV = "ASGPOSE_TEXTURE_CACHE"
 #: Bumped whenever :func:`prepare_texture` changes what it returns: old entries are ignored.
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 
 
 def cache_dir() -> Path | None:
-    """Where prepared textures are kept between processes: ``$ASGPOSE_TEXTURE_CACHE``, else
-    ``$XDG_CACHE_HOME/asgpose/textures`` (``~/.cache/...``); None when the variable is "off"."""
-    env = os.environ.get(CACHE_ENV)
-    if env is not None:
-        return None if env.strip().lower() in ("", "off", "0", "none") else Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "asgpose" / "textures"
+    """Where prepared textures are kept between processes (:mod:`asgpose.synth.diskcache`):
+    ``$ASGPOSE_SYNTH_CACHE/textures``, else ``~/.cache/asgpose/textures``; None when off."""
+    return diskcache.cache_dir("textures")
 
 
-def _cache_file(folder: Path, path: str, size: int) -> Path | None:
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    key = f"{CACHE_FORMAT}\0{os.path.abspath(path)}\0{st.st_size}\0{st.st_mtime_ns}\0{size}"
-    return folder / (hashlib.sha256(key.encode()).hexdigest()[:32] + ".npy")
+def _cache_file(path: str, size: int) -> Path | None:
+    return diskcache.entry_path("textures", path, CACHE_FORMAT, size)
 
 
 @functools.lru_cache(maxsize=64)
@@ -94,27 +81,15 @@ def load_texture(path: str, size: int) -> np.ndarray:
     Every rendering process needs the same ~44 textures, and preparing one (decoding the PNG,
     bleeding its transparent texels at 1024 px) costs ~70 ms: 3 s for each worker of a
     3,000-image ``asgpose synth``, a tenth of its time. The disk entry is the prepared array
-    itself, keyed by the file's path, size, modification time and ``size``, so a hit returns
-    the same bytes; an unreadable entry is prepared again, and a cache that cannot be written
-    is skipped.
+    itself, keyed by the file and ``size``, so a hit returns the same bytes.
     """
-    folder = cache_dir()
-    entry = None if folder is None else _cache_file(folder, path, size)
-    if entry is not None and entry.exists():
-        try:
-            img = np.load(entry, allow_pickle=False)
-            if img.shape == (size, size, 4) and img.dtype == np.uint8:
-                img.setflags(write=False)
-                return img
-        except (OSError, ValueError, EOFError):
-            pass
-    img = prepare_texture(path, size)
-    if entry is not None:
-        try:  # atomic: another process sees the whole entry or none
-            with atomic_path(entry) as part, open(part, "wb") as f:
-                np.save(f, img, allow_pickle=False)
-        except OSError:
-            pass
+    got = diskcache.cached(_cache_file(path, size),
+                           lambda: {"image": prepare_texture(path, size)},
+                           lambda a: (a.get("image") is not None
+                                      and a["image"].shape == (size, size, 4)
+                                      and a["image"].dtype == np.uint8))
+    img = got["image"]
+    img.setflags(write=False)
     return img
 
 
