@@ -17,13 +17,14 @@ optionally tilted by ``frame_pitch_deg``.
 from __future__ import annotations
 
 import functools
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from asgpose import geometry
-from asgpose.synth import appearance, body, head_frame, headwear, uvmap
+from asgpose.synth import appearance, body, diskcache, head_frame, headwear, uvmap
 from asgpose.synth.landmarks import find_landmarks
 from asgpose.synth.mesh import (
     AFLW21_NAMES,
@@ -171,6 +172,7 @@ class MakeHumanAssets:
             raise FileNotFoundError(f"{root} is not a MakeHuman asset folder "
                                     "(needs 3dobjs/base.npz and targets.npz)")
         self.root = root
+        self._base_file = base
         self.texture_size = int(texture_size)
         z = np.load(base, allow_pickle=False)
         coord = z["coord"].astype(np.float64)
@@ -261,28 +263,12 @@ class MakeHumanAssets:
         self.n_render_verts = len(used)
         self.n_body_verts = len(self.used)
         # Teeth and tongue have their own boundaries: measure on the skin only.
-        self.neck_dist = _distance_to_boundary(self.coord, self.faces[kind == 0],
-                                               self.n_render_verts)
+        self.neck_dist = _cached_distance(base, self.coord, self.faces[kind == 0],
+                                          self.n_render_verts)
         self.cap_edges, self.cap_uvs = _boundary_edges(self.faces[kind == 0], self.uvs[kind == 0])
 
         # Target tables restricted to the vertices in use.
-        self.targets: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for key in tz.files:
-            if not key.endswith(".index"):
-                continue
-            name = key[len("targets/"):-len(".index")]
-            grp = name.split("/", 1)[0]
-            if grp not in SHAPE_GROUPS and grp not in ("macrodetails", "expression"):
-                continue
-            if grp == "macrodetails" and "/" in name[len("macrodetails/"):]:
-                continue  # height / proportions: body only
-            idx = tz[key].astype(np.int64)
-            r = self.remap[idx]
-            m = r >= 0
-            if not m.any():
-                continue
-            vec = tz[key[:-6] + ".vector"].astype(np.float32)[m] * TARGET_SCALE
-            self.targets[name] = (r[m], vec)
+        self.targets = _cached_targets(self._targets_file, tz, self.remap)
         # Targets that move the head: the upper body's vertices must not add any (the random
         # identities of every version draw from this list).
         self.shape_targets = sorted(k for k in self.targets if k.split("/", 1)[0] in SHAPE_GROUPS
@@ -310,7 +296,11 @@ class MakeHumanAssets:
         first use (~0.1 s), for VERSION 6's paint."""
         if self._surface is None:
             faces, uvs = self.body_skin()
-            self._surface = uvmap.surface_positions(uvs, self.coord[faces], self.paint_size())
+            corners, size = self.coord[faces], self.paint_size()
+            self._surface = diskcache.cached(
+                _derived_entry(self._base_file, "surface-map", (uvs, corners), size),
+                lambda: {"pos": uvmap.surface_positions(uvs, corners, size)},
+                lambda got: got.get("pos", np.empty(0)).shape == (size, size, 3))["pos"]
         return self._surface
 
     def _all_clos(self):
@@ -662,7 +652,8 @@ class MakeHumanAssets:
         bottom and the arms). ``(n_body_verts,)``; built on first use."""
         if getattr(self, "_cut_distance", None) is None:
             faces, _ = self.body_skin()
-            self._cut_distance = _distance_to_boundary(self.coord, faces, self.n_body_verts)
+            self._cut_distance = _cached_distance(self._base_file, self.coord, faces,
+                                                  self.n_body_verts)
         return self._cut_distance
 
     def named_vertex(self, name: str) -> int:
@@ -693,6 +684,84 @@ def _neck_keep(coord: np.ndarray) -> np.ndarray:
     x, y, z = coord[:, 0], coord[:, 1], coord[:, 2]
     column = x**2 + (z - NECK_Z) ** 2 < NECK_RADIUS**2
     return (y > NECK_TOP_Y) | ((y > NECK_CUT_Y) & column)
+
+
+#: Format of the arrays derived from the asset files that the disk cache keeps
+#: (:func:`_derived_entry`); bump it when the code that derives them changes.
+DERIVED_CACHE_FORMAT = 1
+
+
+def _derived_entry(source: Path, name: str, inputs: tuple[np.ndarray, ...], *params: object):
+    """The disk-cache entry (:mod:`asgpose.synth.diskcache`) of the array ``name`` derived
+    from ``inputs``, which came from the asset file ``source``.
+
+    Every process that loads the assets (``asgpose synth``'s main process and each worker)
+    derived the same arrays: ~0.8 s per process, a quarter of it importing scipy for two
+    shortest-path searches. The key holds a digest of the inputs themselves, so a change
+    upstream of them (which vertices are kept, say) misses instead of handing back stale
+    arrays."""
+    h = hashlib.sha256()
+    for a in inputs:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return diskcache.entry_path("meshes", source, DERIVED_CACHE_FORMAT, name, h.hexdigest(),
+                                *params)
+
+
+def _cached_distance(source: Path, coord: np.ndarray, faces: np.ndarray, n: int) -> np.ndarray:
+    """:func:`_distance_to_boundary`, kept in the disk cache. -> ``(n,)``."""
+    return diskcache.cached(
+        _derived_entry(source, "boundary-distance", (coord, faces), n),
+        lambda: {"d": _distance_to_boundary(coord, faces, n)},
+        lambda got: got.get("d", np.empty(0)).shape == (n,))["d"]
+
+
+def _restricted_targets(tz, remap: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The shape, macro and expression targets of ``targets.npz`` (``tz``) on the vertices in
+    use: name -> (vertex ids after ``remap``, ``(k, 3)`` float32 offsets, dm)."""
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for key in tz.files:
+        if not key.endswith(".index"):
+            continue
+        name = key[len("targets/"):-len(".index")]
+        grp = name.split("/", 1)[0]
+        if grp not in SHAPE_GROUPS and grp not in ("macrodetails", "expression"):
+            continue
+        if grp == "macrodetails" and "/" in name[len("macrodetails/"):]:
+            continue  # height / proportions: body only
+        idx = tz[key].astype(np.int64)
+        r = remap[idx]
+        m = r >= 0
+        if not m.any():
+            continue
+        vec = tz[key[:-6] + ".vector"].astype(np.float32)[m] * TARGET_SCALE
+        out[name] = (r[m], vec)
+    return out
+
+
+def _cached_targets(source: Path, tz, remap: np.ndarray
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """:func:`_restricted_targets`, kept in the disk cache as four arrays (reading ~1,300
+    compressed members of ``targets.npz`` costs each process ~0.2 s)."""
+
+    def build() -> dict[str, np.ndarray]:
+        t = _restricted_targets(tz, remap)
+        return {"names": np.array(list(t), dtype=str),
+                "counts": np.array([len(i) for i, _ in t.values()], np.int64),
+                "ids": np.concatenate([i for i, _ in t.values()]).astype(np.int64),
+                "vecs": np.concatenate([v for _, v in t.values()]).astype(np.float32)}
+
+    def valid(got: dict[str, np.ndarray]) -> bool:
+        return ({"names", "counts", "ids", "vecs"} <= set(got)
+                and len(got["names"]) == len(got["counts"])
+                and int(got["counts"].sum()) == len(got["ids"]) == len(got["vecs"]))
+
+    got = diskcache.cached(_derived_entry(source, "targets", (remap,), TARGET_SCALE,
+                                          SHAPE_GROUPS), build, valid)
+    ends = np.cumsum(got["counts"])
+    return {str(name): (got["ids"][e - c:e], got["vecs"][e - c:e])
+            for name, c, e in zip(got["names"], got["counts"], ends, strict=True)}
 
 
 def _distance_to_boundary(coord: np.ndarray, faces: np.ndarray, n: int) -> np.ndarray:
