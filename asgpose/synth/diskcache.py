@@ -1,5 +1,6 @@
 """Arrays that rendering processes keep on disk between runs: the prepared textures
-(:mod:`asgpose.synth.textures`) and the parsed proxy meshes (:mod:`asgpose.synth.mh_formats`).
+(:mod:`asgpose.synth.textures`), the parsed proxy meshes (:mod:`asgpose.synth.mh_formats`) and
+the arrays that :mod:`asgpose.synth.makehuman` derives from the asset files.
 
 Every ``asgpose synth`` worker is a fresh process that prepares the same ~44 textures and
 parses the same ~21 proxy meshes before its first image: ~4 s of a 30 s run. An entry is the
