@@ -231,3 +231,30 @@ def test_makehuman_dataset_is_identical_for_any_worker_count(makehuman_dir, tmp_
     assert len([f for f in files if f.suffix == ".jpg"]) == 6
     for rel in files:
         assert (tmp_path / "w1" / rel).read_bytes() == (tmp_path / "w2" / rel).read_bytes(), rel
+
+
+def test_a_worker_that_cannot_start_is_one_error_not_a_hang(tmp_path):
+    # A pool whose initializer raises starts new workers for ever: run it in a child process
+    # with a deadline, so that a regression fails here instead of hanging the suite.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from asgpose.synth.engine import DatasetSpec, WorkerStartError, write_dataset\n"
+        "if __name__ == '__main__':\n"
+        f"    spec = DatasetSpec(n=64, seed=0, size=32, assets={str(tmp_path / 'no-assets')!r})\n"
+        "    try:\n"
+        f"        write_dataset({str(tmp_path / 'out')!r}, spec, workers=2)\n"
+        "    except WorkerStartError as e:\n"
+        "        print(e)\n"
+        "        sys.exit(3)\n"
+    )
+    script = tmp_path / "run.py"
+    script.write_text(code)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=180)
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert r.stdout.startswith("a rendering worker could not start: FileNotFoundError")
+    assert "Traceback" not in r.stderr  # the workers print nothing either
+    assert not (tmp_path / "out" / "manifest.json").read_text().count('"complete": true')

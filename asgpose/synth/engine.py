@@ -427,14 +427,26 @@ def _json_text(obj: dict) -> str:
 _WORKER: dict = {}
 
 
+class WorkerStartError(RuntimeError):
+    """A rendering worker could not start (its assets would not load, say)."""
+
+
 def _init_worker(assets: str | None, threads: int = 1, version: str = VERSION,
                  without: tuple[str, ...] = ()) -> None:
     cv2.setNumThreads(threads)
-    _WORKER["heads"] = HeadSource(assets, version=version, without=without)
-    if assets is not None:
-        from asgpose.synth.makehuman import load_assets
+    try:
+        _WORKER["heads"] = HeadSource(assets, version=version, without=without)
+        if assets is not None:
+            from asgpose.synth.makehuman import load_assets
 
-        load_assets(str(assets))
+            load_assets(str(assets))
+    except Exception as e:  # noqa: BLE001 - kept whole, raised again by the first task
+        # A pool whose initializer raises prints a traceback and starts a new worker, which
+        # fails the same way, for ever: the run would hang. The first task raises it instead,
+        # and the parent gets one error.
+        _WORKER["start_error"] = WorkerStartError(
+            f"a rendering worker could not start: {type(e).__name__}: "
+            f"{' '.join(str(e).split())}")
 
 
 #: The shard file of the rows' face points (:class:`Sample`'s ``points``), ``(n, 21, 3)``
@@ -446,6 +458,8 @@ POINTS_KEY = "_points"
 def _render_chunk(task: tuple) -> list[dict]:
     """Render indices [start, stop) into the shard's temporary folder. -> CSV rows."""
     start, stop, seed, split, size, tmp_dir, quality, prior = task
+    if "start_error" in _WORKER:
+        raise _WORKER["start_error"]
     heads = _WORKER.get("heads") or HeadSource(None)
     rows = []
     for i in range(start, stop):
