@@ -16,7 +16,8 @@ Dataset on disk (``write_dataset``)::
 
 A shard is complete when its ``labels.csv`` exists: the folder is built as ``shard_XXXXX.tmp``,
 renamed, and its ``labels.csv`` renamed into place last; an interrupted run resumes by skipping the
-complete shards and redoing the others.
+complete shards and redoing the others. A worker that cannot start (its assets will not load)
+fails the run with one :class:`WorkerStartError` instead of being started again for ever.
 """
 
 from __future__ import annotations
