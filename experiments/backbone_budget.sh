@@ -14,11 +14,9 @@
 # (2 epochs of 92,000): the loop-rate ratio 260 / 119 = 2.18 measured on an AMD EPYC.
 # Runs: WORK/runs/budget_half, WORK/runs/budget_r18 (resumable, finished ones skipped).
 set -euo pipefail
-REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+source "$(dirname "${BASH_SOURCE[0]}")/real_val.sh"  # REPO, PY, AFLW, MONITOR
 WORK=$1
-PY=${ASGPOSE_PYTHON:-python}
-AFLW=$REPO/../shared/data/aflw-yaw-val
-[[ -d $AFLW ]] || { echo "error: needs $AFLW (real validation)" >&2; exit 2; }
+need_real_val
 arm() {  # NAME BACKBONE EPOCHS EPOCH_SAMPLES
   local out=$WORK/runs/$1
   if [[ -f $out/metrics.jsonl ]] && [[ $(wc -l <"$out/metrics.jsonl") -ge $3 ]]; then
@@ -31,7 +29,7 @@ arm() {  # NAME BACKBONE EPOCHS EPOCH_SAMPLES
     --no-progress \
     --set "data.train=[{format: csv, root: $WORK/synth/train_v8p_128}]" \
     --set "data.val={format: csv, root: $WORK/synth/val_v8p_128}" \
-    --set "data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]" \
+    --set "$MONITOR" \
     --set seed=0 --set data.pipeline=batch \
     --set "data.pack_dir=$WORK/synth/train_v8p_128/packed" \
     --set "model.backbone=$2" --set "epochs=$3" --set "epoch_samples=$4" \

@@ -15,11 +15,9 @@
 # Compare arms with python experiments/runs_report.py WORK/runs/NAME... . Resumable: a
 # finished arm is skipped, an interrupted one goes on from its last.pt.
 set -euo pipefail
-REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+source "$(dirname "${BASH_SOURCE[0]}")/real_val.sh"  # REPO, PY, AFLW, MONITOR
 WORK=$1; NAME=$2; shift 2
-PY=${ASGPOSE_PYTHON:-python}
-AFLW=$REPO/../shared/data/aflw-yaw-val
-[[ -d $AFLW ]] || { echo "error: needs $AFLW (real validation)" >&2; exit 2; }
+need_real_val
 out=$WORK/runs/$NAME
 if [[ -f $out/metrics.jsonl ]] && [[ $(wc -l <"$out/metrics.jsonl") -ge 2 ]]; then
   echo "$out: finished"; exit 0
@@ -30,7 +28,7 @@ fi
 tag=${DATA_TAG:-v8p}
 args=(--set "data.train=[{format: csv, root: $WORK/synth/train_${tag}_128}]"
       --set "data.val={format: csv, root: $WORK/synth/val_${tag}_128}"
-      --set "data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]"
+      --set "$MONITOR"
       --set seed=0 --set data.pipeline=batch
       --set "data.pack_dir=$WORK/synth/train_${tag}_128/packed"
       --set epochs=2 --set epoch_samples=100000

@@ -9,14 +9,11 @@
 # Runs go to WORK/runs/parity_{sample,batch}_sSEED; compare their metrics.jsonl's last lines
 # (python experiments/runs_report.py WORK/runs/parity_*).
 set -euo pipefail
-REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+source "$(dirname "${BASH_SOURCE[0]}")/real_val.sh"  # REPO, PY, AFLW, MONITOR
 WORK=$1; shift
 SEEDS=${*:-0 1}
-PY=${ASGPOSE_PYTHON:-python}
-AFLW=$REPO/../shared/data/aflw-yaw-val
 mon="data.monitor=[]"
-[[ -d $AFLW ]] && mon="data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]"
-for seed in $SEEDS; do
+[[ -d $AFLW ]] && for seed in $SEEDS; do
   for pipe in sample batch; do
     out=$WORK/runs/parity_${pipe}_s$seed
     [[ -f $out/metrics.jsonl ]] && [[ $(wc -l <"$out/metrics.jsonl") -ge 4 ]] && continue
@@ -24,7 +21,7 @@ for seed in $SEEDS; do
     "$PY" -m asgpose.cli train --config "$REPO/configs/default_cpu.yaml" --out "$out" --no-progress \
       --set "data.train=[{format: csv, root: $WORK/synth/train_v4_128}]" \
       --set "data.val={format: csv, root: $WORK/synth/val_v4_128}" \
-      --set "$mon" --set seed=$seed --set data.pipeline=$pipe \
+      --set "$MONITOR" --set seed=$seed --set data.pipeline=$pipe \
       --set epochs=4 --set epoch_samples=12000 --set warmup_steps=200
   done
 done

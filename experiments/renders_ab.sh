@@ -16,12 +16,9 @@
 # epochs (docs/EXPERIMENTS.md, session 9), so a difference between arms is read against the
 # spread between seeds.
 set -euo pipefail
-REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+source "$(dirname "${BASH_SOURCE[0]}")/real_val.sh"  # REPO, PY, AFLW, MONITOR
 WORK=$1; shift
-PY=${ASGPOSE_PYTHON:-python}
-AFLW=$REPO/../shared/data/aflw-yaw-val
-[[ -d $AFLW ]] || { echo "error: needs $AFLW (real validation)" >&2; exit 2; }
-mon="data.monitor=[{format: aflw-yaw, root: $(cd "$AFLW" && pwd), name: aflw-yaw}]"
+need_real_val
 for seed in ${SEEDS:-0}; do
 for tag in "$@"; do
   out=$WORK/runs/ab_$tag
@@ -31,7 +28,7 @@ for tag in "$@"; do
   "$PY" -m asgpose.cli train --config "$REPO/configs/default_cpu.yaml" --out "$out" --no-progress \
     --set "data.train=[{format: csv, root: $WORK/synth/train_${tag}_128}]" \
     --set "data.val={format: csv, root: $WORK/synth/val_${tag}_128}" \
-    --set "$mon" --set seed="$seed" --set data.pipeline=batch \
+    --set "$MONITOR" --set seed="$seed" --set data.pipeline=batch \
     --set epochs=4 --set epoch_samples=12000 --set warmup_steps=200
 done
 done

@@ -16,11 +16,9 @@
 # NAME is the RUN folder's name; a finished pair is skipped on a rerun. Report:
 #   python experiments/runtime_decode_report.py OUT
 set -euo pipefail
-REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+source "$(dirname "${BASH_SOURCE[0]}")/real_val.sh"  # REPO, PY, AFLW, MONITOR
 OUT=$1; shift
-PY=${ASGPOSE_PYTHON:-python}
-AFLW=$REPO/../shared/data/aflw-yaw-val
-[[ -d $AFLW ]] || { echo "error: needs $AFLW (real validation)" >&2; exit 2; }
+need_real_val
 mkdir -p "$OUT"
 for run in "$@"; do
   name=$(basename "$run")
