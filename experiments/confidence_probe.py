@@ -50,6 +50,22 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
+def _yaw_variance(logits: torch.Tensor, lattice: torch.Tensor, t: float) -> np.ndarray:
+    """``(B,)`` spread of the left and front heads' distributions along the direction a yaw
+    turn moves their expected vector (camera up axis x the vector): the part of the spread
+    that is unsureness about yaw, where ``1 - norm`` mixes in every direction. ``logits``
+    ``(B, 3, N)``, ``lattice`` ``(N, 3)``."""
+    p = torch.softmax(logits.double() / t, dim=-1)                 # (B, 3, N)
+    u = lattice.double()
+    m = p @ u                                                       # (B, 3, 3) rows
+    tang = torch.stack([m[..., 2], torch.zeros_like(m[..., 0]), -m[..., 0]], -1)
+    tang = tang / tang.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    proj = torch.einsum("bkn,bk->bkn", torch.einsum("nd,bkd->bkn", u, tang), torch.ones(
+        m.shape[:2], dtype=u.dtype)) - (m * tang).sum(-1, keepdim=True)
+    var = (p * proj**2).sum(-1)                                     # (B, 3)
+    return var[:, [0, 2]].mean(-1).numpy()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", type=Path, default=REPO / "app" / "models" /
@@ -78,6 +94,7 @@ def main() -> None:
             raise SystemExit(f"{args.conf_model} has no asgpose.confidence_quantiles")
     errs, flip, spread, norm, ayaw, runtime = [], [], [], [], [], []
     col_norm, ortho = [], []
+    flip_yaw, yawvar = [], {t: [] for t in (1.0, 0.1)}
     spread_t: dict[str, list[np.ndarray]] = {f"spread_T{t:g}": [] for t in temps}
     for lo in range(0, len(recs), 64):
         batch = recs[lo:lo + 64]
@@ -102,8 +119,15 @@ def main() -> None:
         unit = Mf / np.linalg.norm(Mf, axis=-2, keepdims=True)
         cos = np.clip((unit * R).sum(-2), -1.0, 1.0)
         ortho.append(np.degrees(np.arccos(cos)).mean(-1))
+        yaw_a = geometry.matrix_to_euler_deg(geometry.nearest_rotation(M))[:, 1]
+        yaw_b = geometry.matrix_to_euler_deg(geometry.nearest_rotation(Mb))[:, 1]
+        flip_yaw.append(np.abs(yaw_a - yaw_b))
         with torch.no_grad():
             out = model(torch.from_numpy(x))
+            out_m = model(torch.from_numpy(xm))
+        for t, acc in yawvar.items():
+            acc.append(0.5 * (_yaw_variance(out["logits"], model.lattice, t)
+                              + _yaw_variance(out_m["logits"], model.lattice, t)))
         spread.append(1 - np.linalg.norm(out["matrix"].numpy(), axis=-2).mean(-1))
         for t in temps:
             vec = torch.softmax(out["logits"] / t, dim=-1) @ model.lattice  # (B, 3, 3) rows
@@ -122,6 +146,7 @@ def main() -> None:
     scores = {k: np.concatenate(v) for k, v in
               (("flip", flip), ("spread_T1", spread), ("norm_file", norm),
                ("abs_yaw", ayaw), ("ortho", ortho), ("runtime_conf", runtime),
+              ("flip_yaw", flip_yaw), ("yawvar_T1", yawvar[1.0]), ("yawvar_T0.1", yawvar[0.1]),
                *spread_t.items()) if v}
     # Combinations without fitted weights: the sum of the scores' ranks (each in [0, 1]).
     ranks = {k: np.argsort(np.argsort(v)) / (len(v) - 1) for k, v in scores.items()}
@@ -131,6 +156,10 @@ def main() -> None:
     scores["abs_yaw+norm_file+flip"] = ranks["abs_yaw"] + ranks["norm_file"] + ranks["flip"]
     scores["abs_yaw+ortho"] = ranks["abs_yaw"] + ranks["ortho"]
     scores["abs_yaw+norm_file+ortho"] = ranks["abs_yaw"] + ranks["norm_file"] + ranks["ortho"]
+    for key in ("flip_yaw", "yawvar_T1", "yawvar_T0.1"):
+        scores[f"abs_yaw+{key}"] = ranks["abs_yaw"] + ranks[key]
+        scores[f"abs_yaw+norm_file+{key}"] = (ranks["abs_yaw"] + ranks["norm_file"]
+                                              + ranks[key])
     for key in spread_t:
         scores[f"abs_yaw+{key}"] = ranks["abs_yaw"] + ranks[key]
     # Each column's own spread: yaw turns the x and z columns, not y (the up axis).
