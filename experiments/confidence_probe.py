@@ -15,6 +15,10 @@ yaw error, and candidate scores of how unsure the model is:
   crop's logits alone (no flip), to see which temperature's spread tracks the error;
 * ``norm_file``: 1 - the CSV's current ``confidence`` (mean column norm at the file's T);
 * ``abs_yaw``: the predicted |yaw| itself (a pose prior: real profiles are the hard faces);
+* ``flip_yaw``: the yaw alone of ``flip``, |yaw(crop) - yaw(mirror, mirrored back)|;
+* ``yawvar_T1``, ``yawvar_T0.1``: the left and front heads' spread along the direction in
+  which a yaw turn moves their expected vectors, at T 1 and 0.1, crop and mirror averaged
+  (the spread that is unsureness about yaw itself);
 * ``ortho``: how far the three heads disagree, the mean angle (deg) between each expected
   column's direction and the same column of the nearest rotation (three heads that each see
   the face the same way give orthogonal columns, and the SVD then moves nothing);
@@ -60,8 +64,7 @@ def _yaw_variance(logits: torch.Tensor, lattice: torch.Tensor, t: float) -> np.n
     m = p @ u                                                       # (B, 3, 3) rows
     tang = torch.stack([m[..., 2], torch.zeros_like(m[..., 0]), -m[..., 0]], -1)
     tang = tang / tang.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    proj = torch.einsum("bkn,bk->bkn", torch.einsum("nd,bkd->bkn", u, tang), torch.ones(
-        m.shape[:2], dtype=u.dtype)) - (m * tang).sum(-1, keepdim=True)
+    proj = torch.einsum("nd,bkd->bkn", u, tang) - (m * tang).sum(-1, keepdim=True)
     var = (p * proj**2).sum(-1)                                     # (B, 3)
     return var[:, [0, 2]].mean(-1).numpy()
 
