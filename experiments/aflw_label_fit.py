@@ -117,9 +117,12 @@ def main() -> None:
     ap.add_argument("--focal", type=float, default=1200.0,
                     help="focal length in crop pixels (120 px crops; long = near-orthographic)")
     args = ap.parse_args()
+    canonical = REPO.parent / "shared" / "peers" / "mediapipe" / "canonical_face_model.obj"
+    for need in (args.data / "labels.csv", canonical):
+        if not need.is_file():  # research-only data: read from ../shared, never from the repo
+            raise SystemExit(f"error: needs {need} (../shared, DATA.md)")
     names, label, pts = read_points(args.data / "labels.csv")
-    model = model_points(read_canonical_face(REPO.parent / "shared" / "peers" / "mediapipe" /
-                                             "canonical_face_model.obj"))
+    model = model_points(read_canonical_face(canonical))
     fit = np.array([fit_yaw(p, model, args.focal) for p in pts])
     cols = {"fit": fit}
     if args.per_image is not None:
