@@ -65,6 +65,9 @@ class ConfidenceQuantiles:
 
     one_minus_norm: np.ndarray
     abs_yaw: np.ndarray
+    #: Quantiles of the points' residual from the rigid template (a file with a points head,
+    #: ``asgexport.points``); None: the confidence has the two scores above.
+    points_residual: np.ndarray | None = None
 
 
 def empirical_cdf(x: np.ndarray | float, table: np.ndarray) -> np.ndarray:
@@ -116,8 +119,9 @@ def confidence_quantiles_from_metadata(meta: Mapping[str, str],
     """``asgpose.confidence_quantiles`` -> :class:`ConfidenceQuantiles`; None when the key is
     absent or empty (an older file: the confidence stays the mean column norm).
 
-    The value is a JSON object with the lists ``one_minus_norm`` and ``abs_yaw`` (the other
-    keys, such as ``source`` and ``n``, describe where the tables come from and are not read).
+    The value is a JSON object with the lists ``one_minus_norm`` and ``abs_yaw``, and
+    optionally ``points_residual`` (the other keys, such as ``source`` and ``n``, describe
+    where the tables come from and are not read).
     Anything malformed is a model error (exit 7), as in the C++ client.
     """
     text = meta.get(CONFIDENCE_KEY, "")
@@ -128,41 +132,104 @@ def confidence_quantiles_from_metadata(meta: Mapping[str, str],
         obj = json.loads(text, parse_constant=_reject_constant)
         if not isinstance(obj, dict):
             raise ValueError("not a JSON object")
-        return ConfidenceQuantiles(_table(obj, "one_minus_norm"), _table(obj, "abs_yaw"))
+        return ConfidenceQuantiles(
+            _table(obj, "one_minus_norm"), _table(obj, "abs_yaw"),
+            _table(obj, "points_residual") if "points_residual" in obj else None)
     except (ValueError, RecursionError) as e:
         # The value is a few kB: the message names the key and the fault, not the value.
         raise AppError(ExitCode.MODEL_INVALID,
                        f"{path}: bad model metadata {CONFIDENCE_KEY} ({e})") from e
 
 
+#: The metadata key of the rigid face the points head's points are scored against.
+TEMPLATE_KEY = "asgpose.points_template"
+#: Fewest template points: a weak-perspective fit has 8 unknowns (2 x 3 map and a shift).
+MIN_TEMPLATE_POINTS = 4
+
+
+def points_template_from_metadata(meta: Mapping[str, str],
+                                  path: Path | str = "") -> np.ndarray | None:
+    """``asgpose.points_template`` -> the template ``(K, 3)``; None when absent or empty.
+
+    The value is a JSON object whose ``xyz`` is a flat list of ``3 K`` finite numbers
+    (``K >= 4``, points not all in one plane). Anything else is a model error (exit 7), as in
+    the C++ client.
+    """
+    text = meta.get(TEMPLATE_KEY, "")
+    if not text:
+        return None
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
+        if not isinstance(obj, dict):
+            raise ValueError("not a JSON object")
+        v = obj.get("xyz")
+        if not isinstance(v, list) or len(v) < 3 * MIN_TEMPLATE_POINTS or len(v) % 3:
+            raise ValueError(f"'xyz' must be a list of 3 K numbers, K >= {MIN_TEMPLATE_POINTS}")
+        if not all(isinstance(t, int | float) and not isinstance(t, bool) for t in v):
+            raise ValueError("'xyz' must hold numbers only")
+        X = np.asarray(v, np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(X)):
+            raise ValueError("'xyz' must hold finite numbers")
+        # The fit solves with Xc^T Xc: a flat or degenerate template has no solution.
+        sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+        if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+            raise ValueError("'xyz' points must not lie in one plane")
+        return X
+    except (ValueError, RecursionError) as e:
+        raise AppError(ExitCode.MODEL_INVALID,
+                       f"{path}: bad model metadata {TEMPLATE_KEY} ({e})") from e
+
+
 def confidence_of(matrix: np.ndarray, yaw_deg: np.ndarray,
-                  quantiles: ConfidenceQuantiles | None) -> np.ndarray:
-    """Per-face confidence in [0, 1] from the raw (flip-averaged) ``matrix`` ``(K, 3, 3)``
-    and the predicted yaw ``(K,)`` in degrees.
+                  quantiles: ConfidenceQuantiles | None,
+                  points_residual: np.ndarray | None = None) -> np.ndarray:
+    """Per-face confidence in [0, 1] from the raw (flip-averaged) ``matrix`` ``(K, 3, 3)``,
+    the predicted yaw ``(K,)`` in degrees and, for a file with a points head, the points'
+    residual ``(K,)`` (:func:`asgpose.geometry.points_residual`, crop and mirror averaged).
 
     With ``quantiles``: ``1 - (F_norm(1 - norm) + F_yaw(|yaw|)) / 2``, ``norm`` the mean
     column norm (the mean resultant length of the three heads' distributions) and ``F_*``
     the model's :func:`empirical_cdf` on its synthetic validation split: the average of two
     percentiles of unsureness, a spread distribution and a turned face (real profiles are the
-    hard faces), each scored against the model's own training-domain data. Nothing is fitted
-    to real faces. Without (an older file): the mean column norm, as before.
+    hard faces), each scored against the model's own training-domain data. When the tables
+    have ``points_residual``, its percentile is a third term of the average (points far from
+    any view of a rigid face). Nothing is fitted to real faces. Without tables (an older
+    file): the mean column norm, as before.
     """
     M = np.asarray(matrix, np.float64).reshape(-1, 3, 3)
     norm = np.linalg.norm(M, axis=-2).mean(axis=-1)
     if quantiles is None:
         return norm
     u = (empirical_cdf(1.0 - norm, quantiles.one_minus_norm)
-         + empirical_cdf(np.abs(np.asarray(yaw_deg, np.float64)), quantiles.abs_yaw)) / 2.0
-    return 1.0 - u
+         + empirical_cdf(np.abs(np.asarray(yaw_deg, np.float64)), quantiles.abs_yaw))
+    if quantiles.points_residual is None:
+        return 1.0 - u / 2.0
+    if points_residual is None:
+        raise ValueError("these confidence tables need the points' residual (points_residual)")
+    u = u + empirical_cdf(np.asarray(points_residual, np.float64), quantiles.points_residual)
+    return 1.0 - u / 3.0
 
 
-def postprocess(matrix: np.ndarray, quantiles: ConfidenceQuantiles | None = None) -> Poses:
+def postprocess(matrix: np.ndarray, quantiles: ConfidenceQuantiles | None = None,
+                points_residual: np.ndarray | None = None) -> Poses:
     """Raw ``(K, 3, 3)`` expected vectors -> rotations, Euler angles and confidence
     (:func:`confidence_of`; ``quantiles`` None: the mean column norm)."""
     M = np.asarray(matrix, np.float64).reshape(-1, 3, 3)
     R = geometry.nearest_rotation(M)
     euler = geometry.matrix_to_euler_deg(R)
-    return Poses(R, euler, confidence_of(M, euler[:, 1], quantiles))
+    return Poses(R, euler, confidence_of(M, euler[:, 1], quantiles, points_residual))
+
+
+def residual_of(points: np.ndarray, template: np.ndarray,
+                points_mirrored: np.ndarray | None = None) -> np.ndarray:
+    """The ``points`` output ``(K, P, 2)`` -> each face's residual from ``template``
+    (:func:`asgpose.geometry.points_residual`), averaged with the mirrored crop's when given
+    (the mirror's points are those of the mirrored face, scored against the same template)."""
+    r = geometry.points_residual(np.asarray(points, np.float64), template)
+    if points_mirrored is None:
+        return r
+    return 0.5 * (r + geometry.points_residual(np.asarray(points_mirrored, np.float64),
+                                               template))
 
 
 def flip_averaged(run: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
@@ -313,6 +380,17 @@ class PoseEstimator:
         self.flip_average = self.spec.flip_average if flip_average is None else flip_average
         #: The confidence's reference tables (None: the file has none; mean column norm).
         self.confidence_quantiles = confidence_quantiles_from_metadata(meta, path)
+        #: The rigid face of the points head (``asgexport.points``; None: no head in use).
+        self.points_template = points_template_from_metadata(meta, path)
+        if self.points_template is not None and "points" not in outputs:
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{path}: has {TEMPLATE_KEY} but no output 'points' (B, K, 2)")
+        q = self.confidence_quantiles
+        if q is not None and q.points_residual is not None and self.points_template is None:
+            raise AppError(ExitCode.MODEL_INVALID,
+                           f"{path}: {CONFIDENCE_KEY} has points_residual but the model has no "
+                           f"{TEMPLATE_KEY}")
+        self._outputs = ["matrix"] if self.points_template is None else ["matrix", "points"]
         if shape[1] not in (3, None) and not isinstance(shape[1], str):
             raise AppError(ExitCode.MODEL_INVALID, f"{path}: input must have 3 channels")
         # A model exported with a fixed batch of 1 still works, one face per run; so does a
@@ -324,15 +402,22 @@ class PoseEstimator:
     def _check_runs(self) -> None:
         x = np.zeros((1, 3, self.input_size, self.input_size), np.float32)
         try:
-            out = self.session.run(["matrix"], {"input": x})[0]
+            outs = self.session.run(self._outputs, {"input": x})
         except Exception as e:
             raise AppError(ExitCode.MODEL_INVALID,
                            f"{self.path}: model does not run on (1, 3, {self.input_size}, "
                            f"{self.input_size}) input ({e})") from e
-        if np.asarray(out).shape != (1, 3, 3):
+        if np.asarray(outs[0]).shape != (1, 3, 3):
             raise AppError(ExitCode.MODEL_INVALID,
-                           f"{self.path}: output 'matrix' has shape {np.asarray(out).shape}, "
+                           f"{self.path}: output 'matrix' has shape {np.asarray(outs[0]).shape}, "
                            "expected (B, 3, 3)")
+        if self.points_template is not None:
+            want = (1, len(self.points_template), 2)
+            got = np.asarray(outs[1])
+            if got.shape != want or got.dtype != np.float32:
+                raise AppError(ExitCode.MODEL_INVALID,
+                               f"{self.path}: output 'points' is {got.dtype} {got.shape}, "
+                               f"expected float32 {want} for its {TEMPLATE_KEY}")
 
     def crops(self, frame_bgr: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         """``(K, S, S, 3)`` uint8 crops framed by ``crop.crop_box_from_detection``."""
@@ -344,9 +429,14 @@ class PoseEstimator:
 
     def infer(self, crops_bgr: np.ndarray) -> np.ndarray:
         """``(K, S, S, 3)`` BGR crops -> raw ``(K, 3, 3)`` matrix output."""
+        return self.infer_scores(crops_bgr)[0]
+
+    def infer_scores(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(K, S, S, 3)`` BGR crops -> raw ``(K, 3, 3)`` and the points' residual ``(K,)``
+        (None without a points head), as :meth:`forward_scores`."""
         if len(crops_bgr) == 0:
-            return np.zeros((0, 3, 3))
-        return self.forward(self.to_input(crops_bgr))
+            return np.zeros((0, 3, 3)), (None if self.points_template is None else np.zeros(0))
+        return self.forward_scores(self.to_input(crops_bgr))
 
     def to_input(self, crops_bgr: np.ndarray) -> np.ndarray:
         """BGR crops -> network input, in this model's colour order and statistics."""
@@ -355,19 +445,39 @@ class PoseEstimator:
     def forward(self, x: np.ndarray, flip_average: bool | None = None) -> np.ndarray:
         """Network input ``(K, 3, S, S)`` -> raw ``(K, 3, 3)``, flip-averaged when
         ``flip_average`` (None: ``self.flip_average``) says so."""
+        return self.forward_scores(x, flip_average)[0]
+
+    def forward_scores(self, x: np.ndarray, flip_average: bool | None = None
+                       ) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`forward`, and each crop's points residual (:func:`residual_of`, crop and
+        mirror averaged under flip averaging; None without a points head): one batch of
+        twice the crops when flipping, as :func:`flip_averaged`."""
         flip = self.flip_average if flip_average is None else flip_average
-        return flip_averaged(self._run, x) if flip else self._run(x)
+        k = len(x)
+        if flip:
+            x = np.concatenate([x, np.ascontiguousarray(x[..., ::-1])])
+        outs = self._run_outputs(x)
+        raw = geometry.flip_average(outs[0][:k], outs[0][k:]) if flip else outs[0]
+        if self.points_template is None:
+            return raw, None
+        pts = outs[1]
+        return raw, residual_of(pts[:k], self.points_template, pts[k:] if flip else None)
 
     def _run(self, x: np.ndarray) -> np.ndarray:
+        return self._run_outputs(x)[0]
+
+    def _run_outputs(self, x: np.ndarray) -> list[np.ndarray]:
         x = np.ascontiguousarray(x, np.float32)
         if self.max_batch == 1:
-            return np.concatenate([self.session.run(["matrix"], {"input": x[i:i + 1]})[0]
-                                   for i in range(len(x))])
-        return self.session.run(["matrix"], {"input": x})[0]
+            runs = [self.session.run(self._outputs, {"input": x[i:i + 1]})
+                    for i in range(len(x))]
+            return [np.concatenate([r[j] for r in runs]) for j in range(len(self._outputs))]
+        return self.session.run(self._outputs, {"input": x})
 
     def estimate(self, frame_bgr: np.ndarray, boxes: np.ndarray) -> Poses:
         if len(boxes) == 0:
             return Poses.empty()
-        return postprocess(self.infer(self.crops(frame_bgr, boxes)), self.confidence_quantiles)
+        raw, residual = self.infer_scores(self.crops(frame_bgr, boxes))
+        return postprocess(raw, self.confidence_quantiles, residual)
 
     __call__ = estimate

@@ -128,6 +128,38 @@ def flip_average(M: np.ndarray, M_mirrored: np.ndarray) -> np.ndarray:
     return 0.5 * (np.asarray(M, dtype=np.float64) + mirror_x(M_mirrored))
 
 
+def weak_perspective_fit(u: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                np.ndarray]:
+    """A rigid point set seen by a scaled orthographic camera: ``u ~ s A X + c``.
+
+    ``u`` ``(..., K, 2)`` image points, ``X`` ``(K, 3)`` model points (``K >= 4``, not
+    coplanar) -> ``A`` ``(..., 2, 3)`` (orthonormal rows: the first two rows of the model's
+    rotation into the image), ``s`` ``(...)`` and the residual ``u - (s A X + c)``
+    ``(..., K, 2)``. The linear map is the least-squares one (``(Xc^T Xc)^-1 Xc^T uc``, centred
+    points); ``A`` and ``s`` are its nearest scaled projection (SVD: ``U V^T`` and the mean
+    singular value). ``cpp/src/geometry.cpp`` computes the same expressions.
+    """
+    u = np.asarray(u, np.float64)
+    X = np.asarray(X, np.float64)
+    uc = u - u.mean(axis=-2, keepdims=True)
+    Xc = X - X.mean(axis=0)
+    Mt = np.linalg.solve(Xc.T @ Xc, Xc.T) @ uc  # (..., 3, 2): uc ~ Xc Mt
+    U, S, Vt = np.linalg.svd(np.swapaxes(Mt, -1, -2), full_matrices=False)
+    A = U @ Vt
+    s = S.mean(axis=-1)
+    return A, s, uc - s[..., None, None] * (Xc @ np.swapaxes(A, -1, -2))
+
+
+def points_residual(u: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """How far image points ``u`` ``(..., K, 2)`` are from any scaled orthographic view of the
+    rigid ``X`` ``(K, 3)``: the RMS of :func:`weak_perspective_fit`'s residual over its scale,
+    ``(...)``, in the template's units; 0 for an exact view, whatever its rotation, scale and
+    shift."""
+    _, s, r = weak_perspective_fit(u, X)
+    rms = np.sqrt((r ** 2).sum(axis=-1).mean(axis=-1))
+    return rms / np.maximum(s, 1e-12)
+
+
 def to_camera_orientation(R: np.ndarray) -> np.ndarray:
     """Pose matrix R -> head orientation Q in the OpenCV camera frame: ``Q = D R^T D``.
 

@@ -137,7 +137,8 @@ def main() -> None:
             spread_t[f"spread_T{t:g}"].append(1 - vec.norm(dim=-1).mean(-1).numpy())
         if scored is not None:
             # The runtime's own path: its flip default, its post-processing and tables.
-            p = postprocess(scored.infer(crops), scored.confidence_quantiles)
+            raw_s, resid = scored.infer_scores(crops)  # resid: a points head's, else None
+            p = postprocess(raw_s, scored.confidence_quantiles, resid)
             if np.abs(p.euler_deg[:, 1] - yaw).max() > 1e-3:
                 raise SystemExit(f"{args.conf_model} is not the network of {args.model}")
             runtime.append(1 - p.confidence)

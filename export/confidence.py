@@ -1,4 +1,4 @@
-"""A model's confidence reference: quantile tables of its two uncertainty scores on a synthetic
+"""A model's confidence reference: quantile tables of its uncertainty scores on a synthetic
 validation split, stored in the ONNX file as ``asgpose.confidence_quantiles``.
 
     python -m asgexport.confidence MODEL.onnx --data SYNTH_VAL --out MODEL_WITH_TABLES.onnx
@@ -7,7 +7,9 @@ validation split, stored in the ONNX file as ``asgpose.confidence_quantiles``.
 Each crop runs as the runtime runs it by default (``asgapp.estimator.PoseEstimator``, the
 file's own flip averaging; the crop is the record's protocol box, else the whole image, as
 ``asgpose eval`` crops it). The scores are ``1 - norm`` (``norm``: the mean column norm of the
-raw matrix) and the predicted ``|yaw|`` (degrees); their quantiles at ``i / (K - 1)`` are what
+raw matrix), the predicted ``|yaw|`` (degrees) and, for a model with a points head
+(``asgexport.points``), its points' residual from the rigid template (``points_residual``);
+their quantiles at ``i / (K - 1)`` are what
 ``asgapp.estimator.confidence_of`` (and the C++ client) turn into a confidence in [0, 1]. The
 split must be training-domain data (the synthetic validation renders): the tables are a
 reference distribution, nothing is fitted to real faces.
@@ -40,9 +42,10 @@ class ConfidenceError(UserError):
 
 
 def measure(model: str | Path, data: str | Path, fmt: str = "csv", threads: int = 0,
-            batch: int = 64) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``(one_minus_norm (N,), abs_yaw_deg (N,), flip_average)`` of every crop of ``data``,
-    as the runtime computes them for ``model`` by default."""
+            batch: int = 64) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray | None]:
+    """``(one_minus_norm (N,), abs_yaw_deg (N,), flip_average, points_residual (N,) | None)``
+    of every crop of ``data``, as the runtime computes them for ``model`` by default (the
+    residual only for a model with a points head, ``asgexport.points``)."""
     from asgapp.errors import AppError
     from asgapp.estimator import PoseEstimator, postprocess
 
@@ -58,17 +61,20 @@ def measure(model: str | Path, data: str | Path, fmt: str = "csv", threads: int 
     if len(recs) < 2:
         raise ConfidenceError(f"{data}: {len(recs)} records; the tables need at least 2")
     S = est.input_size
-    spread, ayaw = [], []
+    spread, ayaw, resid = [], [], []
     for lo in range(0, len(recs), batch):
         crops = []
         for r in recs[lo:lo + batch]:
             img = load_image(r)
             crops.append(crop.crop(img, crop.box_or_image(r.box, img), S))
-        raw = np.asarray(est.infer(np.stack(crops)), np.float64)
-        poses = postprocess(raw)  # without tables: the confidence is the mean column norm
+        raw, residual = est.infer_scores(np.stack(crops))
+        poses = postprocess(np.asarray(raw, np.float64))  # no tables: the mean column norm
         spread.append(1.0 - poses.confidence)
         ayaw.append(np.abs(poses.euler_deg[:, 1]))
-    return np.concatenate(spread), np.concatenate(ayaw), bool(est.flip_average)
+        if residual is not None:
+            resid.append(residual)
+    return (np.concatenate(spread), np.concatenate(ayaw), bool(est.flip_average),
+            np.concatenate(resid) if resid else None)
 
 
 def quantile_table(values: np.ndarray, k: int = QUANTILES) -> list[float]:
@@ -86,11 +92,14 @@ def quantile_table(values: np.ndarray, k: int = QUANTILES) -> list[float]:
 
 
 def tables(one_minus_norm: np.ndarray, abs_yaw: np.ndarray, source: str,
-           k: int = QUANTILES, flip_average: bool | None = None) -> dict:
-    """The metadata value (as a dict): both tables, where they come from and how many crops."""
+           k: int = QUANTILES, flip_average: bool | None = None,
+           points_residual: np.ndarray | None = None) -> dict:
+    """The metadata value (as a dict): the tables, where they come from and how many crops."""
     out: dict = {"one_minus_norm": quantile_table(one_minus_norm, k),
                  "abs_yaw": quantile_table(abs_yaw, k),
                  "source": source, "n": int(len(one_minus_norm))}
+    if points_residual is not None:
+        out["points_residual"] = quantile_table(points_residual, k)
     if flip_average is not None:
         out["flip_average"] = int(flip_average)
     return out
@@ -130,8 +139,8 @@ def add_confidence_tables(model: str | Path, data: str | Path, out: str | Path,
     data = Path(data)
     if not data.exists():
         raise ConfidenceError(f"data not found: {data}")
-    spread, ayaw, flip = measure(model, data, fmt, threads)
-    value = tables(spread, ayaw, describe(data, fmt), k, flip)
+    spread, ayaw, flip, resid = measure(model, data, fmt, threads)
+    value = tables(spread, ayaw, describe(data, fmt), k, flip, resid)
     write_tables(model, value, out, in_place)
     # Read back through the runtime: a table it would refuse must not be written silently.
     from asgapp.errors import AppError
@@ -141,7 +150,8 @@ def add_confidence_tables(model: str | Path, data: str | Path, out: str | Path,
         got = PoseEstimator(out, threads=1).confidence_quantiles
     except AppError as e:
         raise ConfidenceError(f"the written file does not load: {e.message}") from e
-    if got is None or len(got.one_minus_norm) != k:
+    if got is None or len(got.one_minus_norm) != k or (
+            (got.points_residual is None) != (resid is None)):
         raise ConfidenceError(f"{out}: the tables did not round-trip")
     return value
 
@@ -149,10 +159,14 @@ def add_confidence_tables(model: str | Path, data: str | Path, out: str | Path,
 def summary(value: dict) -> str:
     """One line on the tables: where from, and each table's median and range."""
     n, y = value["one_minus_norm"], value["abs_yaw"]
-    return (f"from {value['n']} crops of {value['source']} (flip_average "
+    text = (f"from {value['n']} crops of {value['source']} (flip_average "
             f"{value.get('flip_average')}): 1 - norm median {n[len(n) // 2]:.4g} "
             f"[{n[0]:.4g}, {n[-1]:.4g}], |yaw| median {y[len(y) // 2]:.4g} "
             f"[{y[0]:.4g}, {y[-1]:.4g}] deg")
+    r = value.get("points_residual")
+    if r:
+        text += f", points residual median {r[len(r) // 2]:.4g} [{r[0]:.4g}, {r[-1]:.4g}]"
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -161,3 +161,30 @@ def check_opencv(model, onnx_path: str | Path, batches: tuple[int, ...] = (1, 2)
             worst[k] = max(worst.get(k, 0.0), d)
     return {"cv2": version, "batches": list(batches), "max_abs": worst,
             "ok": all(d <= TOLERANCE for d in worst.values())}
+
+
+def check_opencv_vs_onnxruntime(onnx_path: str | Path, size: int,
+                                batches: tuple[int, ...] = (1, 2),
+                                python: str = SYSTEM_PYTHON) -> dict[str, Any]:
+    """Every output of the file in the system OpenCV DNN against onnxruntime: the check for a
+    file whose outputs have no torch model behind them (a points head spliced in by
+    ``asgexport.points``, a file re-shipped without its checkpoint). Same return as
+    :func:`check_opencv`."""
+    version = system_cv2_version(python)
+    if version is None:
+        return {"skipped": f"{python} has no cv2"}
+    import onnx
+
+    proto = onnx.load(str(onnx_path), load_external_data=False)
+    names = tuple(o.name for o in proto.graph.output)
+    inputs = sample_inputs(size, batches)
+    try:
+        outs, version = opencv_outputs(onnx_path, inputs, names, python)
+    except RuntimeError as e:
+        return {"cv2": version, "error": str(e), "ok": False}
+    worst: dict[str, float] = {}
+    for x, got in zip(inputs, outs, strict=True):
+        for k, d in max_abs_diff(ort_outputs(onnx_path, x), got).items():
+            worst[k] = max(worst.get(k, 0.0), d)
+    return {"cv2": version, "batches": list(batches), "max_abs": worst,
+            "ok": all(d <= TOLERANCE for d in worst.values())}

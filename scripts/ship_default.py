@@ -2,7 +2,13 @@
 
     python scripts/ship_default.py [CHECKPOINT] [--work DIR] [--temperature T]
                                    [--[no-]flip-average] [--recipe CONFIG] [--dry-run]
-                                   [--keep CANDIDATE.onnx]
+                                   [--keep CANDIDATE.onnx] [--points-train RENDERS ...]
+    python scripts/ship_default.py --onnx FILE.onnx --synth-val DIR [--points-train ...]
+
+``--onnx`` starts from an exported file instead of a checkpoint (step 1 then only sets the
+model version and checks the file in OpenCV 4.6 against onnxruntime; its pose outputs are
+the file's own). ``--points-train`` adds a face-points head fitted on those renders to the
+frozen network (``python -m asgexport.points``), which gives the confidence a third score.
 
 Steps, each printed with its figures:
 
@@ -106,7 +112,15 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, default=None,
                     help="also write the validated candidate file here (e.g. for a paired "
                          "comparison with scripts/compare_per_image.py), shipped or not")
+    ap.add_argument("--onnx", type=Path, default=None,
+                    help="start from this exported file instead of a checkpoint (re-ship it "
+                         "with a new version and, with --points-train, a points head)")
+    ap.add_argument("--points-train", type=Path, nargs="+", default=None,
+                    help="render splits to fit a face-points head on, on the frozen network "
+                         "(asgexport.points): the confidence's third score")
     args = ap.parse_args()
+    if args.onnx is not None:
+        return ship_onnx(args)
     if not (REPO / args.recipe).is_file():
         print(f"error: --recipe {args.recipe}: no such file in the repo", file=sys.stderr)
         return 2
@@ -154,10 +168,24 @@ def main() -> int:
             print("error: the exported model does not match torch", file=sys.stderr)
             return 1
         # Before the evaluation: the figures are those of the very file that ships.
-        from asgexport.confidence import add_confidence_tables, summary
+        points = None
+        if args.points_train:
+            from asgexport.parity import check_opencv_vs_onnxruntime
+            from asgexport.points import add_points_head
 
-        tables = add_confidence_tables(cand, synth_val, cand, threads=2, in_place=True)
-        print(f"confidence tables: {summary(tables)}")
+            staged, cand = cand, tmpdir / "candidate_points.onnx"
+            points = add_points_head(staged, args.points_train, synth_val, cand, threads=2)
+            print(f"points head: {json.dumps(points)}")
+            cvp = check_opencv_vs_onnxruntime(cand, int(model.config["input_size"]))
+            if not cvp.get("ok", "skipped" in cvp):
+                print(f"error: OpenCV DNN does not match onnxruntime on the points head: {cvp}",
+                      file=sys.stderr)
+                return 1
+        else:
+            from asgexport.confidence import add_confidence_tables, summary
+
+            tables = add_confidence_tables(cand, synth_val, cand, threads=2, in_place=True)
+            print(f"confidence tables: {summary(tables)}")
 
         figures: dict[str, dict] = {}
         sets = [("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", synth_val, "csv"),
@@ -211,12 +239,116 @@ def main() -> int:
                            "selected_on": ckpt.get("best")},
             "parity": {"onnxruntime": ort["max_abs"], "opencv": cv.get("max_abs"),
                        "opencv_version": cv.get("cv2")},
+            "points_head": points,
             "validation": figures,
             "previous_model_on_the_same_sets": before,
             "gate": gate,
             "command": " ".join(["python scripts/ship_default.py", *sys.argv[1:]]),
             "equivalent_eval_commands": [
                 f"asgpose eval --data {d} --format {f}" for _, d, f in sets],
+            "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
+        }
+        write_text_atomic(RECORD, json.dumps(record, indent=2) + "\n")
+        print(f"shipped {SHIPPED} ({record['bytes']:,} bytes, sha256 {record['sha256'][:12]}); "
+              f"figures in {RECORD}")
+        return 0
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def ship_onnx(args) -> int:
+    """``--onnx``: the file as the candidate, a points head if asked, the same validation,
+    gate and record as a checkpoint's."""
+    from asgexport.onnx_export import read_metadata, save_model_atomic, set_metadata
+    from asgexport.parity import check_opencv_vs_onnxruntime
+
+    src = args.onnx
+    if not src.is_file():
+        print(f"error: model not found: {src}", file=sys.stderr)
+        return 2
+    aflw = SHARED / "data" / "aflw-yaw-val"
+    fixtures = SHARED / "data" / "pose-fixtures" / "aflw2000-16"
+    if not aflw.is_dir():
+        print(f"error: {aflw} is absent: without real validation nothing is shipped",
+              file=sys.stderr)
+        return 2
+    if args.synth_val is None or not args.synth_val.is_dir():
+        print("error: --onnx needs --synth-val DIR (the confidence tables and the template "
+              "come from it)", file=sys.stderr)
+        return 2
+    import onnx
+
+    version = args.version or f"{datetime.now(UTC):%Y.%m.%d}-{git_commit()}"
+    tmpdir = Path(tempfile.mkdtemp(prefix="asgship"))
+    try:
+        proto = onnx.load(str(src))
+        set_metadata(proto, {"asgpose.model_version": version})
+        cand = save_model_atomic(proto, tmpdir / "candidate.onnx")
+        points = None
+        if args.points_train:
+            from asgexport.points import add_points_head
+
+            staged = cand
+            cand = tmpdir / "candidate_points.onnx"
+            points = add_points_head(staged, args.points_train, args.synth_val, cand,
+                                     threads=2)
+            print(f"points head: {json.dumps(points)}")
+        else:
+            from asgexport.confidence import add_confidence_tables, summary
+
+            tables = add_confidence_tables(cand, args.synth_val, cand, threads=2,
+                                           in_place=True)
+            print(f"confidence tables: {summary(tables)}")
+        size = int(read_metadata(cand)["asgpose.input_size"])
+        cv = check_opencv_vs_onnxruntime(cand, size)
+        print("opencv vs onnxruntime " + (f"skipped ({cv['skipped']})" if "skipped" in cv else
+              f"{cv.get('cv2')} {json.dumps(cv.get('max_abs'))} "
+              f"{'ok' if cv.get('ok') else 'FAILED ' + str(cv.get('error'))}"))
+        if not cv.get("ok", "skipped" in cv):
+            print("error: OpenCV DNN does not match onnxruntime on the file", file=sys.stderr)
+            return 1
+        figures: dict[str, dict] = {}
+        sets = [("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", args.synth_val, "csv"),
+                ("pose_fixtures_aflw2000_16", fixtures, "aflw2000")]
+        for name, data, fmt in sets:
+            if data.exists():
+                figures[name] = evaluate(cand, data, fmt)
+                print(f"{name}: {brief(figures[name])}")
+        if args.keep is not None:
+            with atomic_path(args.keep) as tmp:
+                shutil.copyfile(cand, tmp)
+            print(f"candidate kept at {args.keep}")
+        gate = "no model shipped yet"
+        before: dict[str, dict] = {}
+        if SHIPPED.is_file():
+            old = before["aflw_yaw_val"] = evaluate(SHIPPED, aflw, "aflw-yaw")
+            print(f"shipped model on aflw_yaw_val: {brief(old)}")
+            new_yaw, old_yaw = figures["aflw_yaw_val"]["yaw"], old["yaw"]
+            if new_yaw > old_yaw:
+                print(f"not shipped: real yaw MAE {new_yaw:.2f} is worse than the shipped "
+                      f"model's {old_yaw:.2f}")
+                return 3
+            gate = f"aflw_yaw_val yaw MAE {new_yaw:.3f} <= shipped {old_yaw:.3f}"
+        print(f"gate: {gate}")
+        if args.dry_run:
+            print("dry run: nothing shipped")
+            return 0
+        source_sha = sha256(src)
+        with atomic_path(SHIPPED) as tmp:
+            shutil.copyfile(cand, tmp)
+        record = {
+            "model": str(SHIPPED.relative_to(REPO)),
+            "bytes": SHIPPED.stat().st_size,
+            "sha256": sha256(SHIPPED),
+            "metadata": read_metadata(SHIPPED),
+            "source_onnx": {"path": str(src), "sha256": source_sha},
+            "points_head": points,
+            "parity": {"opencv_vs_onnxruntime": cv.get("max_abs"),
+                       "opencv_version": cv.get("cv2")},
+            "validation": figures,
+            "previous_model_on_the_same_sets": before,
+            "gate": gate,
+            "command": " ".join(["python scripts/ship_default.py", *sys.argv[1:]]),
             "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
         }
         write_text_atomic(RECORD, json.dumps(record, indent=2) + "\n")

@@ -266,6 +266,9 @@ BAD_TABLES = [
     '{"one_minus_norm": [0, .5], "abs_yaw": [0, 1]}',
     '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1], "s": "\\x"}',
     '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1]',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1], "points_residual": [1, 0]}',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1], "points_residual": null}',
+    '{"one_minus_norm": [0, 1], "abs_yaw": [0, 1], "points_residual": [0]}',
 ]
 
 

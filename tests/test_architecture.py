@@ -14,7 +14,8 @@ TRAINING = ("asgpose.train", "asgpose.config", "asgpose.checkpoint", "asgpose.em
             "asgpose.sampling", "asgpose.precision", "asgpose.asg", "asgpose.evaluate",
             "asgpose.cli", "asgpose.models", "asgpose.datasets.augment",
             "asgpose.datasets.packed", "asgpose.datasets.torch_dataset",
-            "asgpose.datasets.batch_augment", "asgpose.synth", "asgexport")
+            "asgpose.datasets.batch_augment", "asgpose.synth", "asgpose.points_head",
+            "asgexport")
 
 
 @pytest.fixture(scope="module")

@@ -856,3 +856,130 @@ def test_confidence_parity_with_tables(cpp_build: Path, tmp_path: Path) -> None:
     assert max(confs) - min(confs) > 0.2, confs  # the scores moved: the tables were used
     d = both(cpp_build, tmp_path, video, model)
     assert d["confidence"] <= 1.5e-4, d["confidence"]  # 1e-4 plus the CSV's rounding (%.4f)
+
+
+# ------------------------------------------------------------------ the points head
+
+
+def _points_model(tmp: Path, size: int = 224, tables: dict | None = None,
+                  name: str = "points.onnx") -> Path:
+    """The C++ stand-in with a random points head (tests/test_points_head.py) and, with
+    ``tables``, those confidence tables."""
+    import onnx
+    from asgexport.onnx_export import set_metadata
+    from asgexport.points import features_tensor, splice
+
+    from tests.test_points_head import _random_head, _shape
+
+    proto = _load_standin().build(size)
+    splice(proto, _random_head(16), features_tensor(proto.graph), _shape() * 0.3, "test")
+    if tables is not None:
+        set_metadata(proto, {"asgpose.confidence_quantiles": json.dumps(tables)})
+    path = tmp / name
+    onnx.save(proto, str(path))
+    return path
+
+
+def test_points_residual_and_confidence_match_python(cpp_build: Path, tmp_path: Path) -> None:
+    """geometry::points_residual on the model's template and the three-table confidence_of:
+    the same expressions as Python's, so the same doubles up to rounding; a malformed
+    template is a model error in both."""
+    pytest.importorskip("onnx")
+    from asgapp.estimator import (
+        confidence_of,
+        confidence_quantiles_from_metadata,
+        points_template_from_metadata,
+    )
+    from asgexport.onnx_export import read_metadata
+
+    tables = {"one_minus_norm": [-0.5, 0.0, 0.3], "abs_yaw": [0.0, 10.0, 10.0, 90.0],
+              "points_residual": [0.0, 0.05, 0.2, 0.6]}
+    model = _points_model(tmp_path, 32, tables)
+    meta = read_metadata(model)
+    X = points_template_from_metadata(meta)
+    q = confidence_quantiles_from_metadata(meta)
+    rng = np.random.default_rng(7)
+    Q = geometry.random_rotations(20, rng)
+    exact = np.einsum("nij,kj->nki", Q[:, :2], X) * rng.uniform(0.5, 2, (20, 1, 1))
+    pts = np.concatenate([exact, exact + rng.normal(scale=0.05, size=exact.shape),
+                          rng.uniform(-1, 1, (20, 21, 2))])
+    mats = geometry.random_rotations(30, rng) * rng.uniform(0.3, 1.2, (30, 1, 3))
+    yaws, res = rng.uniform(-100, 100, 30), rng.uniform(0, 0.7, 30)
+    lines = ["P " + " ".join(repr(float(v)) for v in p.reshape(-1)) for p in pts]
+    lines += ["M3 " + " ".join(repr(float(v)) for v in np.r_[m.reshape(9), y, r])
+              for m, y, r in zip(mats, yaws, res, strict=True)]
+    f = tmp_path / "points.txt"
+    f.write_text("\n".join(lines) + "\n")
+    io = str(cpp_build / "tests" / "asgpose_confidence_io")
+    out = subprocess.run([io, str(model), str(f)], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    got_p = np.array([float(t.split()[1]) for t in out[:len(pts)]])
+    want_p = geometry.points_residual(pts, X)
+    assert want_p[:20].max() < 1e-9 and want_p[20:].min() > 1e-3
+    np.testing.assert_allclose(got_p, want_p, rtol=1e-9, atol=1e-12)
+    got_c = np.array([float(t.split()[1]) for t in out[len(pts):]])
+    want_c = confidence_of(mats, yaws, q, res)
+    assert ((want_c > 0) & (want_c < 1)).mean() > 0.8
+    np.testing.assert_allclose(got_c, want_c, atol=1e-12)
+    import onnx
+    from asgexport.onnx_export import set_metadata
+
+    from tests.test_points_head import BAD_TEMPLATES
+
+    for k, bad in enumerate(BAD_TEMPLATES):
+        proto = onnx.load(str(model))
+        set_metadata(proto, {"asgpose.points_template": bad})
+        path = tmp_path / f"badt{k}.onnx"
+        onnx.save(proto, str(path))
+        r = subprocess.run([io, str(path), str(f)], capture_output=True, text=True)
+        assert r.returncode == 7 and "asgpose.points_template" in r.stderr, (bad, r.stderr)
+
+
+def test_points_confidence_parity_with_the_estimator(cpp_build: Path, tmp_path: Path) -> None:
+    """A model with a points head and three tables: the C++ estimator's confidence of a crop
+    is the Python runtime's within 1e-4, and the two clients' CSVs agree."""
+    pytest.importorskip("onnx")
+    import cv2
+    from asgapp.estimator import PoseEstimator, postprocess
+
+    from asgpose import crop
+
+    video = committed_path("samples", "synth_clip.mp4")
+    ok, frame = cv2.VideoCapture(str(video)).read()
+    assert ok
+    h, w = frame.shape[:2]
+    rng = np.random.default_rng(8)
+    boxes = []
+    for _ in range(10):
+        side = rng.uniform(0.3, 0.9) * min(h, w)
+        x0, y0 = rng.uniform(0, w - side), rng.uniform(0, h - side)
+        boxes.append([x0, y0, x0 + side, y0 + side])
+    plain = PoseEstimator(_points_model(tmp_path, name="plain.onnx"), threads=1)
+    crops = np.stack([crop.crop(frame, np.array(b), 224) for b in boxes])
+    raw, res = plain.infer_scores(crops)
+    p0 = postprocess(raw)
+    k = np.linspace(0, 1, 5)
+    tables = {"one_minus_norm": list(np.quantile(1 - p0.confidence, k)),
+              "abs_yaw": list(np.quantile(np.abs(p0.euler_deg[:, 1]), k)),
+              "points_residual": list(np.quantile(res, k))}
+    model = _points_model(tmp_path, tables=tables)
+    for flip in ("0", "1"):
+        scored = PoseEstimator(model, threads=1, flip_average=flip == "1")
+        diffs, confs = [], []
+        for b in boxes:
+            prefix = tmp_path / "probe"
+            r = subprocess.run([str(cpp_build / "tests" / "asgpose_probe"), str(video),
+                                str(model), *(repr(float(v)) for v in b), str(prefix)],
+                               check=True, capture_output=True, text=True,
+                               env=_env() | {"ASGPOSE_PROBE_FLIP": flip})
+            got = float(next(t for t in r.stdout.splitlines()
+                             if t.startswith("conf ")).split()[1])
+            c = np.fromfile(f"{prefix}.crop.raw", np.uint8).reshape(1, 224, 224, 3)
+            raw_c, res_c = scored.infer_scores(c)
+            want = postprocess(raw_c, scored.confidence_quantiles, res_c).confidence[0]
+            diffs.append(abs(got - want))
+            confs.append(want)
+        assert max(diffs) <= 1e-4, (flip, diffs)
+        assert max(confs) - min(confs) > 0.2, confs
+    d = both(cpp_build, tmp_path, video, model)
+    assert d["confidence"] <= 1.5e-4, d["confidence"]

@@ -23,13 +23,14 @@ double empirical_cdf(double x, const std::vector<double>& q) {
   return (static_cast<double>(i) + (x - q[i]) / (q[j] - q[i])) / static_cast<double>(last);
 }
 
-double confidence_of(const cv::Matx33d& raw, double yaw_deg, const ConfidenceQuantiles& q) {
+double confidence_of(const cv::Matx33d& raw, double yaw_deg, const ConfidenceQuantiles& q,
+                     double points_residual) {
   const double norm = geometry::confidence(raw);
   if (!q.present()) return norm;
   const double u =
-      (empirical_cdf(1.0 - norm, q.one_minus_norm) + empirical_cdf(std::fabs(yaw_deg), q.abs_yaw)) /
-      2.0;
-  return 1.0 - u;
+      empirical_cdf(1.0 - norm, q.one_minus_norm) + empirical_cdf(std::fabs(yaw_deg), q.abs_yaw);
+  if (!q.has_points()) return 1.0 - u / 2.0;
+  return 1.0 - (u + empirical_cdf(points_residual, q.points_residual)) / 3.0;
 }
 
 namespace {
@@ -61,12 +62,15 @@ int input_size_from(const Preprocessing& pp, const std::vector<int64_t>& shape,
 struct Estimator::Impl {
   Preprocessing pp;
   ConfidenceQuantiles quantiles;
+  std::vector<cv::Vec3d> points_template;  // empty: no points head in use
   bool flip_average = false;
   bool batch2 = false;  // flip averaging as one batch of 2 (checked at load time)
   cv::dnn::Net net;
   std::vector<std::string> out_names{"matrix"};
   cv::Mat crop, mirrored, blob, blob2;
   std::vector<cv::Mat> outs;
+
+  std::vector<cv::Vec2d> pts, pts_mirrored;  // the last run's "points" (crop, mirror)
 
   static cv::Matx33d raw_at(const cv::Mat& m, int k) {
     const float* p = m.ptr<float>() + 9 * k;
@@ -75,14 +79,31 @@ struct Estimator::Impl {
     return raw;
   }
 
-  // One forward pass of a crop: the raw "matrix" output.
-  cv::Matx33d infer(const cv::Mat& crop_bgr) {
+  // Face k's points out of the "points" output of a batch of n: K x 2 floats each.
+  bool points_at(int k, int n, std::vector<cv::Vec2d>& into) const {
+    if (points_template.empty()) return true;
+    const size_t K = points_template.size();
+    const cv::Mat& m = outs[1];
+    if (m.total() != K * 2 * static_cast<size_t>(n) || m.depth() != CV_32F || !m.isContinuous())
+      return false;
+    const float* p = m.ptr<float>() + 2 * K * static_cast<size_t>(k);
+    into.resize(K);
+    for (size_t i = 0; i < K; ++i) into[i] = cv::Vec2d(p[2 * i], p[2 * i + 1]);
+    return true;
+  }
+
+  // One forward pass of a crop: the raw "matrix" output (its points into `points`).
+  cv::Matx33d infer(const cv::Mat& crop_bgr, std::vector<cv::Vec2d>& points) {
     to_input(crop_bgr, pp, blob);
     net.setInput(blob);
     net.forward(outs, out_names);
     const cv::Mat& m = outs[0];
     if (m.total() != 9 || m.depth() != CV_32F)
       throw Error(ExitCode::kModelInvalid, "pose model output 'matrix' is not (1, 3, 3) float32");
+    if (!points_at(0, 1, points))
+      throw Error(ExitCode::kModelInvalid,
+                  "pose model output 'points' is not (1, " +
+                      std::to_string(points_template.size()) + ", 2) float32");
     return raw_at(m, 0);
   }
 
@@ -104,9 +125,17 @@ struct Estimator::Impl {
     // OpenCV 4.6 reports (2, 3, 1, 3) for the exported graphs: 18 floats in (2, 3, 3) order.
     const cv::Mat& m = outs[0];
     if (m.total() != 18 || m.depth() != CV_32F || !m.isContinuous()) return false;
+    if (!points_at(0, 2, pts) || !points_at(1, 2, pts_mirrored)) return false;
     raw = raw_at(m, 0);
     raw_mirrored = raw_at(m, 1);
     return true;
+  }
+
+  // The residual of the last run's points (crop and mirror averaged when `both`).
+  double residual(bool both) const {
+    if (points_template.empty()) return std::nan("");
+    const double r = geometry::points_residual(pts, points_template);
+    return both ? 0.5 * (r + geometry::points_residual(pts_mirrored, points_template)) : r;
   }
 
   // Whether a batch of 2 gives what two runs of 1 give, on a fixed noise crop: Debian's
@@ -117,11 +146,17 @@ struct Estimator::Impl {
     cv::RNG rng(20240617);
     rng.fill(noise, cv::RNG::UNIFORM, 0, 256);
     cv::flip(noise, flipped, 1);
-    const cv::Matx33d a = infer(noise), b = infer(flipped);
+    std::vector<cv::Vec2d> qa, qb;
+    const cv::Matx33d a = infer(noise, qa), b = infer(flipped, qb);
     cv::Matx33d pa, pb;
     if (!infer_pair(noise, flipped, pa, pb)) return false;
     // Same input, same kernels: differences are rounding in a reordered sum, if any.
     const double tol = 1e-5 * (1.0 + cv::norm(a, cv::NORM_INF) + cv::norm(b, cv::NORM_INF));
+    for (size_t i = 0; i < qa.size(); ++i)
+      if (cv::norm(pts[i] - qa[i], cv::NORM_INF) > 1e-5 * (1.0 + cv::norm(qa[i], cv::NORM_INF)) ||
+          cv::norm(pts_mirrored[i] - qb[i], cv::NORM_INF) >
+              1e-5 * (1.0 + cv::norm(qb[i], cv::NORM_INF)))
+        return false;
     return cv::norm(pa - a, cv::NORM_INF) <= tol && cv::norm(pb - b, cv::NORM_INF) <= tol;
   }
 };
@@ -133,6 +168,11 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
   const auto meta = read_onnx_metadata(onnx_path);
   impl_->pp = preprocessing_from_metadata(meta);
   impl_->quantiles = confidence_quantiles_from_metadata(meta);
+  impl_->points_template = points_template_from_metadata(meta);
+  if (impl_->quantiles.has_points() && impl_->points_template.empty())
+    throw Error(ExitCode::kModelInvalid,
+                "pose model's asgpose.confidence_quantiles has points_residual but the model has "
+                "no asgpose.points_template: " + onnx_path);
   const auto shape = read_onnx_input_shape(onnx_path, "input");
   if (shape.size() != 4)
     throw Error(ExitCode::kModelInvalid,
@@ -162,6 +202,15 @@ Estimator::Estimator(const std::string& onnx_path, EstimatorOptions opt)
     for (const auto& n : impl_->net.getUnconnectedOutLayersNames()) found = found || n == "matrix";
     if (!found) throw Error(ExitCode::kModelInvalid, "pose model has no output 'matrix': " + onnx_path);
   }
+  if (!impl_->points_template.empty()) {
+    bool found = impl_->net.getLayerId("points") >= 0;
+    for (const auto& n : impl_->net.getUnconnectedOutLayersNames()) found = found || n == "points";
+    if (!found)
+      throw Error(ExitCode::kModelInvalid,
+                  "pose model has asgpose.points_template but no output 'points' (B, K, 2): " +
+                      onnx_path);
+    impl_->out_names.push_back("points");
+  }
   // One dry run: shape errors surface here as a model error instead of on the first face.
   try {
     const int s = impl_->pp.input_size;
@@ -190,6 +239,8 @@ const Preprocessing& Estimator::preprocessing() const { return impl_->pp; }
 
 const ConfidenceQuantiles& Estimator::confidence_quantiles() const { return impl_->quantiles; }
 
+const std::vector<cv::Vec3d>& Estimator::points_template() const { return impl_->points_template; }
+
 bool Estimator::flip_batched() const { return impl_->batch2; }
 
 void Estimator::estimate(const cv::Mat& frame, const cv::Vec4d& crop_box, PoseOutput& out) {
@@ -204,16 +255,17 @@ void Estimator::estimate_crop(const cv::Mat& crop_bgr, PoseOutput& out) {
     cv::flip(crop_bgr, d.mirrored, 1);
     cv::Matx33d raw, raw_mirrored;
     if (!(d.batch2 && d.infer_pair(crop_bgr, d.mirrored, raw, raw_mirrored))) {
-      raw = d.infer(crop_bgr);
-      raw_mirrored = d.infer(d.mirrored);
+      raw = d.infer(crop_bgr, d.pts);
+      raw_mirrored = d.infer(d.mirrored, d.pts_mirrored);
     }
     out.raw = geometry::flip_average(raw, raw_mirrored);
   } else {
-    out.raw = d.infer(crop_bgr);
+    out.raw = d.infer(crop_bgr, d.pts);
   }
+  out.points_residual = d.residual(d.flip_average);
   out.R = geometry::nearest_rotation(out.raw);
   out.pyr_deg = geometry::matrix_to_euler_deg(out.R);
-  out.confidence = confidence_of(out.raw, out.pyr_deg[1], d.quantiles);
+  out.confidence = confidence_of(out.raw, out.pyr_deg[1], d.quantiles, out.points_residual);
 }
 
 }  // namespace asgpose

@@ -1,6 +1,7 @@
 // Mirror of asgpose/geometry.py (the functions the runtime needs).
 #include <Eigen/Dense>
 
+#include <algorithm>
 #include <cmath>
 
 #include "asgpose/asgpose.hpp"
@@ -77,6 +78,30 @@ cv::Matx33d mirror_x(const cv::Matx33d& M) {
 
 cv::Matx33d flip_average(const cv::Matx33d& M, const cv::Matx33d& M_mirrored) {
   return (M + mirror_x(M_mirrored)) * 0.5;
+}
+
+double points_residual(const std::vector<cv::Vec2d>& u, const std::vector<cv::Vec3d>& X) {
+  const Eigen::Index k = static_cast<Eigen::Index>(X.size());
+  if (k == 0 || u.size() != X.size()) return std::nan("");
+  Eigen::MatrixXd uc(k, 2), Xc(k, 3);
+  for (Eigen::Index i = 0; i < k; ++i) {
+    uc(i, 0) = u[i][0];
+    uc(i, 1) = u[i][1];
+    for (int j = 0; j < 3; ++j) Xc(i, j) = X[i][j];
+  }
+  uc.rowwise() -= uc.colwise().mean();
+  Xc.rowwise() -= Xc.colwise().mean();
+  // The least-squares map uc ~ Xc Mt, as numpy's solve(Xc^T Xc, Xc^T) @ uc.
+  const Eigen::Matrix3d G = Xc.transpose() * Xc;
+  const Eigen::MatrixXd Mt = G.partialPivLu().solve(Xc.transpose()) * uc;  // (3, 2)
+  // Dynamic sizes: Eigen's thin SVD (V: 3 x 2, as numpy's full_matrices=False) needs them.
+  const Eigen::MatrixXd M = Mt.transpose();
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(M, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const Eigen::MatrixXd A = svd.matrixU() * svd.matrixV().transpose();  // (2, 3)
+  const double s = svd.singularValues().mean();
+  const Eigen::MatrixXd r = uc - s * Xc * A.transpose();
+  const double rms = std::sqrt(r.rowwise().squaredNorm().mean());
+  return rms / std::max(s, 1e-12);
 }
 
 }  // namespace asgpose::geometry

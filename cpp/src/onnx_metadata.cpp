@@ -285,6 +285,7 @@ namespace {
 // values the runtime reads; every other value is checked and skipped.
 // What a table's value held: a list (`list`), how many values, whether one was no number.
 struct TableRead {
+  bool seen = false;  // the key was in the object (whatever its value)
   bool list = false, non_number = false;
   size_t count = 0;
   std::vector<double> values;
@@ -294,8 +295,9 @@ class Json {
  public:
   explicit Json(const std::string& s) : s_(s) {}
 
-  // The top-level object: the two tables (the last of a duplicated key, as Python's).
-  void read(TableRead& norm, TableRead& yaw) {
+  // The top-level object: the lists named in `wanted` (the last of a duplicated key, as
+  // Python's); every other value is checked and skipped.
+  void read(const std::map<std::string, TableRead*>& wanted) {
     ws();
     expect('{');
     ws();
@@ -306,9 +308,11 @@ class Json {
         ws();
         expect(':');
         ws();
-        if (key == "one_minus_norm" || key == "abs_yaw") {
-          TableRead& table = key == "one_minus_norm" ? norm : yaw;
+        const auto w = wanted.find(key);
+        if (w != wanted.end()) {
+          TableRead& table = *w->second;
           table = TableRead{};
+          table.seen = true;
           numbers(table);
         } else {
           skip(0);
@@ -543,16 +547,50 @@ ConfidenceQuantiles confidence_quantiles_from_metadata(
   const auto it = meta.find("asgpose.confidence_quantiles");
   if (it == meta.end() || it->second.empty()) return q;  // absent: the mean column norm
   try {
-    TableRead norm, yaw;
-    Json(it->second).read(norm, yaw);
+    TableRead norm, yaw, res;
+    Json(it->second).read({{"one_minus_norm", &norm}, {"abs_yaw", &yaw}, {"points_residual", &res}});
     q.one_minus_norm = checked_table(norm, "one_minus_norm");
     q.abs_yaw = checked_table(yaw, "abs_yaw");
+    if (res.seen) q.points_residual = checked_table(res, "points_residual");
   } catch (const Json::Fail& f) {
     // The value is a few kB: the message names the key and the fault, not the value.
     throw Error(ExitCode::kModelInvalid,
                 "bad model metadata asgpose.confidence_quantiles (" + f.why + ")");
   }
   return q;
+}
+
+std::vector<cv::Vec3d> points_template_from_metadata(
+    const std::map<std::string, std::string>& meta) {
+  std::vector<cv::Vec3d> X;
+  const auto it = meta.find("asgpose.points_template");
+  if (it == meta.end() || it->second.empty()) return X;  // absent: no points head in use
+  try {
+    TableRead xyz;
+    Json(it->second).read({{"xyz", &xyz}});
+    // app/estimator.py points_template_from_metadata, checked in its order.
+    if (!xyz.list || xyz.count < 12 || xyz.count % 3)
+      throw Json::Fail{"'xyz' must be a list of 3 K numbers, K >= 4"};
+    if (xyz.non_number) throw Json::Fail{"'xyz' must hold numbers only"};
+    for (double v : xyz.values)
+      if (!std::isfinite(v)) throw Json::Fail{"'xyz' must hold finite numbers"};
+    for (size_t k = 0; k < xyz.values.size(); k += 3)
+      X.emplace_back(xyz.values[k], xyz.values[k + 1], xyz.values[k + 2]);
+    // The fit solves with Xc^T Xc: a flat template has no solution.
+    cv::Mat m(static_cast<int>(X.size()), 3, CV_64F);
+    cv::Vec3d mean(0, 0, 0);
+    for (const auto& p : X) mean += p * (1.0 / static_cast<double>(X.size()));
+    for (int r = 0; r < m.rows; ++r)
+      for (int c = 0; c < 3; ++c) m.at<double>(r, c) = X[static_cast<size_t>(r)][c] - mean[c];
+    cv::Mat w;
+    cv::SVD::compute(m, w, cv::SVD::NO_UV);
+    if (w.at<double>(2) <= 1e-9 * std::max(w.at<double>(0), 1e-300))
+      throw Json::Fail{"'xyz' points must not lie in one plane"};
+  } catch (const Json::Fail& f) {
+    throw Error(ExitCode::kModelInvalid,
+                "bad model metadata asgpose.points_template (" + f.why + ")");
+  }
+  return X;
 }
 
 }  // namespace asgpose

@@ -2,6 +2,7 @@
 //   probe VIDEO MODEL x0 y0 x1 y1 OUT_PREFIX
 // writes OUT_PREFIX.crop.raw (S*S*3 uint8 BGR), OUT_PREFIX.blob.raw (3*S*S float32) and
 // prints "raw <9 floats>" from the pose network and "conf <confidence>" (17 digits).
+// ASGPOSE_PROBE_FLIP=0|1 overrides the model's flip averaging.
 #include <opencv2/videoio.hpp>
 
 #include <cstdio>
@@ -21,7 +22,9 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "cannot read %s\n", argv[1]);
     return 2;
   }
-  asgpose::Estimator est(argv[2]);
+  asgpose::EstimatorOptions opt;
+  if (const char* flip = std::getenv("ASGPOSE_PROBE_FLIP")) opt.flip_average = std::atoi(flip);
+  asgpose::Estimator est(argv[2], opt);
   const cv::Vec4d box(std::atof(argv[3]), std::atof(argv[4]), std::atof(argv[5]), std::atof(argv[6]));
   const int s = est.preprocessing().input_size;
   cv::Mat crop, blob;

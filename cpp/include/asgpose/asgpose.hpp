@@ -11,6 +11,7 @@
 #include "asgpose/crop_constants.hpp"
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -67,6 +68,11 @@ double confidence(const cv::Matx33d& M);
 cv::Matx33d mirror_x(const cv::Matx33d& M);
 // Test-time flip averaging of raw matrices: (M + F M_mirrored F) / 2, before nearest_rotation.
 cv::Matx33d flip_average(const cv::Matx33d& M, const cv::Matx33d& M_mirrored);
+// How far image points u (K, 2) are from any scaled orthographic view s A X + c of the rigid
+// template X (K, 3): the RMS of the least-squares fit's residual over its scale (A = U V^T and
+// s = the mean singular value of the fitted 2 x 3 map). 0 for an exact view
+// (asgpose/geometry.py points_residual, the same expressions).
+double points_residual(const std::vector<cv::Vec2d>& u, const std::vector<cv::Vec3d>& X);
 }  // namespace geometry
 
 // ---------------------------------------------------------------- crop / preprocessing
@@ -122,7 +128,11 @@ Preprocessing preprocessing_from_metadata(const std::map<std::string, std::strin
 struct ConfidenceQuantiles {
   std::vector<double> one_minus_norm;
   std::vector<double> abs_yaw;
+  // Optional third table: the points' residual from the template (a model with a points head,
+  // asgexport.points); empty: the confidence has the two scores above.
+  std::vector<double> points_residual;
   bool present() const { return !one_minus_norm.empty(); }
+  bool has_points() const { return !points_residual.empty(); }
 };
 // asgpose.confidence_quantiles parsed and checked (absent or empty: no tables); throws
 // Error(kModelInvalid) when it is not JSON, or a table is not >= 2 finite nondecreasing numbers.
@@ -134,9 +144,16 @@ ConfidenceQuantiles confidence_quantiles_from_metadata(
 // as confidence_quantiles_from_metadata checks.
 double empirical_cdf(double x, const std::vector<double>& table);
 // Confidence in [0, 1] of the raw (flip-averaged) matrix and its predicted yaw (degrees):
-// 1 - (F_norm(1 - norm) + F_yaw(|yaw|)) / 2 with the tables; without, the mean column norm
-// (app/estimator.py confidence_of).
-double confidence_of(const cv::Matx33d& raw, double yaw_deg, const ConfidenceQuantiles& q);
+// 1 - (F_norm(1 - norm) + F_yaw(|yaw|)) / 2 with the tables; with a points_residual table,
+// 1 - (F_norm + F_yaw + F_res(points_residual)) / 3 (the residual is then required: NaN in,
+// NaN out); without tables, the mean column norm (app/estimator.py confidence_of).
+double confidence_of(const cv::Matx33d& raw, double yaw_deg, const ConfidenceQuantiles& q,
+                     double points_residual = std::nan(""));
+// asgpose.points_template: the rigid face (K >= 4 points, not in one plane) the points head's
+// output is scored against; empty when absent. Throws Error(kModelInvalid) when malformed
+// (app/estimator.py points_template_from_metadata).
+std::vector<cv::Vec3d> points_template_from_metadata(
+    const std::map<std::string, std::string>& meta);
 
 // ---------------------------------------------------------------- detector
 // YuNet's five points in frame pixels, in its order: the subject's right eye (on the image's
@@ -199,6 +216,9 @@ struct PoseOutput {
   cv::Matx33d R;         // nearest rotation
   cv::Vec3d pyr_deg;     // (pitch, yaw, roll), degrees
   double confidence = 0;  // confidence_of(raw, yaw, the model's confidence_quantiles())
+  // The points' residual (geometry::points_residual, crop and mirror averaged under flip
+  // averaging); NaN for a model without a points head.
+  double points_residual = std::nan("");
 };
 
 class Estimator {
@@ -210,6 +230,8 @@ class Estimator {
   const Preprocessing& preprocessing() const;
   // The model's asgpose.confidence_quantiles (empty: none, the mean column norm).
   const ConfidenceQuantiles& confidence_quantiles() const;
+  // The model's asgpose.points_template (empty: no points head in use).
+  const std::vector<cv::Vec3d>& points_template() const;
   // Crop `crop_box` out of the frame and run the network on it.
   void estimate(const cv::Mat& frame_bgr, const cv::Vec4d& crop_box, PoseOutput& out);
   // Run the network on an already cropped (S, S, 3) BGR image.

@@ -1,6 +1,6 @@
 """Are aflw-yaw-val's yaw labels a rigid mean-face fit of its own 21 landmarks?
 
-    python experiments/aflw_label_fit.py [--per-image SHIPPED.csv] [--focal 1200]
+    python experiments/label_convention_fit.py [--per-image SHIPPED.csv] [--focal 1200]
 
 AFLW's pose labels were computed from its annotated 2-D points and a mean 3-D face (POSIT). If
 that is what they are, a rigid fit of a mean face to the same points reproduces them, and
