@@ -225,11 +225,13 @@ def residual_of(points: np.ndarray, template: np.ndarray,
     """The ``points`` output ``(K, P, 2)`` -> each face's residual from ``template``
     (:func:`asgpose.geometry.points_residual`), averaged with the mirrored crop's when given
     (the mirror's points are those of the mirrored face, scored against the same template)."""
-    r = geometry.points_residual(np.asarray(points, np.float64), template)
     if points_mirrored is None:
-        return r
-    return 0.5 * (r + geometry.points_residual(np.asarray(points_mirrored, np.float64),
-                                               template))
+        return geometry.points_residual(np.asarray(points, np.float64), template)
+    k = len(points)
+    # One batched fit of both halves: numpy's per-call overhead is most of the cost here.
+    r = geometry.points_residual(np.concatenate([points, points_mirrored]).astype(np.float64),
+                                 template)
+    return 0.5 * (r[:k] + r[k:])
 
 
 def flip_averaged(run: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
