@@ -99,16 +99,21 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not JSON")
 
 
-def _table(obj: dict, name: str) -> np.ndarray:
-    v = obj.get(name)
-    if not isinstance(v, list) or len(v) < 2:
-        raise ValueError(f"'{name}' must be a list of at least 2 numbers")
+def _numbers(v: object, name: str, size_ok: Callable[[int], bool], sizes: str) -> np.ndarray:
+    """A JSON list of finite numbers, checked in the C++ reader's order: a list whose length
+    ``size_ok`` accepts (``sizes`` says which, for the message), numbers only, finite."""
+    if not isinstance(v, list) or not size_ok(len(v)):
+        raise ValueError(f"'{name}' must be a list of {sizes}")
     # bool is an int in Python, but true/false are not numbers in JSON (nor in the C++ reader).
     if not all(isinstance(t, int | float) and not isinstance(t, bool) for t in v):
         raise ValueError(f"'{name}' must hold numbers only")
     if not all(math.isfinite(float(t)) for t in v):
         raise ValueError(f"'{name}' must hold finite numbers")
-    q = np.asarray(v, np.float64)
+    return np.asarray(v, np.float64)
+
+
+def _table(obj: dict, name: str) -> np.ndarray:
+    q = _numbers(obj.get(name), name, lambda n: n >= 2, "at least 2 numbers")
     if np.any(np.diff(q) < 0):
         raise ValueError(f"'{name}' must be nondecreasing")
     return q
@@ -162,14 +167,9 @@ def points_template_from_metadata(meta: Mapping[str, str],
         obj = json.loads(text, parse_constant=_reject_constant)
         if not isinstance(obj, dict):
             raise ValueError("not a JSON object")
-        v = obj.get("xyz")
-        if not isinstance(v, list) or len(v) < 3 * MIN_TEMPLATE_POINTS or len(v) % 3:
-            raise ValueError(f"'xyz' must be a list of 3 K numbers, K >= {MIN_TEMPLATE_POINTS}")
-        if not all(isinstance(t, int | float) and not isinstance(t, bool) for t in v):
-            raise ValueError("'xyz' must hold numbers only")
-        X = np.asarray(v, np.float64).reshape(-1, 3)
-        if not np.all(np.isfinite(X)):
-            raise ValueError("'xyz' must hold finite numbers")
+        X = _numbers(obj.get("xyz"), "xyz",
+                     lambda n: n >= 3 * MIN_TEMPLATE_POINTS and n % 3 == 0,
+                     f"3 K numbers, K >= {MIN_TEMPLATE_POINTS}").reshape(-1, 3)
         # The fit solves with Xc^T Xc: a flat or degenerate template has no solution.
         sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
         if sv[-1] <= 1e-9 * max(sv[0], 1e-300):

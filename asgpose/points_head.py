@@ -23,7 +23,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class MLPWeights:
-    """``points = relu(f @ w1.T + b1) @ w2.T + b2`` (torch's ``(out, in)`` layout), with the
+    """``out = relu(f @ w1.T + b1) @ w2.T + b2`` (torch's ``(out, in)`` layout), with the
     input standardisation folded into ``w1`` and ``b1``: ``w1`` ``(H, C)``, ``b1`` ``(H,)``,
     ``w2`` ``(2 K, H)``, ``b2`` ``(2 K,)`` (float64)."""
 
@@ -33,9 +33,13 @@ class MLPWeights:
     b2: np.ndarray
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
-        """``(N, C)`` -> ``(N, K, 2)``."""
+        """``(N, C)`` -> ``(N, D)``."""
         h = np.maximum(np.asarray(features, np.float64) @ self.w1.T + self.b1, 0.0)
-        out = h @ self.w2.T + self.b2
+        return h @ self.w2.T + self.b2
+
+    def points(self, features: np.ndarray) -> np.ndarray:
+        """``(N, C)`` -> the points ``(N, K, 2)`` (``D = 2 K``)."""
+        out = self(features)
         return out.reshape(len(out), -1, 2)
 
 

@@ -110,33 +110,11 @@ def residuals(u: np.ndarray, X: np.ndarray) -> np.ndarray:
 
 
 def fit_mlp(F: np.ndarray, Y: np.ndarray, hidden: int, epochs: int = 40, seed: int = 0):
-    """A one-hidden-layer head ``F`` ``(N, C)`` -> ``Y`` ``(N, D)`` (standardised inputs,
-    smooth-L1, AdamW); -> a function of new features."""
-    import torch
+    """One head (:func:`asgpose.points_head.fit_member`): a function of new features,
+    ``(N, C)`` -> ``(N, D)``."""
+    from asgpose.points_head import fit_member
 
-    torch.manual_seed(seed)
-    mu, sd = F.mean(0), F.std(0) + 1e-6
-    Xt = torch.from_numpy(((F - mu) / sd).astype(np.float32))
-    Yt = torch.from_numpy(Y.astype(np.float32))
-    net = torch.nn.Sequential(torch.nn.Linear(F.shape[1], hidden), torch.nn.ReLU(),
-                              torch.nn.Linear(hidden, Y.shape[1]))
-    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-3)
-    steps = epochs * ((len(Xt) + 255) // 256)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=steps)
-    g = torch.Generator().manual_seed(seed)
-    for _ in range(epochs):
-        for idx in torch.randperm(len(Xt), generator=g).split(256):
-            loss = torch.nn.functional.smooth_l1_loss(net(Xt[idx]), Yt[idx], beta=0.02)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-
-    def run(Fn: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return net(torch.from_numpy(((Fn - mu) / sd).astype(np.float32))).numpy()
-
-    return run
+    return fit_member(F, Y, hidden, epochs, seed)
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:

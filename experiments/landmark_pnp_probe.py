@@ -47,23 +47,10 @@ def weak_perspective_fit(u: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, floa
 
 
 def fit_template(u: np.ndarray, R: np.ndarray, iters: int = 30) -> tuple[np.ndarray, float]:
-    """The shape ``X`` ``(K, 3)`` with ``u_n ~ s_n R_n[:2] X + c_n`` over samples ``u``
-    ``(N, K, 2)``, rotations ``R`` ``(N, 3, 3)``; -> ``X`` and the RMS residual."""
-    n, k, _ = u.shape
-    A = R[:, :2, :]  # (N, 2, 3)
-    uc = u - u.mean(1, keepdims=True)
-    s = np.full(n, float(np.sqrt((uc ** 2).sum((1, 2)).mean() / k)))
-    X = np.zeros((k, 3))
-    for _ in range(iters):
-        # X given s: stack s_n A_n X_c = uc_n for all n (one 3x3 normal system per point).
-        G = np.einsum("n,nij,n,nil->jl", s, A, s, A)
-        B = np.einsum("n,nij,nki->kj", s, A, uc)
-        X = np.linalg.solve(G, B.T).T
-        X -= X.mean(0)
-        proj = np.einsum("nij,kj->nki", A, X)  # (N, K, 2)
-        s = (proj * uc).sum((1, 2)) / np.maximum((proj ** 2).sum((1, 2)), 1e-12)
-    res = uc - s[:, None, None] * np.einsum("nij,kj->nki", A, X)
-    return X, float(np.sqrt((res ** 2).sum(-1).mean()))
+    """:func:`asgpose.points_head.fit_template` (this probe's, moved there in session 22)."""
+    from asgpose.points_head import fit_template as fit
+
+    return fit(u, R, iters)
 
 
 class PointsPredictor:

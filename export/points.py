@@ -184,7 +184,7 @@ def add_points_head(model: Path, train: list[Path], data: Path, out: Path, hidde
                     epochs, seed)
     vrecs, vcrops, vu = read_renders(data, S)
     vf, _ = runner.run(vcrops)
-    err_px = float(np.linalg.norm(head(vf) - vu, axis=-1).mean() * S / 2)
+    err_px = float(np.linalg.norm(head.points(vf) - vu, axis=-1).mean() * S / 2)
     X, rms = fit_template(vu, geometry.to_camera_orientation(np.stack([r.R for r in vrecs])))
     log(f"head: {members} x {hidden} hidden, {len(np.concatenate(U))} renders x 2; "
         f"{data.name}: point error {err_px:.2f} px, template RMS {rms * S / 2:.2f} px "

@@ -92,6 +92,61 @@ def run_val_split(checkpoint: Path, work: Path) -> Path:
     return root if root.is_absolute() else work / root
 
 
+def evaluate_sets(cand: Path, sets: list[tuple[str, Path, str]]) -> dict[str, dict]:
+    """Step 2: the candidate's figures on each ``(name, folder, format)`` present."""
+    figures: dict[str, dict] = {}
+    for name, data, fmt in sets:
+        if not data.exists():
+            print(f"{name}: skipped ({data} absent)")
+            continue
+        figures[name] = evaluate(cand, data, fmt)
+        print(f"{name}: {brief(figures[name])}")
+    return figures
+
+
+def gate_and_ship(cand: Path, args, figures: dict, aflw: Path, synth_val: Path,
+                  extra: dict) -> int:
+    """Steps 3-4 for a validated candidate: keep a copy if asked, the gate against the
+    shipped model on real validation, then (unless a dry run) the copy into the repo and the
+    record, ``extra`` holding what the candidate came from. -> the exit code."""
+    from asgexport.onnx_export import read_metadata
+
+    if args.keep is not None:
+        with atomic_path(args.keep) as tmp:
+            shutil.copyfile(cand, tmp)
+        print(f"candidate kept at {args.keep}")
+    gate = "no model shipped yet"
+    before: dict[str, dict] = {}
+    if SHIPPED.is_file():
+        old = before["aflw_yaw_val"] = evaluate(SHIPPED, aflw, "aflw-yaw")
+        if synth_val.exists():
+            before["synthetic_val"] = evaluate(SHIPPED, synth_val, "csv")
+            print(f"shipped model on synthetic_val: {brief(before['synthetic_val'])}")
+        new_yaw, old_yaw = figures["aflw_yaw_val"]["yaw"], old["yaw"]
+        print(f"shipped model on aflw_yaw_val: {brief(old)}")
+        if new_yaw > old_yaw:
+            print(f"not shipped: real yaw MAE {new_yaw:.2f} is worse than the shipped "
+                  f"model's {old_yaw:.2f}")
+            return 3
+        gate = f"aflw_yaw_val yaw MAE {new_yaw:.3f} <= shipped {old_yaw:.3f}"
+    print(f"gate: {gate}")
+    if args.dry_run:
+        print("dry run: nothing shipped")
+        return 0
+    with atomic_path(SHIPPED) as tmp:
+        shutil.copyfile(cand, tmp)
+    record = {"model": str(SHIPPED.relative_to(REPO)), "bytes": SHIPPED.stat().st_size,
+              "sha256": sha256(SHIPPED), "metadata": read_metadata(SHIPPED), **extra,
+              "validation": figures, "previous_model_on_the_same_sets": before,
+              "gate": gate,
+              "command": " ".join(["python scripts/ship_default.py", *sys.argv[1:]]),
+              "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}"}
+    write_text_atomic(RECORD, json.dumps(record, indent=2) + "\n")
+    print(f"shipped {SHIPPED} ({record['bytes']:,} bytes, sha256 {record['sha256'][:12]}); "
+          f"figures in {RECORD}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     work = Path(os.environ.get("ASGPOSE_WORK", "/work/asgpose-work"))
@@ -126,7 +181,7 @@ def main() -> int:
         return 2
 
     import torch
-    from asgexport.onnx_export import export_onnx, read_metadata
+    from asgexport.onnx_export import export_onnx
     from asgexport.parity import check_onnxruntime, check_opencv
 
     from asgpose.models import load_checkpoint
@@ -187,15 +242,9 @@ def main() -> int:
             tables = add_confidence_tables(cand, synth_val, cand, threads=2, in_place=True)
             print(f"confidence tables: {summary(tables)}")
 
-        figures: dict[str, dict] = {}
         sets = [("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", synth_val, "csv"),
                 ("pose_fixtures_aflw2000_16", fixtures, "aflw2000")]
-        for name, data, fmt in sets:
-            if not data.exists():
-                print(f"{name}: skipped ({data} absent)")
-                continue
-            figures[name] = evaluate(cand, data, fmt)
-            print(f"{name}: {brief(figures[name])}")
+        figures = evaluate_sets(cand, sets)
         # The other flip setting on real faces and renders (not used by the gate).
         other = "without_flip_average" if args.flip_average else "flip_average"
         for name, data, fmt in sets[:2]:
@@ -204,54 +253,14 @@ def main() -> int:
                 figures[key] = evaluate(cand, data, fmt, flip_average=not args.flip_average)
                 print(f"{key}: {brief(figures[key])}")
 
-        if args.keep is not None:
-            with atomic_path(args.keep) as tmp:
-                shutil.copyfile(cand, tmp)
-            print(f"candidate kept at {args.keep}")
-
-        gate = "no model shipped yet"
-        before: dict[str, dict] = {}
-        if SHIPPED.is_file():
-            old = before["aflw_yaw_val"] = evaluate(SHIPPED, aflw, "aflw-yaw")
-            if synth_val.exists():
-                before["synthetic_val"] = evaluate(SHIPPED, synth_val, "csv")
-                print(f"shipped model on synthetic_val: {brief(before['synthetic_val'])}")
-            new_yaw, old_yaw = figures["aflw_yaw_val"]["yaw"], old["yaw"]
-            print(f"shipped model on aflw_yaw_val: {brief(old)}")
-            if new_yaw > old_yaw:
-                print(f"not shipped: real yaw MAE {new_yaw:.2f} is worse than the shipped "
-                      f"model's {old_yaw:.2f}")
-                return 3
-            gate = f"aflw_yaw_val yaw MAE {new_yaw:.3f} <= shipped {old_yaw:.3f}"
-        print(f"gate: {gate}")
-        if args.dry_run:
-            print("dry run: nothing shipped")
-            return 0
-
-        with atomic_path(SHIPPED) as tmp:
-            shutil.copyfile(cand, tmp)
-        record = {
-            "model": str(SHIPPED.relative_to(REPO)),
-            "bytes": SHIPPED.stat().st_size,
-            "sha256": sha256(SHIPPED),
-            "metadata": read_metadata(SHIPPED),
+        return gate_and_ship(cand, args, figures, aflw, synth_val, {
             "checkpoint": {"path": str(args.checkpoint), "epoch": ckpt.get("epoch"),
                            "selected_on": ckpt.get("best")},
             "parity": {"onnxruntime": ort["max_abs"], "opencv": cv.get("max_abs"),
                        "opencv_version": cv.get("cv2")},
             "points_head": points,
-            "validation": figures,
-            "previous_model_on_the_same_sets": before,
-            "gate": gate,
-            "command": " ".join(["python scripts/ship_default.py", *sys.argv[1:]]),
             "equivalent_eval_commands": [
-                f"asgpose eval --data {d} --format {f}" for _, d, f in sets],
-            "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
-        }
-        write_text_atomic(RECORD, json.dumps(record, indent=2) + "\n")
-        print(f"shipped {SHIPPED} ({record['bytes']:,} bytes, sha256 {record['sha256'][:12]}); "
-              f"figures in {RECORD}")
-        return 0
+                f"asgpose eval --data {d} --format {f}" for _, d, f in sets]})
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
 
@@ -307,54 +316,14 @@ def ship_onnx(args) -> int:
         if not cv.get("ok", "skipped" in cv):
             print("error: OpenCV DNN does not match onnxruntime on the file", file=sys.stderr)
             return 1
-        figures: dict[str, dict] = {}
-        sets = [("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", args.synth_val, "csv"),
-                ("pose_fixtures_aflw2000_16", fixtures, "aflw2000")]
-        for name, data, fmt in sets:
-            if data.exists():
-                figures[name] = evaluate(cand, data, fmt)
-                print(f"{name}: {brief(figures[name])}")
-        if args.keep is not None:
-            with atomic_path(args.keep) as tmp:
-                shutil.copyfile(cand, tmp)
-            print(f"candidate kept at {args.keep}")
-        gate = "no model shipped yet"
-        before: dict[str, dict] = {}
-        if SHIPPED.is_file():
-            old = before["aflw_yaw_val"] = evaluate(SHIPPED, aflw, "aflw-yaw")
-            print(f"shipped model on aflw_yaw_val: {brief(old)}")
-            new_yaw, old_yaw = figures["aflw_yaw_val"]["yaw"], old["yaw"]
-            if new_yaw > old_yaw:
-                print(f"not shipped: real yaw MAE {new_yaw:.2f} is worse than the shipped "
-                      f"model's {old_yaw:.2f}")
-                return 3
-            gate = f"aflw_yaw_val yaw MAE {new_yaw:.3f} <= shipped {old_yaw:.3f}"
-        print(f"gate: {gate}")
-        if args.dry_run:
-            print("dry run: nothing shipped")
-            return 0
-        source_sha = sha256(src)
-        with atomic_path(SHIPPED) as tmp:
-            shutil.copyfile(cand, tmp)
-        record = {
-            "model": str(SHIPPED.relative_to(REPO)),
-            "bytes": SHIPPED.stat().st_size,
-            "sha256": sha256(SHIPPED),
-            "metadata": read_metadata(SHIPPED),
-            "source_onnx": {"path": str(src), "sha256": source_sha},
+        figures = evaluate_sets(cand, [
+            ("aflw_yaw_val", aflw, "aflw-yaw"), ("synthetic_val", args.synth_val, "csv"),
+            ("pose_fixtures_aflw2000_16", fixtures, "aflw2000")])
+        return gate_and_ship(cand, args, figures, aflw, args.synth_val, {
+            "source_onnx": {"path": str(src), "sha256": sha256(src)},
             "points_head": points,
             "parity": {"opencv_vs_onnxruntime": cv.get("max_abs"),
-                       "opencv_version": cv.get("cv2")},
-            "validation": figures,
-            "previous_model_on_the_same_sets": before,
-            "gate": gate,
-            "command": " ".join(["python scripts/ship_default.py", *sys.argv[1:]]),
-            "date": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
-        }
-        write_text_atomic(RECORD, json.dumps(record, indent=2) + "\n")
-        print(f"shipped {SHIPPED} ({record['bytes']:,} bytes, sha256 {record['sha256'][:12]}); "
-              f"figures in {RECORD}")
-        return 0
+                       "opencv_version": cv.get("cv2")}})
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
 

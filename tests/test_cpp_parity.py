@@ -809,6 +809,18 @@ def test_confidence_tables_match_python(cpp_build: Path, tmp_path: Path) -> None
         assert r.returncode == 7 and "asgpose.confidence_quantiles" in r.stderr, (bad, r.stderr)
 
 
+def _random_boxes(shape: tuple[int, ...], seed: int, n: int = 10) -> list[list[float]]:
+    """``n`` square boxes inside a frame of ``shape``, 30-90 % of its short side."""
+    h, w = shape[:2]
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for _ in range(n):
+        side = rng.uniform(0.3, 0.9) * min(h, w)
+        x0, y0 = rng.uniform(0, w - side), rng.uniform(0, h - side)
+        boxes.append([x0, y0, x0 + side, y0 + side])
+    return boxes
+
+
 def test_confidence_parity_with_tables(cpp_build: Path, tmp_path: Path) -> None:
     """A model with tables: the C++ estimator's confidence of a crop is the Python
     runtime's within 1e-4 (the issue's bound), and the CSVs agree to their last digit."""
@@ -819,13 +831,7 @@ def test_confidence_parity_with_tables(cpp_build: Path, tmp_path: Path) -> None:
     video = committed_path("samples", "synth_clip.mp4")
     ok, frame = cv2.VideoCapture(str(video)).read()
     assert ok
-    h, w = frame.shape[:2]
-    rng = np.random.default_rng(6)
-    boxes = []
-    for _ in range(10):
-        side = rng.uniform(0.3, 0.9) * min(h, w)
-        x0, y0 = rng.uniform(0, w - side), rng.uniform(0, h - side)
-        boxes.append([x0, y0, x0 + side, y0 + side])
+    boxes = _random_boxes(frame.shape, 6)
     # Tables spanning this model's scores on these crops: the CDFs' slopes, not their clamps.
     plain = tmp_path / "plain.onnx"
     import onnx
@@ -947,13 +953,7 @@ def test_points_confidence_parity_with_the_estimator(cpp_build: Path, tmp_path: 
     video = committed_path("samples", "synth_clip.mp4")
     ok, frame = cv2.VideoCapture(str(video)).read()
     assert ok
-    h, w = frame.shape[:2]
-    rng = np.random.default_rng(8)
-    boxes = []
-    for _ in range(10):
-        side = rng.uniform(0.3, 0.9) * min(h, w)
-        x0, y0 = rng.uniform(0, w - side), rng.uniform(0, h - side)
-        boxes.append([x0, y0, x0 + side, y0 + side])
+    boxes = _random_boxes(frame.shape, 8)
     plain = PoseEstimator(_points_model(tmp_path, name="plain.onnx"), threads=1)
     crops = np.stack([crop.crop(frame, np.array(b), 224) for b in boxes])
     raw, res = plain.infer_scores(crops)

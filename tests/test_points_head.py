@@ -124,7 +124,7 @@ def test_fit_member_learns_a_map_and_is_deterministic():
     b = fit_member(F[:50], Y[:50], hidden=32, epochs=1, seed=0)
     np.testing.assert_array_equal(fit_member(F[:50], Y[:50], hidden=32, epochs=1, seed=0).w1,
                                   b.w1)
-    err = np.abs(a(F).reshape(len(F), -1) - Y).mean()
+    err = np.abs(a(F) - Y).mean()
     # A quarter of the error of the best constant (0.08 measured): the folded
     # standardisation computes what the network learnt.
     assert err < 0.25 * np.abs(Y - Y.mean(0)).mean(), err
@@ -173,7 +173,7 @@ def test_splice_keeps_the_pose_outputs_and_adds_the_points(tmp_path):
     runner = FeatureRunner(plain, threads=1)
     feats = runner.session.run([runner.name], {"input": x})[0]
     assert pts.shape == (5, 21, 2)
-    np.testing.assert_allclose(pts, head(feats), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(pts, head.points(feats), rtol=1e-4, atol=1e-4)
 
 
 def test_runtime_scores_the_points(tmp_path):
