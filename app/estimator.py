@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -24,6 +25,8 @@ from asgpose import geometry, preprocess
 from .errors import AppError, ExitCode
 from .onnxproto import op_types
 from .ortsession import check_providers, resolve_providers, session_options
+
+T = TypeVar("T")
 
 DEFAULT_MODEL_FILE = "asgpose_default.onnx"
 #: The shipped model's int8 copy (``asgexport.quantize``: static QDQ for onnxruntime).
@@ -129,7 +132,16 @@ def confidence_quantiles_from_metadata(meta: Mapping[str, str],
     where the tables come from and are not read).
     Anything malformed is a model error (exit 7), as in the C++ client.
     """
-    text = meta.get(CONFIDENCE_KEY, "")
+    return _metadata_object(meta, CONFIDENCE_KEY, path, lambda obj: ConfidenceQuantiles(
+        _table(obj, "one_minus_norm"), _table(obj, "abs_yaw"),
+        _table(obj, "points_residual") if "points_residual" in obj else None))
+
+
+def _metadata_object(meta: Mapping[str, str], key: str, path: Path | str,
+                     read: Callable[[dict], T]) -> T | None:
+    """``read`` of the JSON object under ``key``; None when absent or empty. Not JSON, not an
+    object, or a ``ValueError`` of ``read``: a model error (exit 7), as in the C++ client."""
+    text = meta.get(key, "")
     if not text:
         return None
     try:
@@ -137,13 +149,10 @@ def confidence_quantiles_from_metadata(meta: Mapping[str, str],
         obj = json.loads(text, parse_constant=_reject_constant)
         if not isinstance(obj, dict):
             raise ValueError("not a JSON object")
-        return ConfidenceQuantiles(
-            _table(obj, "one_minus_norm"), _table(obj, "abs_yaw"),
-            _table(obj, "points_residual") if "points_residual" in obj else None)
+        return read(obj)
     except (ValueError, RecursionError) as e:
         # The value is a few kB: the message names the key and the fault, not the value.
-        raise AppError(ExitCode.MODEL_INVALID,
-                       f"{path}: bad model metadata {CONFIDENCE_KEY} ({e})") from e
+        raise AppError(ExitCode.MODEL_INVALID, f"{path}: bad model metadata {key} ({e})") from e
 
 
 #: The metadata key of the rigid face the points head's points are scored against.
@@ -160,13 +169,7 @@ def points_template_from_metadata(meta: Mapping[str, str],
     (``K >= 4``, points not all in one plane). Anything else is a model error (exit 7), as in
     the C++ client.
     """
-    text = meta.get(TEMPLATE_KEY, "")
-    if not text:
-        return None
-    try:
-        obj = json.loads(text, parse_constant=_reject_constant)
-        if not isinstance(obj, dict):
-            raise ValueError("not a JSON object")
+    def read(obj: dict) -> np.ndarray:
         X = _numbers(obj.get("xyz"), "xyz",
                      lambda n: n >= 3 * MIN_TEMPLATE_POINTS and n % 3 == 0,
                      f"3 K numbers, K >= {MIN_TEMPLATE_POINTS}").reshape(-1, 3)
@@ -175,9 +178,8 @@ def points_template_from_metadata(meta: Mapping[str, str],
         if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
             raise ValueError("'xyz' points must not lie in one plane")
         return X
-    except (ValueError, RecursionError) as e:
-        raise AppError(ExitCode.MODEL_INVALID,
-                       f"{path}: bad model metadata {TEMPLATE_KEY} ({e})") from e
+
+    return _metadata_object(meta, TEMPLATE_KEY, path, read)
 
 
 def confidence_of(matrix: np.ndarray, yaw_deg: np.ndarray,
