@@ -121,7 +121,7 @@ def write_tables(model: str | Path, value: dict, out: str | Path,
     """``model`` with ``value`` as its ``asgpose.confidence_quantiles`` (replacing any), written
     atomically to ``out``; ``out`` may be ``model`` only with ``in_place``."""
     import onnx
-    from asgexport.onnx_export import save_model_atomic, set_metadata
+    from asgexport.onnx_meta import save_model_atomic, set_metadata
 
     src, dst = Path(model), Path(out)
     if dst.exists() and dst.resolve() == src.resolve() and not in_place:

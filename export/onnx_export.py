@@ -27,9 +27,13 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+
+# Re-exported for the callers of before: their home is asgexport.onnx_meta (torch-free).
+from asgexport.onnx_meta import read_metadata as read_metadata
+from asgexport.onnx_meta import save_model_atomic as save_model_atomic
+from asgexport.onnx_meta import set_metadata as set_metadata
 from torch import nn
 
-from asgpose.atomic import atomic_path
 from asgpose.errors import UserError
 
 OPSET = 17
@@ -195,25 +199,6 @@ def model_metadata(model: nn.Module, names: tuple[str, ...], data_license: str =
     return meta
 
 
-def set_metadata(proto, meta: dict[str, str]) -> None:
-    existing = {p.key: p for p in proto.metadata_props}
-    for k, v in meta.items():
-        if k in existing:
-            existing[k].value = v
-        else:
-            p = proto.metadata_props.add()
-            p.key, p.value = k, v
-
-
-def save_model_atomic(proto, out_path: str | Path) -> Path:
-    import onnx
-
-    out = Path(out_path)
-    with atomic_path(out) as tmp:
-        onnx.save(proto, str(tmp))
-    return out
-
-
 def _load_model(checkpoint_or_model: Any) -> nn.Module:
     if isinstance(checkpoint_or_model, nn.Module):
         return checkpoint_or_model
@@ -279,11 +264,3 @@ def export_onnx(checkpoint_or_model: Any, out_path: str | Path, opset: int = OPS
                                        {**decode, **(extra_metadata or {})}))
     onnx.checker.check_model(proto)
     return save_model_atomic(proto, out)
-
-
-def read_metadata(path: str | Path) -> dict[str, str]:
-    """``metadata_props`` of an ONNX file as a dict."""
-    import onnx
-
-    proto = onnx.load(str(path), load_external_data=False)
-    return {p.key: p.value for p in proto.metadata_props}

@@ -116,7 +116,7 @@ def read_renders(data: Path, size: int, fmt: str = "csv"):
 def splice(proto, head, feature_name: str, template: np.ndarray, source: str) -> None:
     """Add the head after ``feature_name`` as the output ``points`` ``(B, K, 2)`` and the
     template as :data:`TEMPLATE_KEY`, in place. Nothing on the other outputs' paths changes."""
-    from asgexport.onnx_export import set_metadata
+    from asgexport.onnx_meta import set_metadata
     from onnx import TensorProto, helper, numpy_helper
 
     if any(o.name == "points" for o in proto.graph.output):
@@ -157,7 +157,7 @@ def add_points_head(model: Path, train: list[Path], data: Path, out: Path, hidde
     """Steps 1-5 of the module docstring; returns the figures it printed."""
     import onnx
     from asgexport.confidence import add_confidence_tables, describe
-    from asgexport.onnx_export import save_model_atomic
+    from asgexport.onnx_meta import save_model_atomic
 
     from asgpose import geometry
     from asgpose.points_head import fit_head, fit_template

@@ -109,7 +109,7 @@ def gate_and_ship(cand: Path, args, figures: dict, aflw: Path, synth_val: Path,
     """Steps 3-4 for a validated candidate: keep a copy if asked, the gate against the
     shipped model on real validation, then (unless a dry run) the copy into the repo and the
     record, ``extra`` holding what the candidate came from. -> the exit code."""
-    from asgexport.onnx_export import read_metadata
+    from asgexport.onnx_meta import read_metadata
 
     if args.keep is not None:
         with atomic_path(args.keep) as tmp:
@@ -268,7 +268,7 @@ def main() -> int:
 def ship_onnx(args) -> int:
     """``--onnx``: the file as the candidate, a points head if asked, the same validation,
     gate and record as a checkpoint's."""
-    from asgexport.onnx_export import read_metadata, save_model_atomic, set_metadata
+    from asgexport.onnx_meta import read_metadata, save_model_atomic, set_metadata
     from asgexport.parity import check_opencv_vs_onnxruntime
 
     src = args.onnx

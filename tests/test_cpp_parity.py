@@ -872,7 +872,7 @@ def _points_model(tmp: Path, size: int = 224, tables: dict | None = None,
     """The C++ stand-in with a random points head (tests/test_points_head.py) and, with
     ``tables``, those confidence tables."""
     import onnx
-    from asgexport.onnx_export import set_metadata
+    from asgexport.onnx_meta import set_metadata
     from asgexport.points import features_tensor, splice
 
     from tests.test_points_head import _random_head, _shape
@@ -896,7 +896,7 @@ def test_points_residual_and_confidence_match_python(cpp_build: Path, tmp_path: 
         confidence_quantiles_from_metadata,
         points_template_from_metadata,
     )
-    from asgexport.onnx_export import read_metadata
+    from asgexport.onnx_meta import read_metadata
 
     tables = {"one_minus_norm": [-0.5, 0.0, 0.3], "abs_yaw": [0.0, 10.0, 10.0, 90.0],
               "points_residual": [0.0, 0.05, 0.2, 0.6]}
@@ -928,7 +928,7 @@ def test_points_residual_and_confidence_match_python(cpp_build: Path, tmp_path: 
     assert ((want_c > 0) & (want_c < 1)).mean() > 0.8
     np.testing.assert_allclose(got_c, want_c, atol=1e-12)
     import onnx
-    from asgexport.onnx_export import set_metadata
+    from asgexport.onnx_meta import set_metadata
 
     from tests.test_points_head import BAD_TEMPLATES
 

@@ -12,7 +12,7 @@ import pytest
 from _asgdata import write_csv_dataset
 from asgapp.estimator import CONFIDENCE_KEY, PoseEstimator, empirical_cdf, postprocess
 from asgexport import confidence as conf
-from asgexport.onnx_export import read_metadata
+from asgexport.onnx_meta import read_metadata
 
 from asgpose import crop
 from asgpose.datasets import read_dataset

@@ -241,7 +241,7 @@ def test_inconsistent_files_are_model_errors(tmp_path):
     onnx = pytest.importorskip("onnx")
     from asgapp.errors import AppError, ExitCode
     from asgapp.estimator import CONFIDENCE_KEY, TEMPLATE_KEY, PoseEstimator
-    from asgexport.onnx_export import set_metadata
+    from asgexport.onnx_meta import set_metadata
 
     # A template without the output.
     proto = _standin(32)
