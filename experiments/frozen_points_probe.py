@@ -12,7 +12,7 @@ Everything fitted comes from renders:
 - the head: ridge regression from the pooled features of ``--train`` renders (and of their
   mirrors, with mirrored, re-indexed points) to the 21 normalised points;
 - the ridge strength: the lowest point error on ``--synth-val``;
-- the rigid template: :func:`landmark_pnp_probe.fit_template` on ``--synth-val``'s exact points;
+- the rigid template: :func:`asgpose.points_head.fit_template` on ``--synth-val``'s exact points;
 - the confidence's rank tables: quantiles of each score on ``--synth-val``, as
   ``asgexport.confidence`` makes them.
 
@@ -99,14 +99,11 @@ def predict(W: np.ndarray, F: np.ndarray, mu: np.ndarray, sd: np.ndarray) -> np.
 
 
 def residuals(u: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Points ``(N, K, 2)`` -> each set's weak-perspective fit residual (RMS) over its scale."""
-    from landmark_pnp_probe import weak_perspective_fit
+    """Points ``(N, K, 2)`` -> each set's weak-perspective fit residual (RMS) over its scale
+    (:func:`asgpose.geometry.points_residual`, what the runtimes compute)."""
+    from asgpose import geometry
 
-    out = np.empty(len(u))
-    for i, p in enumerate(u):
-        _, s, r = weak_perspective_fit(p, X)
-        out[i] = np.sqrt((r ** 2).sum(-1).mean()) / max(s, 1e-9)
-    return out
+    return geometry.points_residual(u, X)
 
 
 def fit_mlp(F: np.ndarray, Y: np.ndarray, hidden: int, epochs: int = 40, seed: int = 0):
@@ -156,9 +153,10 @@ def rank_from(table: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     from asgapp.estimator import PoseEstimator
-    from landmark_pnp_probe import fit_template, label_to_view
 
     from asgpose.datasets import read_dataset
+    from asgpose.geometry import to_camera_orientation as label_to_view
+    from asgpose.points_head import fit_template
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", type=Path, default=REPO / "app/models/asgpose_default.onnx")
