@@ -1,6 +1,7 @@
 """The error contract of the ``asgpose`` commands: one line on stderr and an exit code.
 
-Shared by ``asgpose.cli`` and ``asgpose.synth.cli``; imports only typer and
+Shared by ``asgpose.cli`` and ``asgpose.synth.cli`` (and, through :func:`run_tool`, the
+argparse tools of ``asgexport``); imports only typer and
 :mod:`asgpose.errors`, so that ``asgpose --help`` stays quick. ``ASGPOSE_DEBUG=1`` lets the
 traceback through instead.
 
@@ -63,3 +64,13 @@ def guard(fn: Callable[[], Any], user_errors: tuple[type[BaseException], ...] = 
         if isinstance(signum, int):
             fail(e, 128 + signum)
         fail(f"{type(e).__name__}: {e}", EXIT_INTERNAL)
+
+
+def run_tool(fn: Callable[[], Any], user_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """:func:`guard` for a plain (argparse) tool's ``main``: ``fn``'s failure as one line on
+    stderr, and the exit code returned instead of raised (0 when ``fn`` returns)."""
+    try:
+        guard(fn, user_errors)
+    except typer.Exit as e:
+        return int(e.exit_code)
+    return 0

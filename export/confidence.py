@@ -186,14 +186,14 @@ def main(argv: list[str] | None = None) -> int:
     if not a.model.is_file():
         print(f"error: model not found: {a.model}", file=sys.stderr)
         return 2
-    try:
+    from asgpose.cli_errors import run_tool
+
+    def run() -> None:
         v = add_confidence_tables(a.model, a.data, a.out, a.format, a.quantiles, a.threads,
                                   a.in_place)
-    except (ConfidenceError, ValueError, OSError) as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    print(f"{a.out}: {CONFIDENCE_KEY} {summary(v)}")
-    return 0
+        print(f"{a.out}: {CONFIDENCE_KEY} {summary(v)}")
+
+    return run_tool(run, (ValueError, OSError))
 
 
 if __name__ == "__main__":

@@ -216,14 +216,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="onnxruntime threads (0: its own)")
     a = ap.parse_args(argv)
-    try:
+    from asgpose.cli_errors import run_tool
+
+    def run() -> None:
         got = add_points_head(a.model, a.train, a.data, a.out, a.hidden, a.members, a.epochs,
                               a.threads, a.seed)
-    except (UserError, ValueError, OSError) as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    print(f"{a.out}: points head and {TEMPLATE_KEY} added: {json.dumps(got)}")
-    return 0
+        print(f"{a.out}: points head and {TEMPLATE_KEY} added: {json.dumps(got)}")
+
+    return run_tool(run, (ValueError, OSError))
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import typer
 
-from asgpose.cli_errors import EXIT_CHECK_FAILED, guard
+from asgpose.cli_errors import EXIT_CHECK_FAILED, guard, run_tool
 from asgpose.errors import UserError
 
 
@@ -93,3 +93,21 @@ def test_every_layers_user_error_is_one_class_and_exit_codes_do_not_clash():
 
     assert all(issubclass(c, UserError) for c in (Cfg, EvalError, ExportError))
     assert EXIT_CHECK_FAILED not in {int(c) for c in ExitCode}
+
+
+def test_run_tool_returns_the_exit_code_for_argparse_mains(capsys):
+    assert run_tool(lambda: None) == 0
+
+    def bad():
+        raise OSError("disk\nfull")
+
+    assert run_tool(bad, (OSError,)) == 2
+    assert capsys.readouterr().err == "error: disk full\n"
+    assert run_tool(bad) == 1  # not a declared user error: its type, exit 1
+    assert capsys.readouterr().err == "error: OSError: disk full\n"
+
+    def stop():
+        raise KeyboardInterrupt
+
+    assert run_tool(stop) == 130
+    assert capsys.readouterr().err.count("\n") == 1
